@@ -1,0 +1,13 @@
+"""gotrack_cv: CAD-based 6DoF object pose refinement and tracking for OpenCV apps (GoTrack).
+
+Pose convention: 4x4 float64 model->camera, OpenCV camera axes (x right, y down, z forward),
+translation in the mesh's own units. See :mod:`gotrack_cv.geometry`.
+"""
+from . import geometry
+from .camera import Camera
+from .crop import VirtualCrop, make_crop
+from .errors import GoTrackError, InvalidInputError, InvalidTypeError, ModelFileError
+from .model import ObjectModel
+from .render import FilamentRenderer, Light, RaycastRenderer, Renderer, Rendering, create_renderer
+
+__version__ = "0.1.0"

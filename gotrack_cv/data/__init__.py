@@ -1,0 +1,1 @@
+"""Synthetic ground truth and BOP-format I/O (no downloads needed)."""

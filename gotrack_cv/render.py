@@ -1,0 +1,204 @@
+"""Renderers: model + pose + camera -> colour, depth, mask (and optionally normals, triangle ids).
+
+:class:`RaycastRenderer` (the default) ray-casts with ``open3d.t.geometry.RaycastingScene`` on
+the CPU: headless, no GPU or display.  The scene is built once per model and reused.
+Colour is the model's vertex colour or UV texture, shaded Lambert + ambient with a
+configurable :class:`Light`.  :class:`FilamentRenderer` implements the same interface with
+Open3D's offscreen renderer where it starts (slow on llvmpipe: 50-380 ms per frame).
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .geometry import as_pose, invert
+from .model import GREY, ObjectModel
+
+
+@dataclass
+class Light:
+    """Directional light in camera coordinates: ``direction`` points from the scene towards the
+    light (default: from the camera), ``ambient`` + ``diffuse`` scale the albedo."""
+
+    direction: tuple = (0.0, 0.0, -1.0)
+    ambient: float = 0.45
+    diffuse: float = 0.6
+
+
+@dataclass
+class Rendering:
+    """``bgr`` (H, W, 3) uint8, ``depth`` (H, W) float32 z in model units (0 = background),
+    ``mask`` (H, W) bool, ``normals`` (H, W, 3) float32 camera frame or None,
+    ``triangle_ids`` (H, W) int32 (-1 = background) or None."""
+
+    bgr: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray
+    normals: np.ndarray | None = None
+    triangle_ids: np.ndarray | None = None
+
+
+class Renderer(ABC):
+    """Renders one :class:`~gotrack_cv.model.ObjectModel`."""
+
+    def __init__(self, model: ObjectModel, light: Light | None = None, background=(128, 128, 128)):
+        self.model = model
+        self.light = light or Light()
+        self.background = np.asarray(background, dtype=np.uint8)
+
+    @abstractmethod
+    def render(self, pose, camera: Camera, normals: bool = False, triangle_ids: bool = False,
+               light: Light | None = None) -> Rendering:
+        """Render ``model`` at 4x4 model->camera ``pose`` as seen by ``camera``."""
+
+
+class RaycastRenderer(Renderer):
+    """CPU ray caster on ``open3d.t.geometry.RaycastingScene`` (pinhole + OpenCV distortion)."""
+
+    def __init__(self, model: ObjectModel, light: Light | None = None, background=(128, 128, 128),
+                 threads: int = 0):
+        super().__init__(model, light, background)
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.threads = int(threads)
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(o3d.core.Tensor(model.vertices.astype(np.float32)),
+                                 o3d.core.Tensor(model.faces.astype(np.uint32)))
+        legacy = model.to_open3d()
+        legacy.compute_vertex_normals()
+        self._vn = np.asarray(legacy.vertex_normals, dtype=np.float32)[model.faces]  # (F, 3, 3)
+        if model.texture is not None:
+            self._tex = model.texture
+            h, w = self._tex.shape[:2]
+            # texel coordinates of each triangle corner (OBJ convention: v = 0 is the bottom row)
+            uv = model.triangle_uvs
+            self._tuv = np.stack([uv[..., 0] * w - 0.5, (1.0 - uv[..., 1]) * h - 0.5], -1).astype(np.float32)
+        else:
+            col = model.vertex_colors if model.vertex_colors is not None else np.full(
+                (len(model.vertices), 3), GREY, np.float32)
+            self._fc = (col[model.faces][..., ::-1] * 255.0).astype(np.float32)  # (F, 3, 3) BGR
+        self._grid_cache: dict = {}
+
+    def _ray_grid(self, camera: Camera) -> np.ndarray:
+        """(H*W, 3) float32 directions in camera frame with z = 1 (so t_hit = depth)."""
+        key = (camera.K.tobytes(), camera.width, camera.height,
+               None if camera.dist is None else camera.dist.tobytes())
+        g = self._grid_cache.get(key)
+        if g is None:
+            u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+            xy = camera.normalized(np.stack([u.ravel(), v.ravel()], 1))
+            g = np.hstack([xy, np.ones((len(xy), 1))]).astype(np.float32)
+            if len(self._grid_cache) > 32:
+                self._grid_cache.clear()
+            self._grid_cache[key] = g
+        return g
+
+    def render(self, pose, camera: Camera, normals: bool = False, triangle_ids: bool = False,
+               light: Light | None = None) -> Rendering:
+        o3d = self._o3d
+        T = as_pose(pose)
+        H, W = camera.height, camera.width
+        d_cam = self._ray_grid(camera)
+        Tc2m = invert(T)
+        R = Tc2m[:3, :3].astype(np.float32)
+        rays = np.empty((H * W, 6), np.float32)
+        rays[:, :3] = Tc2m[:3, 3]
+        rays[:, 3:] = d_cam @ R.T
+        ans = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.threads)
+        t = ans["t_hit"].numpy()
+        hit = np.isfinite(t)
+        depth = np.where(hit, t, 0.0).astype(np.float32).reshape(H, W)
+        idx = np.flatnonzero(hit)
+        prim = ans["primitive_ids"].numpy()[idx].astype(np.int64)
+        bary = ans["primitive_uvs"].numpy()[idx]
+        w = np.empty((len(idx), 3), np.float32)
+        w[:, 1:] = bary
+        w[:, 0] = 1.0 - bary[:, 0] - bary[:, 1]
+
+        # shading: interpolated vertex normal, turned to face the camera
+        n = np.einsum("nk,nkc->nc", w, self._vn[prim]) @ T[:3, :3].T.astype(np.float32)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        flip = np.einsum("nc,nc->n", n, d_cam[idx]) > 0
+        n[flip] *= -1
+        lt = light or self.light
+        ldir = np.asarray(lt.direction, np.float32)
+        ldir = ldir / np.linalg.norm(ldir)
+        shade = lt.ambient + lt.diffuse * np.clip(n @ ldir, 0.0, None)
+
+        if self.model.texture is not None:
+            tuv = np.einsum("nk,nkc->nc", w, self._tuv[prim])
+            albedo = cv2.remap(self._tex, tuv[:, 0].reshape(-1, 1), tuv[:, 1].reshape(-1, 1),
+                               cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1, 3).astype(np.float32)
+        else:
+            albedo = np.einsum("nk,nkc->nc", w, self._fc[prim])
+        bgr = np.empty((H * W, 3), np.uint8)
+        bgr[:] = self.background
+        bgr[idx] = np.clip(albedo * shade[:, None], 0, 255).astype(np.uint8)
+
+        out = Rendering(bgr.reshape(H, W, 3), depth, hit.reshape(H, W))
+        if normals:
+            nm = np.zeros((H * W, 3), np.float32)
+            nm[idx] = n
+            out.normals = nm.reshape(H, W, 3)
+        if triangle_ids:
+            tid = np.full(H * W, -1, np.int32)
+            tid[idx] = prim
+            out.triangle_ids = tid.reshape(H, W)
+        return out
+
+
+class FilamentRenderer(Renderer):
+    """Open3D Filament ``OffscreenRenderer`` (needs Vulkan/EGL; slow on CPU-only machines).
+
+    Same interface as :class:`RaycastRenderer`; distortion is not supported.  Raises
+    ``RuntimeError`` at construction when the offscreen renderer cannot start.
+    """
+
+    def __init__(self, model: ObjectModel, light: Light | None = None, background=(128, 128, 128),
+                 width: int = 640, height: int = 480):
+        super().__init__(model, light, background)
+        import open3d as o3d
+        from open3d.visualization import rendering
+
+        self._o3d, self._rendering = o3d, rendering
+        try:
+            self.r = rendering.OffscreenRenderer(int(width), int(height))
+        except Exception as exc:  # pragma: no cover - depends on the machine's graphics stack
+            raise RuntimeError(f"Filament offscreen renderer could not start: {exc}") from exc
+        self.size = (int(width), int(height))
+        mat = rendering.MaterialRecord()
+        mat.shader = "defaultLit"
+        legacy = model.to_open3d()
+        legacy.compute_vertex_normals()
+        if model.texture is not None:
+            mat.albedo_img = legacy.textures[0]
+        self.r.scene.add_geometry("object", legacy, mat)
+        self.r.scene.set_background(np.r_[self.background[::-1] / 255.0, 1.0].astype(np.float32))
+
+    def render(self, pose, camera: Camera, normals: bool = False, triangle_ids: bool = False,
+               light: Light | None = None) -> Rendering:
+        if normals or triangle_ids:
+            raise NotImplementedError("FilamentRenderer renders colour and depth only; use RaycastRenderer")
+        if camera.size != self.size:
+            raise ValueError(f"camera: FilamentRenderer was created for {self.size}, got {camera.size}")
+        T = as_pose(pose)
+        self.r.setup_camera(self._o3d.camera.PinholeCameraIntrinsic(
+            camera.width, camera.height, camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2]), T)
+        rgb = np.asarray(self.r.render_to_image())
+        depth = np.asarray(self.r.render_to_depth_image(z_in_view_space=True)).astype(np.float32)
+        mask = np.isfinite(depth) & (depth > 0)
+        depth[~mask] = 0.0
+        return Rendering(np.ascontiguousarray(rgb[:, :, ::-1]), depth, mask)
+
+
+def create_renderer(model: ObjectModel, kind: str = "raycast", **kwargs) -> Renderer:
+    """``kind``: ``"raycast"`` (default, CPU) or ``"filament"``."""
+    kinds = {"raycast": RaycastRenderer, "filament": FilamentRenderer}
+    if kind not in kinds:
+        raise ValueError(f"renderer: expected one of {sorted(kinds)}, got {kind!r}")
+    return kinds[kind](model, **kwargs)

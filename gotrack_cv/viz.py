@@ -1,0 +1,390 @@
+"""Pictures: pose overlays, flow colours, template panels, contact sheets, error plots, videos.
+
+Every function returns a new BGR uint8 image and never modifies its inputs.  Everything is
+drawn with OpenCV (no matplotlib).  Pixel convention as in :mod:`gotrack_cv.camera`.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Mapping, Sequence
+
+import cv2
+import numpy as np
+
+from .camera import Camera, as_bgr
+from .errors import InvalidInputError, InvalidTypeError
+from .geometry import as_pose, transform_points
+
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+AXIS_COLORS = ((0, 0, 255), (0, 255, 0), (255, 0, 0))  # x red, y green, z blue (BGR)
+PALETTE = ((180, 119, 31), (14, 127, 255), (44, 160, 44), (40, 39, 214), (189, 103, 148),
+           (75, 86, 140), (194, 119, 227), (127, 127, 127), (34, 189, 188), (207, 190, 23))
+
+
+# --- helpers --------------------------------------------------------------------------------
+def _canvas(image, name: str = "image", camera: Camera | None = None) -> np.ndarray:
+    """Validated BGR uint8 copy of ``image`` to draw on."""
+    return as_bgr(image, name, camera).copy()
+
+
+def _color(color, name: str = "color") -> tuple[int, int, int]:
+    try:
+        c = tuple(int(v) for v in color)
+    except (TypeError, ValueError) as exc:
+        raise InvalidTypeError(f"{name}: expected a BGR triple of ints, got {color!r}") from exc
+    if len(c) != 3 or not all(0 <= v <= 255 for v in c):
+        raise InvalidInputError(f"{name}: expected a BGR triple with values in [0, 255], got {color!r}")
+    return c
+
+
+def _positive_int(v, name: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+        raise InvalidInputError(f"{name}: expected a positive integer, got {v!r}")
+    return int(v)
+
+
+def _mask(mask, shape, name: str = "mask") -> np.ndarray:
+    m = np.asarray(mask)
+    if m.shape != tuple(shape):
+        raise InvalidInputError(f"{name}: expected shape {tuple(shape)}, got {m.shape}")
+    return m.astype(bool)
+
+
+def _text(img, text, org, scale=0.5, color=(255, 255, 255), thickness=1) -> None:
+    """Text with a dark outline, readable on any background (in place)."""
+    org = (int(org[0]), int(org[1]))
+    cv2.putText(img, text, org, FONT, scale, (0, 0, 0), thickness + 2, cv2.LINE_AA)
+    cv2.putText(img, text, org, FONT, scale, color, thickness, cv2.LINE_AA)
+
+
+def _ipts(uv) -> np.ndarray:
+    """Float pixels -> int32 points safe for OpenCV drawing."""
+    return np.round(np.clip(uv, -1e6, 1e6)).astype(np.int32).reshape(-1, 1, 2)
+
+
+# --- overlays -------------------------------------------------------------------------------
+def draw_contour(image, mask, color=(0, 255, 0), thickness: int = 2) -> np.ndarray:
+    """Outline of the (H, W) boolean ``mask`` drawn on ``image`` (H, W[, C])."""
+    img = _canvas(image)
+    m = _mask(mask, img.shape[:2])
+    contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(img, contours, -1, _color(color), _positive_int(thickness, "thickness"), cv2.LINE_AA)
+    return img
+
+
+def draw_axes(image, camera: Camera, pose, length: float, thickness: int = 2) -> np.ndarray:
+    """Model frame axes (x red, y green, z blue), ``length`` in model units, at 4x4 ``pose``.
+
+    Each axis is projected as a sampled polyline with ``camera.project`` (so distortion bends
+    it correctly); the part behind the camera is left out.
+    """
+    img = _canvas(image, camera=camera)
+    T = as_pose(pose)
+    if not np.isfinite(length) or length <= 0:
+        raise InvalidInputError(f"length: expected a positive axis length in model units, got {length!r}")
+    thickness = _positive_int(thickness, "thickness")
+    s = np.linspace(0.0, float(length), 33)[:, None]
+    for i in (2, 1, 0):  # x drawn last, on top
+        P = transform_points(T, s * np.eye(3)[i])
+        P = P[P[:, 2] > 1e-9 * float(length)]
+        if len(P) < 2:
+            continue
+        uv = camera.project(P)
+        uv = uv[np.isfinite(uv).all(1)]
+        if len(uv) < 2:
+            continue
+        cv2.polylines(img, [_ipts(uv)], False, AXIS_COLORS[i], thickness, cv2.LINE_AA)
+        if len(P) == len(s):  # whole axis in front of the camera: label its tip
+            _text(img, "xyz"[i], uv[-1] + 4, 0.45, AXIS_COLORS[i])
+    return img
+
+
+def render_mask(renderer, camera: Camera, pose) -> np.ndarray:
+    """(H, W) bool silhouette of ``renderer.model`` at ``pose``, full frame.
+
+    Only the box around the projected model is ray-cast (a sub-camera with a shifted principal
+    point, exact with distortion too), so the cost follows the object's size, not the frame's.
+    """
+    T = as_pose(pose)
+    model = renderer.model
+    H, W = camera.height, camera.width
+    out = np.zeros((H, W), bool)
+    P = transform_points(T, np.vstack([model.vertices, model.sample_points(2000)]))
+    x0, y0, x1, y1 = 0, 0, W, H
+    if np.all(P[:, 2] > 0):
+        uv = camera.project(P)
+        lo, hi = np.floor(uv.min(0)) - 4, np.ceil(uv.max(0)) + 5
+        x0, y0 = (int(v) for v in np.clip(lo, 0, [W, H]))
+        x1, y1 = (int(v) for v in np.clip(hi, 0, [W, H]))
+        if x1 <= x0 or y1 <= y0:
+            return out
+    K = camera.K.copy()
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    out[y0:y1, x0:x1] = renderer.render(T, Camera(K, x1 - x0, y1 - y0, camera.dist)).mask
+    return out
+
+
+def draw_pose(image, renderer, camera: Camera, pose, color=(0, 255, 0), axes: bool = True,
+              fill_alpha: float = 0.0, thickness: int = 2) -> np.ndarray:
+    """Silhouette contour of ``renderer.model`` at 4x4 ``pose`` (+ axes of half the model
+    diameter, + a translucent fill of opacity ``fill_alpha`` in [0, 1]).
+
+    ``pose`` None, non-finite, or with the model centre behind the camera: the image is returned
+    with a small red "no pose" note instead.
+    """
+    img = _canvas(image, camera=camera)
+    color = _color(color)
+    if not 0.0 <= fill_alpha <= 1.0:
+        raise InvalidInputError(f"fill_alpha: expected a value in [0, 1], got {fill_alpha!r}")
+    T = None
+    if pose is not None:
+        arr = np.asarray(pose)
+        if arr.dtype.kind not in "fc" or np.isfinite(arr).all():
+            T = as_pose(pose)
+    if T is None or transform_points(T, renderer.model.center)[0, 2] <= 0:
+        _text(img, "no pose", (8, img.shape[0] - 10), 0.5, (0, 0, 255))
+        return img
+    mask = render_mask(renderer, camera, T)
+    if fill_alpha > 0:
+        img[mask] = ((1 - fill_alpha) * img[mask] + fill_alpha * np.array(color)).round().astype(np.uint8)
+    img = draw_contour(img, mask, color, thickness)
+    if axes:
+        img = draw_axes(img, camera, T, 0.5 * renderer.model.diameter, thickness)
+    return img
+
+
+def draw_status(image, text_lines, ok: bool = True) -> np.ndarray:
+    """Text box in the top-left corner: green text when ``ok`` else red (e.g. "score 0.93")."""
+    img = _canvas(image)
+    lines = [text_lines] if isinstance(text_lines, str) else list(text_lines)
+    if not lines or not all(isinstance(t, str) for t in lines):
+        raise InvalidInputError(f"text_lines: expected a string or a non-empty list of strings, got {text_lines!r}")
+    scale = max(0.4, img.shape[0] / 1000.0)
+    sizes = [cv2.getTextSize(t, FONT, scale, 1)[0] for t in lines]
+    lh = max(h for _, h in sizes) + int(8 * scale / 0.4)
+    x1 = min(img.shape[1], max(w for w, _ in sizes) + 16)
+    y1 = min(img.shape[0], lh * len(lines) + 8)
+    color = (0, 220, 0) if ok else (0, 0, 255)
+    roi = img[:y1, :x1]
+    roi[:] = (0.4 * roi).astype(np.uint8)
+    cv2.rectangle(img, (0, 0), (x1 - 1, y1 - 1), color, 1)
+    for k, t in enumerate(lines):
+        cv2.putText(img, t, (8, 4 + lh * (k + 1) - 4), FONT, scale, color, 1, cv2.LINE_AA)
+    return img
+
+
+# --- flow and panels ------------------------------------------------------------------------
+def flow_to_color(flow, max_magnitude: float | None = None) -> np.ndarray:
+    """(H, W, 2) flow in px -> (H, W, 3) BGR: hue = direction, saturation = magnitude /
+    ``max_magnitude`` (default: the largest finite magnitude); zero flow is white, NaN black."""
+    f = np.asarray(flow, dtype=np.float32)
+    if f.ndim != 3 or f.shape[2] != 2 or f.size == 0:
+        raise InvalidInputError(f"flow: expected shape (H, W, 2), got {np.shape(flow)}")
+    bad = ~np.isfinite(f).all(2)
+    f = np.where(bad[..., None], 0.0, f).astype(np.float32)
+    mag, ang = cv2.cartToPolar(f[..., 0], f[..., 1], angleInDegrees=True)
+    if max_magnitude is None:
+        max_magnitude = float(mag.max()) or 1.0
+    elif not np.isfinite(max_magnitude) or max_magnitude <= 0:
+        raise InvalidInputError(f"max_magnitude: expected a positive number, got {max_magnitude!r}")
+    hsv = np.empty(f.shape[:2] + (3,), np.uint8)
+    hsv[..., 0] = (ang / 2.0).astype(np.uint8) % 180
+    hsv[..., 1] = np.clip(mag / max_magnitude * 255.0, 0, 255).astype(np.uint8)
+    hsv[..., 2] = np.where(bad, 0, 255)
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)
+
+
+def template_panel(template_bgr, crop_bgr, visibility=None, flow=None, matches=None,
+                   max_lines: int = 50) -> np.ndarray:
+    """Labelled side-by-side figure: template | crop [| visibility heat map] [| flow colours].
+
+    All inputs share one (H, W) size: ``visibility`` (H, W) bool or float in [0, 1], ``flow``
+    (H, W, 2) px; ``matches`` (a :class:`~gotrack_cv.match.Matches`) draws up to ``max_lines``
+    evenly subsampled template -> crop lines.  Returns (H + 22, n*W + 4*(n-1), 3).
+    """
+    tpl = as_bgr(template_bgr, "template_bgr")
+    crop = as_bgr(crop_bgr, "crop_bgr")
+    H, W = tpl.shape[:2]
+    if crop.shape != tpl.shape:
+        raise InvalidInputError(f"crop_bgr: expected the template's size {W}x{H}, got {crop.shape[1]}x{crop.shape[0]}")
+    panels = [(tpl, "template"), (crop, "image crop")]
+    if visibility is not None:
+        v = np.asarray(visibility)
+        if v.shape != (H, W):
+            raise InvalidInputError(f"visibility: expected shape {(H, W)}, got {v.shape}")
+        v = np.nan_to_num(v.astype(np.float64), nan=0.0)
+        panels.append((cv2.applyColorMap((np.clip(v, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_JET), "visibility"))
+    if flow is not None:
+        if np.shape(flow)[:2] != (H, W):
+            raise InvalidInputError(f"flow: expected shape {(H, W, 2)}, got {np.shape(flow)}")
+        panels.append((flow_to_color(flow), "flow"))
+    gap, top = 4, 22
+    out = np.full((H + top, len(panels) * (W + gap) - gap, 3), 32, np.uint8)
+    for k, (p, label) in enumerate(panels):
+        x = k * (W + gap)
+        out[top:, x:x + W] = p
+        _text(out, label, (x + 4, 16), 0.5)
+    if matches is not None and len(matches):
+        t_xy, c_xy = np.asarray(matches.template_xy, float), np.asarray(matches.crop_xy, float)
+        if t_xy.shape != c_xy.shape or t_xy.ndim != 2 or t_xy.shape[1] != 2:
+            raise InvalidInputError(f"matches: template_xy and crop_xy must both be (N, 2), got "
+                                    f"{t_xy.shape} and {c_xy.shape}")
+        idx = np.unique(np.linspace(0, len(t_xy) - 1, min(len(t_xy), _positive_int(max_lines, "max_lines"))).round())
+        cols = cv2.applyColorMap(np.linspace(0, 255, len(idx)).astype(np.uint8)[:, None], cv2.COLORMAP_HSV)[:, 0]
+        for j, c in zip(idx.astype(int), cols):
+            a, b = t_xy[j] + (0, top), c_xy[j] + (W + gap, top)
+            c = tuple(int(v) for v in c)
+            cv2.line(out, _ipts(a)[0, 0], _ipts(b)[0, 0], c, 1, cv2.LINE_AA)
+            cv2.circle(out, _ipts(a)[0, 0], 2, c, -1, cv2.LINE_AA)
+            cv2.circle(out, _ipts(b)[0, 0], 2, c, -1, cv2.LINE_AA)
+    return out
+
+
+def contact_sheet(images: Sequence, cols: int = 4, width: int = 320, labels: Sequence[str] | None = None) -> np.ndarray:
+    """Tile images into rows of ``cols`` cells ``width`` px wide (aspect kept, tiles resized).
+
+    Returns (sum of row heights, min(cols, N) * width, 3); ``labels`` (N strings) are written
+    in each tile's corner.
+    """
+    imgs = [as_bgr(im, f"images[{i}]") for i, im in enumerate(images)]
+    if not imgs:
+        raise InvalidInputError("images: expected at least one image")
+    cols, width = _positive_int(cols, "cols"), _positive_int(width, "width")
+    if labels is not None and len(labels) != len(imgs):
+        raise InvalidInputError(f"labels: expected {len(imgs)} labels, got {len(labels)}")
+    tiles = []
+    for i, im in enumerate(imgs):
+        h = max(1, round(im.shape[0] * width / im.shape[1]))
+        t = cv2.resize(im, (width, h), interpolation=cv2.INTER_AREA if width < im.shape[1] else cv2.INTER_LINEAR)
+        if labels is not None:
+            _text(t, str(labels[i]), (6, 18), 0.5)
+        tiles.append(t)
+    n = min(cols, len(tiles))
+    rows = []
+    for r in range(0, len(tiles), n):
+        row = tiles[r:r + n]
+        rh = max(t.shape[0] for t in row)
+        canvas = np.full((rh, n * width, 3), 32, np.uint8)
+        for k, t in enumerate(row):
+            canvas[:t.shape[0], k * width:(k + 1) * width] = t
+        rows.append(canvas)
+    return np.vstack(rows)
+
+
+# --- plots and videos -----------------------------------------------------------------------
+def _ticks(lo: float, hi: float, n: int = 6, integer: bool = False) -> np.ndarray:
+    """Round-number ticks covering [lo, hi] (steps 1, 2, 5 x 10^k)."""
+    raw = max((hi - lo) / max(n - 1, 1), 1e-12)
+    mag = 10.0 ** np.floor(np.log10(raw))
+    step = next(m * mag for m in (1, 2, 5, 10) if m * mag >= raw * (1 - 1e-9))
+    if integer:
+        step = max(step, 1.0)
+    return np.arange(np.floor(lo / step + 1e-9), np.ceil(hi / step - 1e-9) + 1) * step
+
+
+def _fmt(v: float) -> str:
+    return f"{round(float(v), 10):g}"
+
+
+def plot_errors(series: Mapping, path=None, ylabel: str = "error", title: str = "",
+                size: tuple[int, int] = (800, 400)) -> np.ndarray:
+    """Line plot of per-frame values: ``series`` maps name -> 1D array (x = frame index; NaN
+    breaks the line).  Drawn with OpenCV, size (W, H) px; written to PNG ``path`` when given."""
+    if not isinstance(series, Mapping) or not series:
+        raise InvalidInputError("series: expected a non-empty dict name -> 1D array")
+    data = {}
+    for k, v in series.items():
+        a = np.asarray(v, dtype=np.float64)
+        if a.ndim != 1 or a.size == 0:
+            raise InvalidInputError(f"series[{k!r}]: expected a non-empty 1D array, got shape {a.shape}")
+        data[str(k)] = a
+    W, H = (_positive_int(s, "size") for s in size)
+    L, R, Tm, B = 70, 20, 36, 46
+    if W < L + R + 50 or H < Tm + B + 50:
+        raise InvalidInputError(f"size: plot of {W}x{H} px is too small (at least {L + R + 50}x{Tm + B + 50})")
+    fin = np.concatenate([a[np.isfinite(a)] for a in data.values()])
+    lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (0.0, 1.0)
+    lo = min(lo, 0.0)
+    hi = hi if hi > lo else lo + 1.0
+    yt = _ticks(lo, hi)
+    xt = _ticks(0, max(max(len(a) for a in data.values()) - 1, 1), 8, integer=True)
+    X0, X1, Y0, Y1 = L, W - R, H - B, Tm
+
+    def px(x, y):
+        return np.stack([X0 + (x - xt[0]) / (xt[-1] - xt[0]) * (X1 - X0),
+                         Y0 - (y - yt[0]) / (yt[-1] - yt[0]) * (Y0 - Y1)], -1)
+
+    img = np.full((H, W, 3), 255, np.uint8)
+    for v in yt:
+        y = int(round(px(0, v)[1]))
+        cv2.line(img, (X0, y), (X1, y), (225, 225, 225), 1)
+        s = _fmt(v)
+        tw = cv2.getTextSize(s, FONT, 0.4, 1)[0][0]
+        cv2.putText(img, s, (X0 - 6 - tw, y + 4), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    for v in xt:
+        x = int(round(px(v, 0)[0]))
+        cv2.line(img, (x, Y0), (x, Y0 + 4), (0, 0, 0), 1)
+        s = _fmt(v)
+        tw = cv2.getTextSize(s, FONT, 0.4, 1)[0][0]
+        cv2.putText(img, s, (x - tw // 2, Y0 + 18), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.rectangle(img, (X0, Y1), (X1, Y0), (0, 0, 0), 1)
+    cv2.putText(img, "frame", ((X0 + X1) // 2 - 20, H - 10), FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    tw, th = cv2.getTextSize(ylabel, FONT, 0.5, 1)[0]
+    lab = np.full((th + 8, tw + 4, 3), 255, np.uint8)
+    cv2.putText(lab, ylabel, (2, th + 2), FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    lab = cv2.rotate(lab, cv2.ROTATE_90_COUNTERCLOCKWISE)[: Y0 - Y1]
+    yc = max(Y1, (Y0 + Y1 - lab.shape[0]) // 2)
+    img[yc:yc + lab.shape[0], 4:4 + lab.shape[1]] = lab
+    if title:
+        tw = cv2.getTextSize(title, FONT, 0.6, 1)[0][0]
+        cv2.putText(img, title, ((W - tw) // 2, 24), FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    for k, (name, a) in enumerate(data.items()):
+        c = PALETTE[k % len(PALETTE)]
+        pts = px(np.arange(len(a), dtype=np.float64), a)
+        ok = np.isfinite(a)
+        runs = np.split(np.arange(len(a)), np.flatnonzero(np.diff(ok.astype(np.int8))) + 1)
+        for r in runs:
+            if ok[r[0]]:
+                if len(r) == 1:
+                    cv2.circle(img, _ipts(pts[r])[0, 0], 2, c, -1, cv2.LINE_AA)
+                else:
+                    cv2.polylines(img, [_ipts(pts[r])], False, c, 2, cv2.LINE_AA)
+        y = Y1 + 16 + 18 * k
+        tw = max(cv2.getTextSize(n, FONT, 0.45, 1)[0][0] for n in data)
+        cv2.line(img, (X1 - tw - 44, y - 4), (X1 - tw - 20, y - 4), c, 2, cv2.LINE_AA)
+        cv2.putText(img, name, (X1 - tw - 12, y), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    if path is not None and not cv2.imwrite(os.fspath(path), img):
+        raise InvalidInputError(f"path: could not write the plot to {os.fspath(path)!r} (folder missing? extension?)")
+    return img
+
+
+def write_video(path, frames: Iterable, fps: float = 30.0, fourcc: str = "mp4v") -> int:
+    """Write BGR (or grayscale) frames of one size to ``path`` with ``cv2.VideoWriter``;
+    returns the number of frames written."""
+    if not np.isfinite(fps) or fps <= 0:
+        raise InvalidInputError(f"fps: expected a positive frame rate, got {fps!r}")
+    it = iter(frames)
+    first = next(it, None)
+    if first is None:
+        raise InvalidInputError("frames: no frames to write")
+    first = as_bgr(first, "frames[0]")
+    size = (first.shape[1], first.shape[0])
+    path = os.fspath(path)
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*fourcc), float(fps), size)
+    if not writer.isOpened():
+        raise InvalidInputError(f"path: cv2.VideoWriter could not open {path!r} with fourcc {fourcc!r} "
+                                "(folder missing, or extension/codec not supported by this OpenCV build?)")
+    n = 1
+    try:
+        writer.write(first)
+        for f in it:
+            f = as_bgr(f, f"frames[{n}]")
+            if (f.shape[1], f.shape[0]) != size:
+                raise InvalidInputError(f"frames[{n}]: size {f.shape[1]}x{f.shape[0]} differs from the first "
+                                        f"frame's {size[0]}x{size[1]}")
+            writer.write(f)
+            n += 1
+    finally:
+        writer.release()
+    return n

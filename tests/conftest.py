@@ -1,0 +1,40 @@
+import warnings
+
+import numpy as np
+import pytest
+
+import gotrack_cv as g
+from gotrack_cv.data.meshes import textured_blob, textured_box
+from gotrack_cv.data.synthetic import rbot_camera
+
+
+@pytest.fixture(scope="session")
+def box():
+    return textured_box(seed=0)
+
+
+@pytest.fixture(scope="session")
+def blob():
+    return textured_blob(triangles=8000, seed=1)
+
+
+@pytest.fixture(scope="session")
+def grey_blob():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return textured_blob(triangles=8000, seed=2, textured=False)
+
+
+@pytest.fixture(scope="session")
+def camera():
+    return rbot_camera()
+
+
+@pytest.fixture(scope="session")
+def box_renderer(box):
+    return g.RaycastRenderer(box)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)
