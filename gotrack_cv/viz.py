@@ -43,13 +43,6 @@ def _positive_int(v, name: str) -> int:
     return int(v)
 
 
-def _mask(mask, shape, name: str = "mask") -> np.ndarray:
-    m = np.asarray(mask)
-    if m.shape != tuple(shape):
-        raise InvalidInputError(f"{name}: expected shape {tuple(shape)}, got {m.shape}")
-    return m.astype(bool)
-
-
 def _text(img, text, org, scale=0.5, color=(255, 255, 255), thickness=1) -> None:
     """Text with a dark outline, readable on any background (in place)."""
     org = (int(org[0]), int(org[1]))
@@ -66,8 +59,10 @@ def _ipts(uv) -> np.ndarray:
 def draw_contour(image, mask, color=(0, 255, 0), thickness: int = 2) -> np.ndarray:
     """Outline of the (H, W) boolean ``mask`` drawn on ``image`` (H, W[, C])."""
     img = _canvas(image)
-    m = _mask(mask, img.shape[:2])
-    contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    m = np.asarray(mask)
+    if m.shape != img.shape[:2]:
+        raise InvalidInputError(f"mask: expected shape {img.shape[:2]}, got {m.shape}")
+    contours, _ = cv2.findContours(m.astype(bool).astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
     cv2.drawContours(img, contours, -1, _color(color), _positive_int(thickness, "thickness"), cv2.LINE_AA)
     return img
 
@@ -350,10 +345,14 @@ def plot_errors(series: Mapping, path=None, ylabel: str = "error", title: str = 
                     cv2.circle(img, _ipts(pts[r])[0, 0], 2, c, -1, cv2.LINE_AA)
                 else:
                     cv2.polylines(img, [_ipts(pts[r])], False, c, 2, cv2.LINE_AA)
-        y = Y1 + 16 + 18 * k
-        tw = max(cv2.getTextSize(n, FONT, 0.45, 1)[0][0] for n in data)
-        cv2.line(img, (X1 - tw - 44, y - 4), (X1 - tw - 20, y - 4), c, 2, cv2.LINE_AA)
-        cv2.putText(img, name, (X1 - tw - 12, y), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    tw = max(cv2.getTextSize(n, FONT, 0.45, 1)[0][0] for n in data)
+    lx = X1 - tw - 52
+    cv2.rectangle(img, (lx, Y1 + 6), (X1 - 6, Y1 + 12 + 18 * len(data)), (255, 255, 255), -1)
+    cv2.rectangle(img, (lx, Y1 + 6), (X1 - 6, Y1 + 12 + 18 * len(data)), (160, 160, 160), 1)
+    for k, name in enumerate(data):
+        y = Y1 + 22 + 18 * k
+        cv2.line(img, (lx + 8, y - 4), (lx + 32, y - 4), PALETTE[k % len(PALETTE)], 2, cv2.LINE_AA)
+        cv2.putText(img, name, (lx + 40, y), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     if path is not None and not cv2.imwrite(os.fspath(path), img):
         raise InvalidInputError(f"path: could not write the plot to {os.fspath(path)!r} (folder missing? extension?)")
     return img
