@@ -200,7 +200,7 @@ class XFeatMatcher(Matcher):
         (k0, d0, _), (k1, d1, _) = self.detect([tpl, crop], [mask, None])
         if not len(k0) or not len(k1):
             return Matches.empty()
-        sim = d0 @ d1.T
+        sim = cv2.gemm(d0, d1, 1.0, None, 0.0, flags=cv2.GEMM_2_T)  # not numpy: OpenBLAS threads spin and slow onnxruntime
         j, i0 = sim.argmax(axis=1), np.arange(len(k0))
         s = sim[i0, j]
         ok = (sim.argmax(axis=0)[j] == i0) & (s > self.min_cossim)

@@ -131,9 +131,7 @@ class RaycastRenderer(Renderer):
         shade = lt.ambient + lt.diffuse * np.clip(n @ ldir, 0.0, None)
 
         if self.model.texture is not None:
-            tuv = np.einsum("nk,nkc->nc", w, self._tuv[prim])
-            albedo = cv2.remap(self._tex, tuv[:, 0].reshape(-1, 1), tuv[:, 1].reshape(-1, 1),
-                               cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1, 3).astype(np.float32)
+            albedo = _sample_texture(self._tex, np.einsum("nk,nkc->nc", w, self._tuv[prim]))
         else:
             albedo = np.einsum("nk,nkc->nc", w, self._fc[prim])
         bgr = np.empty((H * W, 3), np.uint8)
@@ -150,6 +148,21 @@ class RaycastRenderer(Renderer):
             tid[idx] = prim
             out.triangle_ids = tid.reshape(H, W)
         return out
+
+
+def _sample_texture(tex: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Bilinear texture lookup at (N, 2) texel coordinates -> (N, 3) float32, wrapping around.
+
+    ``cv2.remap`` maps must stay below 32767 rows, so the N lookups are laid out in rows of 1024.
+    """
+    n = len(xy)
+    cols = 1024
+    rows = -(-n // cols)
+    m = np.zeros((rows * cols, 2), np.float32)
+    m[:n] = xy
+    m = m.reshape(rows, cols, 2)
+    out = cv2.remap(tex, m[..., 0], m[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    return out.reshape(-1, 3)[:n].astype(np.float32)
 
 
 class FilamentRenderer(Renderer):

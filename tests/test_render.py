@@ -53,11 +53,13 @@ def test_light_changes_shading(box, camera, view):
     assert dark.bgr[r.mask].mean() < 0.5 * r.bgr[r.mask].mean()
 
 
-def test_grey_mesh_renders_grey(grey_blob, camera):
-    r = g.RaycastRenderer(grey_blob).render(look_at_pose([0, 0, 400]), camera)
+def test_uncoloured_mesh_renders_grey(grey_blob, camera):
+    with pytest.warns(UserWarning, match="mid-grey"):
+        plain = g.ObjectModel(grey_blob.vertices, grey_blob.faces)
+    r = g.RaycastRenderer(plain).render(look_at_pose([0, 0, 400]), camera)
     assert r.mask.any()
     px = r.bgr[r.mask].astype(float)
-    assert np.abs(px[:, 0] - px[:, 2]).max() < 25  # no hue
+    assert np.abs(px[:, 0] - px[:, 2]).max() <= 1  # no hue
 
 
 def test_distorted_camera_depth_consistent(box):
