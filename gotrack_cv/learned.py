@@ -72,6 +72,7 @@ class OnnxSession:
         if path is None or not os.path.isfile(self.path):
             fail("model file not found" if path is not None else "no model file given (model=path)")
         so = ort.SessionOptions()
+        so.log_severity_level = 3  # errors only (no "unused initializer" chatter)
         if threads:
             so.intra_op_num_threads = int(threads)
         prov = select_providers(providers)
@@ -144,7 +145,8 @@ def _template_arrays(template: Template, crop_bgr):
 
 
 XFEAT_CONTRACT = ("XFeat backbone: input 'image' (N,1,H,W) float32 gray in [0,1], H,W multiples of 32; outputs "
-                  "'feats' (N,64,H/8,W/8), 'keypoints' (N,65,H/8,W/8), 'heatmap' (N,1,H/8,W/8) (models/export_xfeat.py)")
+                  "'feats' (N,64,H/8,W/8), 'keypoints' (N,65,H/8,W/8), 'heatmap' (N,1,H/8,W/8) "
+                  "(models/export_xfeat.py)")
 
 
 class XFeatMatcher(Matcher):
@@ -153,7 +155,8 @@ class XFeatMatcher(Matcher):
     ``top_k`` keypoints per image (template keypoints only inside ``template.mask``) after 5x5
     NMS on the keypoint heatmap above ``detection_threshold``, ranked by heatmap x reliability;
     matches are mutual nearest neighbours with cosine similarity > ``min_cossim``; weight =
-    cosine similarity.  Coordinates are integer pixel positions (upstream's sparse mode).
+    cosine similarity; ``n_candidates`` = template keypoints (unmatched ones count against the
+    quality score).  Keypoints are heatmap peaks refined to sub-pixel by a 3-point parabola.
     """
 
     name = "xfeat"
@@ -168,10 +171,11 @@ class XFeatMatcher(Matcher):
         self.kernel = np.ones((nms_size, nms_size), np.uint8)
 
     def detect(self, images, masks):
-        """BGR uint8 images (H_i, W_i, 3) + bool masks or None -> per image (xy (K, 2) float32 px,
-        unit descriptors (K, 64) float32, scores (K,)); one batched network run."""
+        """BGR uint8 images (H_i, W_i, 3) + bool masks (H_i, W_i) or None -> per image (xy (K, 2)
+        float32 px, unit descriptors (K, 64) float32, scores (K,) float32); one batched network run."""
         Hp, Wp = (-(-max(im.shape[i] for im in images) // 32) * 32 for i in (0, 1))
-        batch = np.stack([cv2.copyMakeBorder(im.mean(axis=2, dtype=np.float32) / 255, 0, Hp - im.shape[0],
+        gray = np.full((1, 3), 1 / 765, np.float32)  # mean of the channels, in [0, 1]
+        batch = np.stack([cv2.copyMakeBorder(cv2.transform(im.astype(np.float32), gray), 0, Hp - im.shape[0],
                                              0, Wp - im.shape[1], cv2.BORDER_REPLICATE) for im in images])
         out = self.net.run({"image": batch[:, None]})
         res = []
@@ -192,7 +196,12 @@ class XFeatMatcher(Matcher):
             f = out["feats"][b]
             d = _bilinear(f / np.maximum(np.linalg.norm(f, axis=0), 1e-12), xs, ys, Hp, Wp).T
             d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-            res.append((np.stack([xs, ys], 1).astype(np.float32), d.astype(np.float32), score.astype(np.float32)))
+            hp, x1, y1 = np.pad(heat, 1, mode="edge"), xs + 1, ys + 1  # sub-pixel: parabola through 3 samples
+            c = 2 * hp[y1, x1]
+            dx = (hp[y1, x1 + 1] - hp[y1, x1 - 1]) / (2 * np.maximum(c - hp[y1, x1 - 1] - hp[y1, x1 + 1], 1e-9))
+            dy = (hp[y1 + 1, x1] - hp[y1 - 1, x1]) / (2 * np.maximum(c - hp[y1 - 1, x1] - hp[y1 + 1, x1], 1e-9))
+            xy = np.stack([xs + np.clip(dx, -0.5, 0.5), ys + np.clip(dy, -0.5, 0.5)], 1)
+            res.append((xy.astype(np.float32), d.astype(np.float32), score.astype(np.float32)))
         return res
 
     def match(self, template: Template, crop_bgr: np.ndarray) -> Matches:
@@ -200,11 +209,11 @@ class XFeatMatcher(Matcher):
         (k0, d0, _), (k1, d1, _) = self.detect([tpl, crop], [mask, None])
         if not len(k0) or not len(k1):
             return Matches.empty()
-        sim = cv2.gemm(d0, d1, 1.0, None, 0.0, flags=cv2.GEMM_2_T)  # not numpy: OpenBLAS threads spin and slow onnxruntime
+        sim = cv2.gemm(d0, d1, 1.0, None, 0.0, flags=cv2.GEMM_2_T)  # not numpy @: OpenBLAS spin slows ORT
         j, i0 = sim.argmax(axis=1), np.arange(len(k0))
         s = sim[i0, j]
         ok = (sim.argmax(axis=0)[j] == i0) & (s > self.min_cossim)
-        return Matches(k0[ok], k1[j[ok]], np.clip(s[ok], 1e-6, 1.0).astype(np.float32))
+        return Matches(k0[ok], k1[j[ok]], np.clip(s[ok], 1e-6, 1.0).astype(np.float32), n_candidates=len(k0))
 
 
 FLOW_CONTRACT = ("optical flow: inputs 'image0', 'image1' (N,3,H,W) float32 RGB in [0,1], H,W multiples of 8; "
@@ -282,6 +291,7 @@ class CombinedMatcher(Matcher):
 
     ``matchers``: names (resolved now with :func:`~gotrack_cv.match.create_matcher`) or Matcher
     instances; ``kwargs[name]`` is the kwargs dict for the matcher called ``name``.
+    ``n_candidates`` of the result: sum over the parts of max(n_candidates, matches).
     """
 
     def __init__(self, matchers=("xfeat", "flow"), **kwargs):
@@ -293,7 +303,10 @@ class CombinedMatcher(Matcher):
         self.name = "+".join(m.name for m in self.matchers)
 
     def match(self, template: Template, crop_bgr: np.ndarray) -> Matches:
-        return Matches.concat([m.match(template, crop_bgr) for m in self.matchers])
+        parts = [m.match(template, crop_bgr) for m in self.matchers]
+        out = Matches.concat(parts)
+        out.n_candidates = sum(max(p.n_candidates, len(p)) for p in parts)
+        return out
 
 
 register_matcher("xfeat", XFeatMatcher)
