@@ -11,3 +11,7 @@ from .model import ObjectModel
 from .render import FilamentRenderer, Light, RaycastRenderer, Renderer, Rendering, create_renderer
 
 __version__ = "0.1.0"
+from .match import Matcher, Matches, Template, available_matchers, create_matcher, register_matcher
+from .flow import FlowBackend, available_flows, create_flow, register_flow
+from .pnp import PnPParams, solve_pnp
+from .refine import Refiner, RefineResult

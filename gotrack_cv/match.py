@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 
+from .camera import sample_bilinear
 from .errors import InvalidInputError
 
 
@@ -36,11 +37,16 @@ class Template:
 
 @dataclass
 class Matches:
-    """``template_xy`` (N, 2) and ``crop_xy`` (N, 2) float32 pixels, ``weights`` (N,) in (0, 1]."""
+    """``template_xy`` (N, 2) and ``crop_xy`` (N, 2) float32 pixels, ``weights`` (N,) in (0, 1].
+
+    ``n_candidates``: how many template pixels the matcher considered (0 = unknown).  Those it
+    rejected count as full-weight outliers in the quality score (see :func:`quality`).
+    """
 
     template_xy: np.ndarray
     crop_xy: np.ndarray
     weights: np.ndarray
+    n_candidates: int = 0
 
     def __len__(self) -> int:
         return int(self.template_xy.shape[0])
@@ -51,7 +57,7 @@ class Matches:
         return Matches(z, z.copy(), np.zeros(0, np.float32))
 
     def subset(self, idx) -> "Matches":
-        return Matches(self.template_xy[idx], self.crop_xy[idx], self.weights[idx])
+        return Matches(self.template_xy[idx], self.crop_xy[idx], self.weights[idx], self.n_candidates)
 
     @staticmethod
     def concat(parts) -> "Matches":
@@ -61,6 +67,18 @@ class Matches:
         return Matches(np.concatenate([p.template_xy for p in parts]),
                        np.concatenate([p.crop_xy for p in parts]),
                        np.concatenate([p.weights for p in parts]))
+
+
+def quality(weights: np.ndarray, inliers: np.ndarray, n_candidates: int = 0) -> float:
+    """GoTrack's quality q = inlier weight / total weight, in [0, 1] (METHOD.md step 6).
+
+    Deviation for matchers without a learned visibility prior: template pixels the matcher
+    considered but rejected (``n_candidates - len(weights)``) count as outliers of weight 1,
+    so a pose supported by a small, scattered set of matches scores low.
+    """
+    w = np.asarray(weights, np.float64)
+    total = w.sum() + max(int(n_candidates) - len(w), 0)
+    return float(w[inliers].sum() / total) if total > 0 else 0.0
 
 
 class Matcher(ABC):
@@ -92,3 +110,109 @@ def create_matcher(spec="flow", **kwargs) -> Matcher:
     if not isinstance(spec, str) or spec.lower() not in _MATCHERS:
         raise InvalidInputError(f"matcher: unknown matcher {spec!r}; available: {available_matchers()}")
     return _MATCHERS[spec.lower()](**kwargs)
+
+
+# --------------------------------------------------------------------------------------------
+# Classical flow matcher
+# --------------------------------------------------------------------------------------------
+PREPROCESS = ("gray", "clahe", "lcn", "gradient")
+
+
+def preprocess(bgr: np.ndarray, mode: str, mask: np.ndarray | None = None) -> np.ndarray:
+    """Reduce the rendered-vs-real appearance gap before flow; returns (H, W) uint8.
+
+    ``gray``: plain grayscale. ``clahe``: contrast-limited histogram equalisation.
+    ``lcn``: local contrast normalisation (subtract a Gaussian local mean, divide by the local
+    standard deviation, sigma 5 px) which removes smooth lighting differences.
+    ``gradient``: Sobel gradient magnitude.  ``mask`` (template only): statistics of the
+    global normalisation are taken inside it.
+    """
+    import cv2
+
+    g = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
+    if mode == "gray":
+        return g
+    if mode == "clahe":
+        return _CLAHE.apply(g)
+    f = g.astype(np.float32)
+    if mode == "lcn":
+        mu = cv2.GaussianBlur(f, (0, 0), 5.0)
+        sd = np.sqrt(np.maximum(cv2.GaussianBlur((f - mu) ** 2, (0, 0), 5.0), 1.0))
+        return np.clip((f - mu) / (sd + 4.0) * 48.0 + 128.0, 0, 255).astype(np.uint8)
+    if mode == "gradient":
+        gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3)
+        gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3)
+        return np.clip(cv2.magnitude(gx, gy) * 0.5, 0, 255).astype(np.uint8)
+    raise InvalidInputError(f"preprocess: expected one of {PREPROCESS}, got {mode!r}")
+
+
+def _make_clahe():
+    import cv2
+
+    return cv2.createCLAHE(clipLimit=2.0, tileGridSize=(4, 4))
+
+
+_CLAHE = _make_clahe()
+
+
+class FlowMatcher(Matcher):
+    """Dense flow from the template to the crop; visibility from forward-backward consistency.
+
+    For each template pixel in the mask, ``f = flow(u)`` gives the match ``u + f``.  The
+    backward flow (crop -> template) checks it: ``e = |f(u) + b(u + f(u))|``; the weight is
+    ``exp(-(e / fb_sigma)^2)``, and pixels with weight below ``tau_v`` are dropped (METHOD.md
+    step 3: tau_v = 0.3).  Pixels are taken on a ``stride`` grid, at most ``max_matches``.
+    """
+
+    name = "flow"
+
+    def __init__(self, flow="dis_medium", preprocess: str = "gradient", fb_sigma: float = 2.0,
+                 appearance_sigma: float = 0.0, tau_v: float = 0.3, stride: int = 2,
+                 max_matches: int = 10000, erode: int = 1, seed: int = 0):
+        from .flow import create_flow
+
+        if preprocess not in PREPROCESS:
+            raise InvalidInputError(f"preprocess: expected one of {PREPROCESS}, got {preprocess!r}")
+        self.flow = create_flow(flow)
+        self.mode, self.fb_sigma, self.tau_v = preprocess, float(fb_sigma), float(tau_v)
+        self.appearance_sigma = float(appearance_sigma)
+        self.stride, self.max_matches, self.erode = int(stride), int(max_matches), int(erode)
+        self.rng = np.random.default_rng(seed)
+        self.last_flow = None  # (H, W, 2) template -> crop, for visualisation
+        self.last_visibility = None  # (H, W) float32 weights
+
+    def match(self, template: Template, crop_bgr: np.ndarray) -> Matches:
+        import cv2
+
+        a = preprocess(template.bgr, self.mode)
+        b = preprocess(crop_bgr, self.mode)
+        fwd = self.flow.calc(a, b)
+        bwd = self.flow.calc(b, a)
+        mask = template.mask
+        if self.erode:
+            mask = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=self.erode) > 0
+        grid = np.zeros_like(mask)
+        grid[::self.stride, ::self.stride] = True
+        v, u = np.nonzero(mask & grid)
+        f = fwd[v, u]
+        x2 = (u + f[:, 0]).astype(np.float32)
+        y2 = (v + f[:, 1]).astype(np.float32)
+        bb = sample_bilinear(bwd, x2, y2)
+        err = np.linalg.norm(f + bb, axis=1)
+        w = np.exp(-(err / self.fb_sigma) ** 2).astype(np.float32)
+        if self.appearance_sigma > 0:  # appearance agreement of the preprocessed images
+            d = a[v, u].astype(np.float32) - sample_bilinear(b, x2, y2)[:, 0]
+            w *= np.exp(-(d / self.appearance_sigma) ** 2)
+        H, W = mask.shape
+        keep = (w >= self.tau_v) & (x2 >= 0) & (y2 >= 0) & (x2 <= W - 1) & (y2 <= H - 1)
+        vis = np.zeros(mask.shape, np.float32)
+        vis[v, u] = np.where(keep, w, 0.0)
+        self.last_flow, self.last_visibility = fwd, vis
+        idx = np.flatnonzero(keep)
+        if len(idx) > self.max_matches:
+            idx = self.rng.choice(idx, self.max_matches, replace=False)
+        n_cand = int(round(len(u) * len(idx) / max(keep.sum(), 1)))  # scaled like the subsample
+        return Matches(np.c_[u[idx], v[idx]].astype(np.float32), np.c_[x2[idx], y2[idx]], w[idx], n_cand)
+
+
+register_matcher("flow", lambda **kw: FlowMatcher(**kw))

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, sample_bilinear
 from .geometry import as_pose, invert
 from .model import GREY, ObjectModel
 
@@ -57,21 +57,26 @@ class Renderer(ABC):
 
 
 class RaycastRenderer(Renderer):
-    """CPU ray caster on ``open3d.t.geometry.RaycastingScene`` (pinhole + OpenCV distortion)."""
+    """CPU ray caster on ``open3d.t.geometry.RaycastingScene`` (pinhole + OpenCV distortion).
+
+    ``threads``: ray-casting threads (0 = all cores); ``smooth``: interpolate vertex normals for
+    shading (slower) instead of flat per-face normals.
+    """
 
     def __init__(self, model: ObjectModel, light: Light | None = None, background=(128, 128, 128),
-                 threads: int = 0):
+                 threads: int = 0, smooth: bool = False):
         super().__init__(model, light, background)
         import open3d as o3d
 
         self._o3d = o3d
-        self.threads = int(threads)
+        self.threads, self.smooth = int(threads), bool(smooth)
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(model.vertices.astype(np.float32)),
                                  o3d.core.Tensor(model.faces.astype(np.uint32)))
-        legacy = model.to_open3d()
-        legacy.compute_vertex_normals()
-        self._vn = np.asarray(legacy.vertex_normals, dtype=np.float32)[model.faces]  # (F, 3, 3)
+        if self.smooth:
+            legacy = model.to_open3d()
+            legacy.compute_vertex_normals()
+            self._vn = np.asarray(legacy.vertex_normals, dtype=np.float32)[model.faces]  # (F, 3, 3)
         if model.texture is not None:
             self._tex = model.texture
             h, w = self._tex.shape[:2]
@@ -86,14 +91,20 @@ class RaycastRenderer(Renderer):
 
     def _ray_grid(self, camera: Camera) -> np.ndarray:
         """(H*W, 3) float32 directions in camera frame with z = 1 (so t_hit = depth)."""
-        key = (camera.K.tobytes(), camera.width, camera.height,
-               None if camera.dist is None else camera.dist.tobytes())
+        if camera.dist is None:  # pinhole: affine in the cached pixel grid, no undistortion
+            key = (camera.width, camera.height)
+            uv1 = self._grid_cache.get(key)
+            if uv1 is None:
+                u, v = np.meshgrid(np.arange(camera.width, dtype=np.float32), np.arange(camera.height, dtype=np.float32))
+                uv1 = self._grid_cache[key] = np.stack([u.ravel(), v.ravel(), np.ones(u.size, np.float32)], 1)
+            return uv1 @ np.linalg.inv(camera.K).T.astype(np.float32)
+        key = (camera.K.tobytes(), camera.width, camera.height, camera.dist.tobytes())
         g = self._grid_cache.get(key)
         if g is None:
             u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
             xy = camera.normalized(np.stack([u.ravel(), v.ravel()], 1))
             g = np.hstack([xy, np.ones((len(xy), 1))]).astype(np.float32)
-            if len(self._grid_cache) > 32:
+            if len(self._grid_cache) > 8:
                 self._grid_cache.clear()
             self._grid_cache[key] = g
         return g
@@ -120,18 +131,24 @@ class RaycastRenderer(Renderer):
         w[:, 1:] = bary
         w[:, 0] = 1.0 - bary[:, 0] - bary[:, 1]
 
-        # shading: interpolated vertex normal, turned to face the camera
-        n = np.einsum("nk,nkc->nc", w, self._vn[prim]) @ T[:3, :3].T.astype(np.float32)
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        flip = np.einsum("nc,nc->n", n, d_cam[idx]) > 0
-        n[flip] *= -1
+        # Lambert shading with a normal turned to face the camera: interpolated vertex normals when
+        # ``smooth``, else Open3D's per-face normals (cheaper; fine for finely tessellated meshes)
+        if self.smooth:
+            n_m = np.einsum("nk,nkc->nc", w, self._vn[prim])
+            n_m /= np.maximum(np.linalg.norm(n_m, axis=1, keepdims=True), 1e-12)
+        else:
+            n_m = ans["primitive_normals"].numpy()[idx]
+        facing = np.einsum("nc,nc->n", n_m, rays[idx, 3:]) > 0
         lt = light or self.light
         ldir = np.asarray(lt.direction, np.float32)
-        ldir = ldir / np.linalg.norm(ldir)
-        shade = lt.ambient + lt.diffuse * np.clip(n @ ldir, 0.0, None)
+        l_m = (ldir / np.linalg.norm(ldir)) @ T[:3, :3].astype(np.float32)  # light in model frame
+        nl = n_m @ l_m
+        nl[facing] *= -1
+        shade = lt.ambient + lt.diffuse * np.clip(nl, 0.0, None)
 
         if self.model.texture is not None:
-            albedo = _sample_texture(self._tex, np.einsum("nk,nkc->nc", w, self._tuv[prim]))
+            tuv = np.einsum("nk,nkc->nc", w, self._tuv[prim])
+            albedo = sample_bilinear(self._tex, tuv[:, 0], tuv[:, 1], cv2.BORDER_WRAP)
         else:
             albedo = np.einsum("nk,nkc->nc", w, self._fc[prim])
         bgr = np.empty((H * W, 3), np.uint8)
@@ -141,28 +158,14 @@ class RaycastRenderer(Renderer):
         out = Rendering(bgr.reshape(H, W, 3), depth, hit.reshape(H, W))
         if normals:
             nm = np.zeros((H * W, 3), np.float32)
-            nm[idx] = n
+            n_m[facing] *= -1
+            nm[idx] = n_m @ T[:3, :3].T.astype(np.float32)
             out.normals = nm.reshape(H, W, 3)
         if triangle_ids:
             tid = np.full(H * W, -1, np.int32)
             tid[idx] = prim
             out.triangle_ids = tid.reshape(H, W)
         return out
-
-
-def _sample_texture(tex: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Bilinear texture lookup at (N, 2) texel coordinates -> (N, 3) float32, wrapping around.
-
-    ``cv2.remap`` maps must stay below 32767 rows, so the N lookups are laid out in rows of 1024.
-    """
-    n = len(xy)
-    cols = 1024
-    rows = -(-n // cols)
-    m = np.zeros((rows * cols, 2), np.float32)
-    m[:n] = xy
-    m = m.reshape(rows, cols, 2)
-    out = cv2.remap(tex, m[..., 0], m[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-    return out.reshape(-1, 3)[:n].astype(np.float32)
 
 
 class FilamentRenderer(Renderer):

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 # skimage.data samples that ship inside the wheel (no download)
-PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "motorcycle_left", "hubble_deep_field", "immunohistochemistry",
+PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "stereo_motorcycle", "hubble_deep_field", "immunohistochemistry",
           "retina", "brick", "grass", "gravel", "camera", "coins", "moon")
 
 
@@ -17,6 +17,8 @@ def photo(name: str) -> np.ndarray:
     import skimage.data
 
     img = getattr(skimage.data, name)()
+    if isinstance(img, tuple):  # stereo pairs: take the left view
+        img = img[0]
     if img.ndim == 2:
         return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     return cv2.cvtColor(img[:, :, :3], cv2.COLOR_RGB2BGR)

@@ -1,0 +1,133 @@
+"""2D-3D pose fitting (METHOD.md section 1, step 5): RANSAC PnP + Levenberg-Marquardt polish.
+
+Solved in a pinhole camera (the crop camera), so distortion never enters here.  Never raises on
+degenerate input: the result says ``ok=False``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import InvalidInputError
+from .geometry import pose_from_rvec_tvec, rvec_tvec_from_pose
+
+METHODS = {
+    "epnp": None,  # classic cv2.solvePnPRansac with SOLVEPNP_EPNP
+    "usac_default": cv2.USAC_DEFAULT,
+    "usac_magsac": cv2.USAC_MAGSAC,
+    "usac_accurate": cv2.USAC_ACCURATE,
+    "usac_fast": cv2.USAC_FAST,
+    "usac_prosac": cv2.USAC_PROSAC,
+}
+
+
+@dataclass
+class PnPParams:
+    """``method``: ``"epnp"`` (EPnP in classic RANSAC) or a ``"usac_*"`` variant
+    (``cv2.UsacParams``); ``threshold`` reprojection error in px; ``ransac_points``: RANSAC runs on
+    a random subset of at most this many points, inliers are then counted on all of them."""
+
+    method: str = "epnp"
+    threshold: float = 4.0
+    iterations: int = 400
+    confidence: float = 0.99
+    ransac_points: int = 2000
+    refine_lm: bool = True
+    min_points: int = 6
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise InvalidInputError(f"pnp method: expected one of {sorted(METHODS)}, got {self.method!r}")
+        if not self.threshold > 0:
+            raise InvalidInputError(f"pnp threshold: must be > 0 px, got {self.threshold}")
+
+
+@dataclass
+class PnPResult:
+    """``pose`` 4x4 model->camera (None when failed), ``inliers`` (N,) bool over the input,
+    ``ok`` whether a pose in front of the camera was found."""
+
+    pose: np.ndarray | None
+    inliers: np.ndarray
+    ok: bool
+
+    @staticmethod
+    def failed(n: int) -> "PnPResult":
+        return PnPResult(None, np.zeros(n, bool), False)
+
+
+def reprojection_errors(pose, points3d, points2d, K) -> np.ndarray:
+    """(N,) pixel distances between ``points2d`` and ``points3d`` projected at ``pose``."""
+    P = points3d @ pose[:3, :3].T + pose[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (P @ K.T)[:, :2] / P[:, 2:3]
+    e = np.linalg.norm(uv - points2d, axis=1)
+    e[~(P[:, 2] > 0) | ~np.isfinite(e)] = np.inf
+    return e
+
+
+def solve_pnp(points3d, points2d, K, params: PnPParams | None = None, rng=None, init_pose=None) -> PnPResult:
+    """Fit a pose to (N, 3) model points and (N, 2) pixels of the pinhole camera ``K``.
+
+    RANSAC (EPnP or USAC) on at most ``ransac_points`` points, inliers on all points, then
+    ``cv2.solvePnPRefineLM`` on all inliers.  Rejects poses that put the points behind the camera.
+    """
+    p = params or PnPParams()
+    X = np.ascontiguousarray(points3d, dtype=np.float64).reshape(-1, 3)
+    x = np.ascontiguousarray(points2d, dtype=np.float64).reshape(-1, 2)
+    n = len(X)
+    if n < p.min_points or not (np.isfinite(X).all() and np.isfinite(x).all()):
+        return PnPResult.failed(n)
+    if np.linalg.matrix_rank(X - X.mean(0), tol=1e-9 * max(1.0, np.abs(X).max())) < 2:
+        return PnPResult.failed(n)  # all points on a line or a single point
+    rng = rng or np.random.default_rng(0)
+    sub = rng.choice(n, p.ransac_points, replace=False) if n > p.ransac_points else np.arange(n)
+    try:
+        if p.method == "epnp":
+            ok, rvec, tvec, _ = cv2.solvePnPRansac(
+                X[sub], x[sub], K, None, iterationsCount=p.iterations, reprojectionError=p.threshold,
+                confidence=p.confidence, flags=cv2.SOLVEPNP_EPNP)
+        else:
+            up = cv2.UsacParams()
+            up.sampler = cv2.SAMPLING_UNIFORM
+            up.threshold = p.threshold
+            up.confidence = p.confidence
+            up.maxIterations = p.iterations
+            up.method = METHODS[p.method]
+            ok, rvec, tvec, _ = cv2.solvePnPRansac(X[sub], x[sub], K, None, params=up)
+    except cv2.error:
+        return PnPResult.failed(n)
+    if not ok or rvec is None or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
+        return PnPResult.failed(n)
+    pose = pose_from_rvec_tvec(rvec, tvec)
+    inl = reprojection_errors(pose, X, x, K) < p.threshold
+    if p.refine_lm and inl.sum() >= p.min_points:
+        rvec, tvec = cv2.solvePnPRefineLM(X[inl], x[inl], K, None, rvec.copy(), tvec.copy())
+        refined = pose_from_rvec_tvec(rvec, tvec)
+        inl_r = reprojection_errors(refined, X, x, K) < p.threshold
+        if np.isfinite(refined).all() and inl_r.sum() >= inl.sum() * 0.98:
+            pose, inl = refined, inl_r
+    centre_z = (X[inl].mean(0) @ pose[2, :3] + pose[2, 3]) if inl.any() else -1.0
+    if inl.sum() < p.min_points or centre_z <= 0:
+        return PnPResult.failed(n)
+    return PnPResult(pose, inl, True)
+
+
+def refine_lm(points3d, points2d, K, pose, threshold: float = 4.0, min_points: int = 6) -> PnPResult:
+    """Robust local fit from an initial ``pose``: LM on points within ``threshold`` px, twice
+    (re-selecting inliers after the first pass).  Cheaper than RANSAC for small motions."""
+    X = np.ascontiguousarray(points3d, dtype=np.float64).reshape(-1, 3)
+    x = np.ascontiguousarray(points2d, dtype=np.float64).reshape(-1, 2)
+    rvec, tvec = rvec_tvec_from_pose(pose)
+    cur = np.asarray(pose, np.float64)
+    for _ in range(2):
+        inl = reprojection_errors(cur, X, x, K) < threshold
+        if inl.sum() < min_points:
+            return PnPResult.failed(len(X))
+        rvec, tvec = cv2.solvePnPRefineLM(X[inl], x[inl], K, None, rvec, tvec)
+        cur = pose_from_rvec_tvec(rvec, tvec)
+    inl = reprojection_errors(cur, X, x, K) < threshold
+    ok = bool(np.isfinite(cur).all() and inl.sum() >= min_points)
+    return PnPResult(cur if ok else None, inl, ok)
