@@ -15,3 +15,4 @@ from .match import Matcher, Matches, Template, available_matchers, create_matche
 from .flow import FlowBackend, available_flows, create_flow, register_flow
 from .pnp import PnPParams, solve_pnp
 from .refine import Refiner, RefineResult
+from . import learned  # registers the ONNX matchers/flow ("xfeat", "onnx", "xfeat+flow")

@@ -156,18 +156,26 @@ _CLAHE = _make_clahe()
 
 
 class FlowMatcher(Matcher):
-    """Dense flow from the template to the crop; visibility from forward-backward consistency.
+    """Dense flow from the template to the crop, with a classical visibility estimate.
 
-    For each template pixel in the mask, ``f = flow(u)`` gives the match ``u + f``.  The
-    backward flow (crop -> template) checks it: ``e = |f(u) + b(u + f(u))|``; the weight is
-    ``exp(-(e / fb_sigma)^2)``, and pixels with weight below ``tau_v`` are dropped (METHOD.md
-    step 3: tau_v = 0.3).  Pixels are taken on a ``stride`` grid, at most ``max_matches``.
+    For each template pixel ``u`` in the mask, ``f = flow(u)`` gives the match ``u + f``.  Its
+    weight (our stand-in for the paper's learned visibility) multiplies
+      * forward-backward consistency: ``exp(-(|f(u) + b(u + f(u))| / fb_sigma)^2)`` with the
+        backward flow ``b`` (crop -> template), and
+      * appearance agreement: normalised cross-correlation over ``ncc_window`` px between the
+        grey template and the crop warped back along the flow, clipped to [0, 1]; it is
+        invariant to gain and offset, so lighting differences do not hurt, and it rejects
+        flow hallucinated over a blank or unrelated image.
+    Pixels below ``tau_v`` (METHOD.md step 3: 0.3) are dropped.  Template pixels without
+    texture (local std < ``min_std`` grey levels) carry no appearance evidence: they are not
+    candidates (the silhouette and shading still carry signal through their neighbours).
+    Pixels are taken on a ``stride`` grid, at most ``max_matches``.
     """
 
     name = "flow"
 
     def __init__(self, flow="dis_medium", preprocess: str = "gradient", fb_sigma: float = 2.0,
-                 appearance_sigma: float = 0.0, tau_v: float = 0.3, stride: int = 2,
+                 ncc_window: int = 7, min_std: float = 2.0, tau_v: float = 0.3, stride: int = 2,
                  max_matches: int = 10000, erode: int = 1, seed: int = 0):
         from .flow import create_flow
 
@@ -175,7 +183,7 @@ class FlowMatcher(Matcher):
             raise InvalidInputError(f"preprocess: expected one of {PREPROCESS}, got {preprocess!r}")
         self.flow = create_flow(flow)
         self.mode, self.fb_sigma, self.tau_v = preprocess, float(fb_sigma), float(tau_v)
-        self.appearance_sigma = float(appearance_sigma)
+        self.ncc_window, self.min_std = int(ncc_window), float(min_std)
         self.stride, self.max_matches, self.erode = int(stride), int(max_matches), int(erode)
         self.rng = np.random.default_rng(seed)
         self.last_flow = None  # (H, W, 2) template -> crop, for visualisation
@@ -188,22 +196,26 @@ class FlowMatcher(Matcher):
         b = preprocess(crop_bgr, self.mode)
         fwd = self.flow.calc(a, b)
         bwd = self.flow.calc(b, a)
+        H, W = template.mask.shape
+        gy, gx = np.mgrid[0:H, 0:W].astype(np.float32)
+        map_x, map_y = gx + fwd[..., 0], gy + fwd[..., 1]
+        # forward-backward error, dense
+        bw = cv2.remap(bwd, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        fb = np.linalg.norm(fwd + bw, axis=2)
+        # NCC between the grey template and the crop pulled back along the flow
+        ta = cv2.cvtColor(template.bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        cb = cv2.remap(cv2.cvtColor(crop_bgr, cv2.COLOR_BGR2GRAY).astype(np.float32), map_x, map_y,
+                       cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        ncc, std_a = _local_ncc(ta, cb, self.ncc_window)
+        weight = np.exp(-(fb / self.fb_sigma) ** 2) * np.clip(ncc, 0.0, 1.0)
+
         mask = template.mask
         if self.erode:
             mask = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=self.erode) > 0
         grid = np.zeros_like(mask)
         grid[::self.stride, ::self.stride] = True
-        v, u = np.nonzero(mask & grid)
-        f = fwd[v, u]
-        x2 = (u + f[:, 0]).astype(np.float32)
-        y2 = (v + f[:, 1]).astype(np.float32)
-        bb = sample_bilinear(bwd, x2, y2)
-        err = np.linalg.norm(f + bb, axis=1)
-        w = np.exp(-(err / self.fb_sigma) ** 2).astype(np.float32)
-        if self.appearance_sigma > 0:  # appearance agreement of the preprocessed images
-            d = a[v, u].astype(np.float32) - sample_bilinear(b, x2, y2)[:, 0]
-            w *= np.exp(-(d / self.appearance_sigma) ** 2)
-        H, W = mask.shape
+        v, u = np.nonzero(mask & grid & (std_a >= self.min_std))
+        x2, y2, w = map_x[v, u], map_y[v, u], weight[v, u].astype(np.float32)
         keep = (w >= self.tau_v) & (x2 >= 0) & (y2 >= 0) & (x2 <= W - 1) & (y2 <= H - 1)
         vis = np.zeros(mask.shape, np.float32)
         vis[v, u] = np.where(keep, w, 0.0)
@@ -213,6 +225,19 @@ class FlowMatcher(Matcher):
             idx = self.rng.choice(idx, self.max_matches, replace=False)
         n_cand = int(round(len(u) * len(idx) / max(keep.sum(), 1)))  # scaled like the subsample
         return Matches(np.c_[u[idx], v[idx]].astype(np.float32), np.c_[x2[idx], y2[idx]], w[idx], n_cand)
+
+
+def _local_ncc(a: np.ndarray, b: np.ndarray, win: int):
+    """Normalised cross-correlation of two float images over ``win`` x ``win`` windows
+    (box filters), and the local std of ``a``.  A small floor keeps flat regions at ~0."""
+    import cv2
+
+    k = (win, win)
+    ma, mb = cv2.blur(a, k), cv2.blur(b, k)
+    va = np.maximum(cv2.blur(a * a, k) - ma * ma, 0.0)
+    vb = np.maximum(cv2.blur(b * b, k) - mb * mb, 0.0)
+    cov = cv2.blur(a * b, k) - ma * mb
+    return cov / np.sqrt((va + 4.0) * (vb + 4.0)), np.sqrt(va)
 
 
 register_matcher("flow", lambda **kw: FlowMatcher(**kw))

@@ -25,9 +25,10 @@ METHODS = {
 
 @dataclass
 class PnPParams:
-    """``method``: ``"epnp"`` (EPnP in classic RANSAC) or a ``"usac_*"`` variant
-    (``cv2.UsacParams``); ``threshold`` reprojection error in px; ``ransac_points``: RANSAC runs on
-    a random subset of at most this many points, inliers are then counted on all of them."""
+    """``method``: ``"epnp"`` (EPnP in classic RANSAC) or a ``"usac_*"`` variant (OpenCV's USAC
+    flags); ``usac_params``: a full ``cv2.UsacParams`` that overrides method/threshold/iterations;
+    ``threshold`` reprojection error in px; ``ransac_points``: RANSAC runs on a random subset of
+    at most this many points, inliers are then counted on all of them."""
 
     method: str = "epnp"
     threshold: float = 4.0
@@ -36,6 +37,7 @@ class PnPParams:
     ransac_points: int = 2000
     refine_lm: bool = True
     min_points: int = 6
+    usac_params: object = None
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -89,14 +91,12 @@ def solve_pnp(points3d, points2d, K, params: PnPParams | None = None, rng=None, 
             ok, rvec, tvec, _ = cv2.solvePnPRansac(
                 X[sub], x[sub], K, None, iterationsCount=p.iterations, reprojectionError=p.threshold,
                 confidence=p.confidence, flags=cv2.SOLVEPNP_EPNP)
+        elif p.usac_params is not None:
+            ok, rvec, tvec, _ = cv2.solvePnPRansac(X[sub], x[sub], K, None, params=p.usac_params)
         else:
-            up = cv2.UsacParams()
-            up.sampler = cv2.SAMPLING_UNIFORM
-            up.threshold = p.threshold
-            up.confidence = p.confidence
-            up.maxIterations = p.iterations
-            up.method = METHODS[p.method]
-            ok, rvec, tvec, _ = cv2.solvePnPRansac(X[sub], x[sub], K, None, params=up)
+            ok, rvec, tvec, _ = cv2.solvePnPRansac(
+                X[sub], x[sub], K, None, iterationsCount=p.iterations, reprojectionError=p.threshold,
+                confidence=p.confidence, flags=METHODS[p.method])
     except cv2.error:
         return PnPResult.failed(n)
     if not ok or rvec is None or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):

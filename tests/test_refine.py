@@ -1,0 +1,125 @@
+"""Refiner: convergence from known perturbations on rendered scenes, failure as a state."""
+import numpy as np
+import pytest
+
+import gotrack_cv as g
+from gotrack_cv.data.synthetic import make_refinement_samples
+from gotrack_cv.errors import InvalidInputError
+from gotrack_cv.geometry import perturb_pose, rotation_error_deg, translation_error
+
+
+@pytest.fixture(scope="module")
+def scenes(box, camera):
+    return list(make_refinement_samples(box, camera, n=4, seed=11))
+
+
+@pytest.fixture(scope="module")
+def refiner(box, camera):
+    return g.Refiner.create(box, camera)
+
+
+@pytest.mark.parametrize("deg", [5.0, 15.0])
+def test_converges_from_perturbation(refiner, scenes, box, deg):
+    rng = np.random.default_rng(int(deg))
+    for s in scenes:
+        P = perturb_pose(s.pose, rng, deg, deg * box.diameter / 200)
+        res = refiner.refine(s.bgr, P)
+        assert res.ok and res.score > 0.6
+        assert rotation_error_deg(res.pose, s.pose) < 2.0
+        assert translation_error(res.pose, s.pose) < 0.03 * box.diameter
+        assert res.n_inliers >= 30 and 1 <= res.iterations
+        assert {"render", "match", "pnp"} <= set(res.timings)
+
+
+def test_pose_convention_survives_refinement(refiner, scenes):
+    """Refining the ground truth keeps it: no hidden axis flip or unit change."""
+    s = scenes[0]
+    res = refiner.refine(s.bgr, s.pose)
+    assert rotation_error_deg(res.pose, s.pose) < 1.0
+    assert translation_error(res.pose, s.pose) < 2.0  # mm
+
+
+def test_poorly_textured_object_converges(grey_blob, camera):
+    s = next(make_refinement_samples(grey_blob, camera, n=1, seed=3))
+    ref = g.Refiner.create(grey_blob, camera)
+    P = perturb_pose(s.pose, np.random.default_rng(0), 5.0, 3.0)
+    res = ref.refine(s.bgr, P)
+    assert rotation_error_deg(res.pose, s.pose) < rotation_error_deg(P, s.pose)
+    assert translation_error(res.pose, s.pose) < translation_error(P, s.pose)
+
+
+def test_hypotheses_pick_the_right_one(refiner, scenes, box):
+    s = scenes[1]
+    rng = np.random.default_rng(5)
+    wrong = [perturb_pose(s.pose, rng, 90.0, 0.0), perturb_pose(s.pose, rng, 120.0, 20.0)]
+    right = perturb_pose(s.pose, rng, 4.0, 3.0)
+    fast = g.Refiner.create(box, refiner.camera, g.Refiner.Params(hypotheses_deg=0))
+    best = fast.refine_hypotheses(s.bgr, [wrong[0], right, wrong[1]])
+    assert len(best.candidates) == 3
+    assert best is best.candidates[1]
+    assert best.score > max(best.candidates[0].score, best.candidates[2].score)
+    assert rotation_error_deg(best.pose, s.pose) < 2.0
+
+
+def test_out_of_view_is_a_state_not_an_exception(refiner, scenes):
+    s = scenes[0]
+    P = s.pose.copy()
+    P[0, 3] += 5000.0  # far to the right of the image
+    res = refiner.refine(s.bgr, P)
+    assert not res.ok and res.score == 0.0 and "out of view" in res.reason
+
+
+def test_blank_image_is_not_ok(refiner, scenes):
+    s = scenes[0]
+    res = refiner.refine(np.zeros_like(s.bgr), s.pose)
+    assert not res.ok
+
+
+def test_bad_input_raises(refiner, scenes):
+    s = scenes[0]
+    bad = s.pose.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(InvalidInputError, match="pose0"):
+        refiner.refine(s.bgr, bad)
+    behind = s.pose.copy()
+    behind[2, 3] = -behind[2, 3]
+    with pytest.raises(InvalidInputError, match="behind"):
+        refiner.refine(s.bgr, behind)
+    with pytest.raises(InvalidInputError, match="empty"):
+        refiner.refine(np.zeros((0, 0, 3), np.uint8), s.pose)
+    with pytest.raises(InvalidInputError, match="does not match"):
+        refiner.refine(s.bgr[:100], s.pose)
+    with pytest.raises(TypeError, match="model"):
+        g.Refiner.create("mesh.ply", refiner.camera)
+
+
+def test_grayscale_and_bgra_input(refiner, scenes):
+    import cv2
+
+    s = scenes[2]
+    P = perturb_pose(s.pose, np.random.default_rng(2), 4.0, 3.0)
+    for img in (cv2.cvtColor(s.bgr, cv2.COLOR_BGR2GRAY), cv2.cvtColor(s.bgr, cv2.COLOR_BGR2BGRA)):
+        res = refiner.refine(img, P)
+        assert res.ok and rotation_error_deg(res.pose, s.pose) < 2.0
+
+
+def test_pnp_degenerate_input_reports_failure():
+    K = np.array([[500.0, 0, 100], [0, 500, 100], [0, 0, 1]])
+    X = np.zeros((20, 3))
+    res = g.solve_pnp(X, np.random.rand(20, 2), K)
+    assert not res.ok and res.pose is None
+    assert not g.solve_pnp(np.random.rand(3, 3), np.random.rand(3, 2), K).ok
+
+
+@pytest.mark.parametrize("method", ["epnp", "usac_magsac"])
+def test_pnp_recovers_known_pose(method, rng):
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    T = g.geometry.pose_from_rvec_tvec([0.1, -0.2, 0.3], [10, -5, 400])
+    X = rng.uniform(-50, 50, (500, 3))
+    x = (X @ T[:3, :3].T + T[:3, 3]) @ K.T
+    x = x[:, :2] / x[:, 2:]
+    x[:150] += rng.uniform(-60, 60, (150, 2))  # 30% outliers
+    res = g.solve_pnp(X, x, K, g.PnPParams(method=method))
+    assert res.ok
+    assert rotation_error_deg(res.pose, T) < 0.05 and translation_error(res.pose, T) < 0.1
+    assert res.inliers[150:].mean() > 0.99 and res.inliers[:150].mean() < 0.1
