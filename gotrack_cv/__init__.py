@@ -16,3 +16,4 @@ from .flow import FlowBackend, available_flows, create_flow, register_flow
 from .pnp import PnPParams, solve_pnp
 from .refine import Refiner, RefineResult
 from . import learned  # registers the ONNX matchers/flow ("xfeat", "onnx", "xfeat+flow")
+from .track import TrackerGoTrack, TrackerStats

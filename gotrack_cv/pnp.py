@@ -115,15 +115,17 @@ def solve_pnp(points3d, points2d, K, params: PnPParams | None = None, rng=None, 
     return PnPResult(pose, inl, True)
 
 
-def refine_lm(points3d, points2d, K, pose, threshold: float = 4.0, min_points: int = 6) -> PnPResult:
-    """Robust local fit from an initial ``pose``: LM on points within ``threshold`` px, twice
-    (re-selecting inliers after the first pass).  Cheaper than RANSAC for small motions."""
+def refine_lm(points3d, points2d, K, pose, threshold: float = 4.0, min_points: int = 6,
+              coarse_threshold: float = 20.0) -> PnPResult:
+    """Robust local fit from an initial ``pose``: LM on the points within ``coarse_threshold`` px
+    of the initial pose (the motion since then may be several px), then LM again on those within
+    ``threshold`` px of that estimate.  Cheaper than RANSAC when the initial pose is close."""
     X = np.ascontiguousarray(points3d, dtype=np.float64).reshape(-1, 3)
     x = np.ascontiguousarray(points2d, dtype=np.float64).reshape(-1, 2)
     rvec, tvec = rvec_tvec_from_pose(pose)
     cur = np.asarray(pose, np.float64)
-    for _ in range(2):
-        inl = reprojection_errors(cur, X, x, K) < threshold
+    for th in (max(coarse_threshold, threshold), threshold):
+        inl = reprojection_errors(cur, X, x, K) < th
         if inl.sum() < min_points:
             return PnPResult.failed(len(X))
         rvec, tvec = cv2.solvePnPRefineLM(X[inl], x[inl], K, None, rvec, tvec)
