@@ -1,0 +1,37 @@
+"""Generated inputs for the examples when none are given: a textured box (100 x 70 x 50 mm)
+moving over a real photo, written as the files a user would have (video, mesh, camera, pose)."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+import cv2
+
+from gotrack_cv.cli import synthetic_sequence  # = data.synthetic.make_sequence, rendered faster
+from gotrack_cv.data import meshes, synthetic
+
+
+def make_demo_inputs(folder: str | None = None, n_frames: int = 30, seed: int = 0, scale: float = 0.5) -> dict:
+    """Write video.mp4, box.obj (+ texture), camera.json, init_pose.json (+ gt_poses.json) into
+    ``folder`` (default: a new temp dir); returns their paths.  ``scale`` shrinks the RBOT camera
+    (640 x 512) to keep the examples fast."""
+    folder = folder or tempfile.mkdtemp(prefix="gotrack_example_")
+    model = meshes.textured_box(seed=seed)
+    camera = synthetic.rbot_camera().scaled(scale)
+    frames = list(synthetic_sequence(model, camera, n_frames, seed=seed))
+    p = {k: os.path.join(folder, v) for k, v in dict(video="video.mp4", mesh="box.obj", camera="camera.json",
+                                                      init_pose="init_pose.json", gt="gt_poses.json").items()}
+    w = cv2.VideoWriter(p["video"], cv2.VideoWriter_fourcc(*"mp4v"), 30.0, camera.size)
+    for f in frames:
+        w.write(f.bgr)
+    w.release()
+    model.save(p["mesh"])
+    with open(p["camera"], "w") as f:
+        json.dump(camera.to_dict(), f)
+    with open(p["init_pose"], "w") as f:
+        json.dump({"pose": frames[0].pose.tolist()}, f)
+    with open(p["gt"], "w") as f:
+        json.dump([fr.pose.tolist() for fr in frames], f)
+    p["folder"] = folder
+    return p

@@ -1,0 +1,80 @@
+"""Swap optical-flow backends and matchers: by name, by object, and with your own class.
+
+    python examples/swap_backends.py
+
+* Frame-to-frame flow of the tracker: ``TrackerGoTrack.Params(flow=...)``, a name from
+  ``gotrack_cv.available_flows()`` or any object with ``calc(img0, img1) -> (H, W, 2) flow``
+  (subclass ``gotrack_cv.FlowBackend``); ``register_flow`` makes your class selectable by name.
+* Model-to-frame matcher of the refiner: ``Refiner.Params(matcher=...)``, a name from
+  ``gotrack_cv.available_matchers()`` or a ``gotrack_cv.Matcher`` instance, e.g. a FlowMatcher
+  on another flow backend.
+Each variant tracks the same generated clip; the table shows accuracy and speed.
+"""
+import time
+
+import cv2
+import numpy as np
+
+import gotrack_cv as gt
+from gotrack_cv.cli import synthetic_sequence  # = data.synthetic.make_sequence, rendered faster
+from gotrack_cv.data import meshes, synthetic
+from gotrack_cv.geometry import rotation_error_deg, translation_error
+from gotrack_cv.match import FlowMatcher
+
+
+class HalfResDIS(gt.FlowBackend):
+    """A user flow backend: DIS on half-resolution images, flow scaled back up."""
+
+    name = "half_res_dis"
+
+    def __init__(self):
+        self.dis = cv2.DISOpticalFlow.create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
+
+    def calc(self, img0, img1):
+        g0, g1 = (cv2.cvtColor(i, cv2.COLOR_BGR2GRAY) if i.ndim == 3 else i for i in (img0, img1))
+        h, w = g0.shape
+        small = self.dis.calc(cv2.pyrDown(g0), cv2.pyrDown(g1), None)
+        return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR) * 2.0
+
+
+gt.register_flow("half_res_dis", lambda **kw: HalfResDIS())   # now also selectable by name
+
+print("flow backends:", ", ".join(gt.available_flows()))
+print("matchers:     ", ", ".join(gt.available_matchers()))
+
+model = meshes.textured_box()
+camera = synthetic.rbot_camera().scaled(0.5)
+frames = list(synthetic_sequence(model, camera, 20, seed=2))
+
+variants = {
+    # name -> (flow, flow_kwargs, matcher)
+    "default (dis_ultrafast + flow)": ("dis_ultrafast", dict(finest_scale=1), "flow"),
+    "flow by name: farneback": ("farneback", {}, "flow"),     # flow_kwargs={}: the default holds DIS options
+    "flow by object: HalfResDIS()": (HalfResDIS(), {}, "flow"),
+    "flow registered: 'half_res_dis'": ("half_res_dis", {}, "flow"),
+    "matcher by name: xfeat+flow (ONNX)": ("dis_ultrafast", dict(finest_scale=1), "xfeat+flow"),
+    "matcher by object: FlowMatcher(dis_fast)": ("dis_ultrafast", dict(finest_scale=1), FlowMatcher(flow="dis_fast")),
+}
+print(f"\n{'variant':44s} {'rot deg':>8s} {'trans mm':>9s} {'ms/frame':>9s} {'registr.':>9s}")
+for name, (flow, flow_kwargs, matcher) in variants.items():
+    params = gt.TrackerGoTrack.Params(flow=flow, flow_kwargs=flow_kwargs, refiner=gt.Refiner.Params(matcher=matcher))
+    tracker = gt.TrackerGoTrack.create(model, camera, params)
+    tracker.init(frames[0].bgr, frames[0].pose)
+    err = []
+    for f in frames[1:]:
+        ok, pose = tracker.update(f.bgr)
+        err.append((rotation_error_deg(pose, f.pose), translation_error(pose, f.pose)))
+    e = np.mean(err, axis=0)
+    st = tracker.stats
+    print(f"{name:44s} {e[0]:8.2f} {e[1]:9.2f} {st.mean_ms:9.1f} {100 * st.registration_share:8.0f}%")
+
+# the refiner alone, matcher by name or object
+f = frames[10]
+pose0 = gt.geometry.perturb_pose(f.pose, np.random.default_rng(0), 10.0, 10.0)
+for matcher in ("flow", "xfeat+flow", FlowMatcher(flow="farneback")):
+    refiner = gt.Refiner.create(model, camera, gt.Refiner.Params(matcher=matcher))
+    t0 = time.perf_counter()
+    res = refiner.refine(f.bgr, pose0)
+    label = matcher if isinstance(matcher, str) else f"{type(matcher).__name__}(farneback)"
+    print(f"refine with {label:26s} ok={res.ok!s:5s} q={res.score:.2f} rot err {rotation_error_deg(res.pose, f.pose):5.2f} deg "
+          f"({1e3 * (time.perf_counter() - t0):.0f} ms; from 10 deg / 10 mm)")

@@ -1,0 +1,918 @@
+"""``gotrack-cv``: command-line front door of gotrack_cv.
+
+    gotrack-cv demo                       # generated sequence -> ./gotrack_demo/ (video, PNGs, poses.json)
+    gotrack-cv track  --mesh M --camera C (--video V | --frames DIR) --init-pose P [--out poses.jsonl] [--overlay o.mp4]
+    gotrack-cv refine --mesh M --camera C --image I --pose P [--out refined.json] [--overlay o.png]
+    gotrack-cv eval   SCENE_OR_SPLIT_DIR (--mesh M | --models DIR) [--mode track|refine]
+    gotrack-cv info
+
+Pose files (``--init-pose``, ``--pose``) are JSON in any of these forms, model->camera, OpenCV
+axes, translation in mesh units (see :mod:`gotrack_cv.geometry`):
+
+* a 4x4 (or 3x4) nested list, or ``{"pose": 4x4}``;
+* ``{"R": 3x3 or 9 row-major, "t": 3}`` (also BOP's ``{"cam_R_m2c", "cam_t_m2c"}``);
+* ``{"rvec": 3 (Rodrigues, rad), "tvec": 3}`` as used by ``cv2.solvePnP``.
+
+Camera files (``--camera``): ``{"K": 3x3 or 9, "width", "height", "dist"?}`` or a BOP
+``camera.json`` (``fx, fy, cx, cy, width, height``).
+
+Bad input (missing or malformed files, a camera that does not match the frames, an unreadable
+video) prints one line ``gotrack-cv: error: <file>: <problem>`` on stderr and exits with status 2;
+``--debug`` shows the traceback instead.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+EXIT_BAD_INPUT = 2
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
+
+
+class CliError(Exception):
+    """Bad input detected by the CLI itself: the message is printed as is."""
+
+
+# ---------------------------------------------------------------------------------------------
+# input helpers (each error names the file)
+# ---------------------------------------------------------------------------------------------
+def _need_file(path, what: str) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise CliError(f"{path}: {what} not found")
+    if not p.is_file():
+        raise CliError(f"{path}: {what} is not a file")
+    return p
+
+
+def read_json(path, what: str = "JSON file"):
+    p = _need_file(path, what)
+    try:
+        return json.loads(p.read_text())
+    except UnicodeDecodeError:
+        raise CliError(f"{path}: {what} is not a text file") from None
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+
+
+def load_camera(path):
+    from .camera import Camera
+
+    d = read_json(path, "camera file")
+    if not isinstance(d, dict):
+        raise CliError(f"{path}: expected a JSON object with K/width/height (or BOP fx/fy/cx/cy), "
+                       f"got {type(d).__name__}")
+    try:
+        return Camera.from_dict(d)
+    except (ValueError, TypeError) as exc:
+        raise CliError(f"{path}: not a valid camera ({exc})") from None
+
+
+def load_mesh(path):
+    from .model import ObjectModel
+
+    _need_file(path, "mesh file")
+    try:
+        return ObjectModel.load(path)
+    except (ValueError, TypeError) as exc:
+        msg = str(exc)
+        raise CliError(msg if str(path) in msg else f"{path}: {msg}") from None
+
+
+def parse_pose(d, where: str = "pose") -> np.ndarray:
+    """A 4x4 model->camera pose from the JSON forms listed in the module docstring."""
+    from .geometry import as_pose, pose_from_rt, pose_from_rvec_tvec
+
+    def nums(v, n, key):
+        try:
+            a = np.asarray(v, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise CliError(f"{where}: '{key}' must be {n} numbers") from None
+        if a.size != n:
+            raise CliError(f"{where}: '{key}' must be {n} numbers, got {a.size}")
+        return a
+
+    if isinstance(d, dict):
+        if "pose" in d:
+            return parse_pose(d["pose"], where)
+        if "R" in d and "t" in d:
+            T = pose_from_rt(nums(d["R"], 9, "R").reshape(3, 3), nums(d["t"], 3, "t"))
+        elif "cam_R_m2c" in d and "cam_t_m2c" in d:
+            T = pose_from_rt(nums(d["cam_R_m2c"], 9, "cam_R_m2c").reshape(3, 3), nums(d["cam_t_m2c"], 3, "cam_t_m2c"))
+        elif "rvec" in d and "tvec" in d:
+            T = pose_from_rvec_tvec(nums(d["rvec"], 3, "rvec"), nums(d["tvec"], 3, "tvec"))
+        else:
+            raise CliError(f"{where}: expected keys 'pose', 'R'+'t', 'rvec'+'tvec' or 'cam_R_m2c'+'cam_t_m2c', "
+                           f"got {sorted(d)}")
+    else:
+        try:
+            T = np.asarray(d, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise CliError(f"{where}: expected a 4x4 list of numbers or an object with R/t or rvec/tvec") from None
+    try:
+        return as_pose(T, "pose")
+    except (ValueError, TypeError) as exc:
+        raise CliError(f"{where}: {exc}") from None
+
+
+def load_pose(path) -> np.ndarray:
+    return parse_pose(read_json(path, "pose file"), str(path))
+
+
+def pose_to_json(T) -> list:
+    return [[float(v) for v in row] for row in np.asarray(T)]
+
+
+def _check_size(img, camera, source: str, camera_path) -> None:
+    h, w = img.shape[:2]
+    if (w, h) != (camera.width, camera.height):
+        raise CliError(f"{source}: frame size {w}x{h} does not match the camera's {camera.width}x{camera.height} "
+                       f"({camera_path})")
+
+
+class FrameSource:
+    """Frames of a video file or of a folder of images, in order, as BGR uint8."""
+
+    def __init__(self, video=None, frames_dir=None):
+        import cv2
+
+        self.cap, self.files, self.fps = None, None, 30.0
+        if (video is None) == (frames_dir is None):
+            raise CliError("give exactly one of --video or --frames")
+        if video is not None:
+            _need_file(video, "video file")
+            self.name = str(video)
+            cap = cv2.VideoCapture(str(video))
+            if not cap.isOpened():
+                raise CliError(f"{video}: cannot open the video (unreadable or unsupported format)")
+            self.cap = cap
+            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            self.total = n if n > 0 else None
+            fps = cap.get(cv2.CAP_PROP_FPS)
+            self.fps = float(fps) if fps and np.isfinite(fps) and 0 < fps < 1000 else 30.0
+        else:
+            d = Path(frames_dir)
+            if not d.is_dir():
+                raise CliError(f"{frames_dir}: frames folder not found" if not d.exists()
+                               else f"{frames_dir}: not a folder")
+            self.name = str(frames_dir)
+            self.files = sorted(p for p in d.iterdir() if p.suffix.lower() in IMAGE_EXTS)
+            if not self.files:
+                raise CliError(f"{frames_dir}: no images ({', '.join(IMAGE_EXTS)}) in the folder")
+            self.total = len(self.files)
+
+    def __iter__(self):
+        import cv2
+
+        if self.cap is not None:
+            i = 0
+            while True:
+                ok, img = self.cap.read()
+                if not ok or img is None:
+                    break
+                yield i, self.name, img
+                i += 1
+            self.cap.release()
+            if i == 0:
+                raise CliError(f"{self.name}: no frame could be decoded (corrupt or unsupported video)")
+        else:
+            for i, p in enumerate(self.files):
+                img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+                if img is None:
+                    raise CliError(f"{p}: unreadable image")
+                yield i, str(p), img
+
+
+def _flow_spec(name, model=None):
+    """(flow, flow_kwargs) for TrackerGoTrack.Params: DIS keeps the tracker's finest_scale=1."""
+    from .flow import available_flows
+
+    if name not in available_flows():
+        raise CliError(f"--flow: unknown backend {name!r}; available: {', '.join(available_flows())}")
+    if model is not None:
+        _need_file(model, "flow model")
+        return name, dict(model=str(model))
+    if name == "onnx":
+        raise CliError("--flow onnx needs --flow-model PATH.onnx (see models/README.md)")
+    return name, (dict(finest_scale=1) if name.startswith("dis") else {})
+
+
+def _matcher_spec(name, model=None):
+    from .match import available_matchers
+
+    if name not in available_matchers():
+        raise CliError(f"--matcher: unknown matcher {name!r}; available: {', '.join(available_matchers())}")
+    if model is not None:
+        _need_file(model, "matcher model")
+        return name, dict(model=str(model))
+    if name == "onnx":
+        raise CliError("--matcher onnx needs --matcher-model PATH.onnx (see models/README.md)")
+    return name, {}
+
+
+def _tracker(model, camera, args):
+    from .refine import Refiner
+    from .track import TrackerGoTrack
+
+    flow, fkw = _flow_spec(args.flow, getattr(args, "flow_model", None))
+    matcher, mkw = _matcher_spec(args.matcher, getattr(args, "matcher_model", None))
+    params = TrackerGoTrack.Params(flow=flow, flow_kwargs=fkw,
+                                   refiner=Refiner.Params(matcher=matcher, matcher_kwargs=mkw))
+    return TrackerGoTrack.create(model, camera, params)
+
+
+def _refiner(model, camera, args, **kw):
+    from .refine import Refiner
+
+    matcher, mkw = _matcher_spec(args.matcher, getattr(args, "matcher_model", None))
+    return Refiner.create(model, camera, Refiner.Params(matcher=matcher, matcher_kwargs=mkw, **kw))
+
+
+def _progress(iterable, total=None, desc=""):
+    from tqdm import tqdm
+
+    # disable=None: no bar when stderr is not a terminal (logs, CI)
+    return tqdm(iterable, total=total, desc=desc, unit="frame", disable=None, leave=False, dynamic_ncols=True)
+
+
+def _mkparent(path):
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise CliError(f"{path}: output folder {parent} does not exist")
+
+
+class _VideoOut:
+    """Lazily opened cv2.VideoWriter (size from the first frame)."""
+
+    def __init__(self, path, fps):
+        self.path, self.fps, self.writer = str(path), float(fps), None
+
+    def write(self, img):
+        import cv2
+
+        if self.writer is None:
+            self.writer = cv2.VideoWriter(self.path, cv2.VideoWriter_fourcc(*"mp4v"), self.fps,
+                                          (img.shape[1], img.shape[0]))
+            if not self.writer.isOpened():
+                raise CliError(f"{self.path}: cannot write a video there (folder? extension: use .mp4 or .avi)")
+        self.writer.write(img)
+
+    def close(self):
+        if self.writer is not None:
+            self.writer.release()
+
+
+class _RoiRenderer:
+    """Renders only the object's image box (a sub-camera with a shifted principal point, exact)
+    and pastes it into a full frame: 10-20x faster than ray-casting the whole frame for
+    generating synthetic frames with :class:`~gotrack_cv.data.synthetic.SceneRenderer`."""
+
+    def __init__(self, renderer):
+        self.inner, self.model = renderer, renderer.model
+
+    def render(self, pose, camera, light=None, **kw):
+        from .camera import Camera
+        from .geometry import transform_points
+        from .render import Rendering
+
+        W, H = camera.width, camera.height
+        P = transform_points(pose, self.model.vertices)
+        if not np.all(P[:, 2] > 0) or kw:
+            return self.inner.render(pose, camera, light=light, **kw)
+        uv = camera.project(P)
+        x0, y0 = (int(v) for v in np.clip(np.floor(uv.min(0)) - 4, 0, [W, H]))
+        x1, y1 = (int(v) for v in np.clip(np.ceil(uv.max(0)) + 5, 0, [W, H]))
+        bgr = np.empty((H, W, 3), np.uint8)
+        bgr[:] = self.inner.background
+        depth, mask = np.zeros((H, W), np.float32), np.zeros((H, W), bool)
+        if x1 > x0 and y1 > y0:
+            K = camera.K.copy()
+            K[0, 2] -= x0
+            K[1, 2] -= y0
+            r = self.inner.render(pose, Camera(K, x1 - x0, y1 - y0, camera.dist), light=light)
+            bgr[y0:y1, x0:x1], depth[y0:y1, x0:x1], mask[y0:y1, x0:x1] = r.bgr, r.depth, r.mask
+        return Rendering(bgr, depth, mask)
+
+
+def synthetic_sequence(model, camera, n_frames: int, seed: int = 0, background_name=None, rot_speed_deg=2.0):
+    """Frames of :func:`gotrack_cv.data.synthetic.make_sequence` (variant "regular"), rendered
+    through :class:`_RoiRenderer` (same images, much faster)."""
+    from .data import images, synthetic
+    from .render import RaycastRenderer
+
+    poses = synthetic.smooth_trajectory(model, camera, n_frames, seed, rot_speed_deg=rot_speed_deg)
+    bg = images.background(camera.width, camera.height, seed,
+                           name=background_name or images.PHOTOS[seed % 9])
+    scene = synthetic.SceneRenderer(model, camera, seed, renderer=_RoiRenderer(RaycastRenderer(model)))
+    for i, T in enumerate(poses):
+        yield scene.frame(T, bg, index=i)
+
+
+def _status_lines(i, ok, score, event=""):
+    return [f"frame {i}  {'ok' if ok else 'LOST'}  q={score:.2f}" + (f"  {event}" if event else "")]
+
+
+# ---------------------------------------------------------------------------------------------
+# demo
+# ---------------------------------------------------------------------------------------------
+def cmd_demo(args) -> int:
+    import cv2
+
+    from . import viz
+    from .data import meshes, synthetic
+    from .geometry import perturb_pose, rotation_error_deg, translation_error
+    from .metrics import add, auc, cm_deg_success
+    from .render import RaycastRenderer
+
+    if args.frames < 2:
+        raise CliError(f"--frames: need at least 2 frames, got {args.frames}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    model = meshes.textured_box(seed=args.seed)
+    camera = synthetic.rbot_camera()
+    photo = args.background or synthetic.PHOTOS[args.seed % 9]
+    print(f"gotrack-cv demo: textured box {model.bbox[1][0] - model.bbox[0][0]:.0f} x "
+          f"{model.bbox[1][1] - model.bbox[0][1]:.0f} x {model.bbox[1][2] - model.bbox[0][2]:.0f} mm over the "
+          f"scikit-image photo '{photo}', {args.frames} frames {camera.width}x{camera.height}, "
+          f"flow {args.flow}, matcher {args.matcher}")
+    frames = list(_progress(synthetic_sequence(model, camera, args.frames, args.seed, photo),
+                            args.frames, "generating"))
+    t_gen = time.perf_counter() - t_start
+
+    tracker = _tracker(model, camera, args)
+    rng = np.random.default_rng(args.seed)
+    pose0 = perturb_pose(frames[0].pose, rng, args.init_rot_deg, args.init_trans)
+    t0 = time.perf_counter()
+    tracker.init(frames[0].bgr, pose0)
+    t_init = time.perf_counter() - t0
+    rows = [dict(frame=0, ok=bool(tracker.ok), score=float(tracker.score), event="init", pose=tracker.pose.copy())]
+    t0 = time.perf_counter()
+    for f in _progress(frames[1:], len(frames) - 1, "tracking"):
+        ok, pose = tracker.update(f.bgr)
+        rows.append(dict(frame=f.index, ok=bool(ok), score=float(tracker.score), event=tracker.last_event, pose=pose))
+    t_track = time.perf_counter() - t0
+    st = tracker.stats
+
+    pts = model.sample_points(1000)
+    rot = np.array([rotation_error_deg(r["pose"], f.pose) for r, f in zip(rows, frames)])
+    tra = np.array([translation_error(r["pose"], f.pose) for r, f in zip(rows, frames)])
+    e_add = np.array([add(r["pose"], f.pose, pts) for r, f in zip(rows, frames)])
+    succ = np.array([cm_deg_success(r["pose"], f.pose) for r, f in zip(rows, frames)])
+    summary = dict(
+        frames=len(frames), success_5cm5deg=100 * float(succ[1:].mean()), rot_err_mean_deg=float(rot[1:].mean()),
+        trans_err_mean_mm=float(tra[1:].mean()), add_auc_10cm=auc(e_add[1:], 100.0),
+        add_01d=100 * float((e_add[1:] < 0.1 * model.diameter).mean()), ok_share=100 * float(np.mean([r["ok"] for r in rows[1:]])),
+        ms_per_frame=st.mean_ms, fps=1000.0 / max(st.mean_ms, 1e-9), registration_share=100 * st.registration_share,
+        init_ms=1e3 * t_init, tracker=st.as_dict(), init_error=dict(rot_deg=args.init_rot_deg, trans_mm=args.init_trans))
+
+    # --- outputs: poses.json, overlay video, contact sheet, template panel, error plot, inputs
+    renderer = RaycastRenderer(model)
+    overlays = []
+    video = _VideoOut(out / "demo.mp4", 30.0)
+    for r, f in _progress(list(zip(rows, frames)), len(rows), "drawing"):
+        img = viz.draw_pose(f.bgr, renderer, camera, f.pose, color=(255, 160, 0), axes=False, thickness=1)
+        img = viz.draw_pose(img, renderer, camera, r["pose"], color=(0, 255, 0) if r["ok"] else (0, 0, 255))
+        img = viz.draw_status(img, _status_lines(r["frame"], r["ok"], r["score"], r["event"]) +
+                              [f"rot err {rot[r['frame']]:.1f} deg  trans err {tra[r['frame']]:.1f} mm",
+                               "green: estimate  orange: ground truth"], r["ok"])
+        video.write(img)
+        overlays.append(img)
+    video.close()
+    pick = np.unique(np.linspace(0, len(overlays) - 1, 12).round().astype(int))
+    sheet = viz.contact_sheet([overlays[i] for i in pick], cols=4, width=320)  # frame numbers are in the status box
+    cv2.imwrite(str(out / "contact_sheet.png"), sheet)
+    _template_panel(model, camera, frames, rng, args, out / "template_panel.png")
+    viz.plot_errors({"rotation error (deg)": rot, "translation error (mm)": tra}, out / "errors.png",
+                    ylabel="error", title="demo: tracking error per frame")
+    doc = dict(camera=camera.to_dict(), mesh="box.obj", units="mm", pose_convention="4x4 model->camera, OpenCV axes",
+               summary=summary,
+               frames=[dict(frame=r["frame"], ok=r["ok"], score=r["score"], event=r["event"],
+                            pose=pose_to_json(r["pose"]), gt_pose=pose_to_json(f.pose)) for r, f in zip(rows, frames)])
+    (out / "poses.json").write_text(json.dumps(doc, indent=1))
+    # inputs, so that `gotrack-cv track` can be tried on the same data
+    (out / "camera.json").write_text(json.dumps(camera.to_dict(), indent=1))
+    (out / "init_pose.json").write_text(json.dumps({"pose": pose_to_json(pose0)}, indent=1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.save(out / "box.obj")
+    viz.write_video(out / "input.mp4", (f.bgr for f in frames), fps=30.0)
+    t_total = time.perf_counter() - t_start
+
+    s = summary
+    print(f"accuracy: 5cm-5deg success {s['success_5cm5deg']:.1f} %, mean rotation error {s['rot_err_mean_deg']:.2f} deg, "
+          f"mean translation error {s['trans_err_mean_mm']:.2f} mm, ADD AUC (0-10 cm) {s['add_auc_10cm']:.1f}, "
+          f"ADD < 0.1d {s['add_01d']:.1f} %, ok on {s['ok_share']:.1f} % of frames")
+    print(f"speed: {s['ms_per_frame']:.1f} ms/frame ({s['fps']:.0f} fps) tracking on {os.cpu_count()} cores, "
+          f"model-to-frame registration on {s['registration_share']:.1f} % of frames "
+          f"({st.f2f_accepted} of {st.frames} frames frame-to-frame), init {s['init_ms']:.0f} ms")
+    print(f"wrote {out}/: demo.mp4, contact_sheet.png, template_panel.png, errors.png, poses.json "
+          f"(+ input.mp4, camera.json, init_pose.json, box.obj for `gotrack-cv track`)")
+    print(f"time: {t_total:.1f} s in all (generating {t_gen:.1f} s, tracking {t_track:.1f} s)")
+    return 0
+
+
+def _template_panel(model, camera, frames, rng, args, path):
+    """Template | crop | visibility | flow of one refinement from a perturbed pose (paper-style figure)."""
+    import cv2
+
+    from . import viz
+    from .geometry import perturb_pose
+
+    f = frames[len(frames) // 2]
+    refiner = _refiner(model, camera, args, hypotheses_deg=0.0)
+    res = refiner.refine(f.bgr, perturb_pose(f.pose, rng, 8.0, 8.0), iterations=1)
+    dbg = res.debug
+    if not dbg:
+        return
+    tpl, crop_bgr, matches = dbg["template"], dbg["crop_bgr"], dbg["matches"]
+    vis = getattr(refiner.matcher, "last_visibility", None)
+    flow = getattr(refiner.matcher, "last_flow", None)
+    if vis is not None:
+        vis = cv2.dilate(vis, np.ones((3, 3), np.uint8))
+    if flow is not None:
+        flow = np.where(tpl.mask[..., None], flow, 0.0)
+    panel = viz.template_panel(tpl.bgr, crop_bgr, vis, flow, matches, max_lines=40)
+    cv2.imwrite(str(path), panel)
+
+
+# ---------------------------------------------------------------------------------------------
+# track
+# ---------------------------------------------------------------------------------------------
+def cmd_track(args) -> int:
+    from . import viz
+    from .render import RaycastRenderer
+
+    source = FrameSource(args.video, args.frames)
+    camera = load_camera(args.camera)
+    model = load_mesh(args.mesh)
+    pose0 = load_pose(args.init_pose)
+    for p in (args.out, args.overlay):
+        if p:
+            _mkparent(p)
+    tracker = _tracker(model, camera, args)
+    renderer = RaycastRenderer(model) if args.overlay else None
+    video = _VideoOut(args.overlay, args.fps or source.fps) if args.overlay else None
+    fout = open(args.out, "w") if args.out else None
+    n, n_ok, t0 = 0, 0, time.perf_counter()
+    total = source.total if args.max_frames is None else min(source.total or args.max_frames, args.max_frames)
+    try:
+        for i, name, img in _progress(source, total, "tracking"):
+            if args.max_frames is not None and i >= args.max_frames:
+                break
+            _check_size(img, camera, name, args.camera)
+            if i == 0:
+                ok = tracker.init(img, pose0)
+                pose, event = tracker.pose.copy(), "init"
+            else:
+                ok, pose = tracker.update(img)
+                event = tracker.last_event
+            n, n_ok = n + 1, n_ok + int(ok)
+            if fout:
+                fout.write(json.dumps(dict(frame=i, ok=bool(ok), score=round(float(tracker.score), 4), event=event,
+                                           pose=pose_to_json(pose))) + "\n")
+            if video:
+                ov = viz.draw_pose(img, renderer, camera, pose, color=(0, 255, 0) if ok else (0, 0, 255))
+                video.write(viz.draw_status(ov, _status_lines(i, ok, tracker.score, event), ok))
+    finally:
+        if fout:
+            fout.close()
+        if video:
+            video.close()
+    dt = time.perf_counter() - t0
+    st = tracker.stats
+    print(f"tracked {n} frames of {source.name} in {dt:.1f} s ({n / max(dt, 1e-9):.1f} fps incl. I/O; "
+          f"tracker {st.mean_ms:.1f} ms/frame = {1000 / max(st.mean_ms, 1e-9):.0f} fps), ok on "
+          f"{100.0 * n_ok / max(n, 1):.1f} % of frames, registrations on {100 * st.registration_share:.1f} %")
+    for p, what in ((args.out, "poses"), (args.overlay, "overlay")):
+        if p:
+            print(f"wrote {what}: {p}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# refine
+# ---------------------------------------------------------------------------------------------
+def cmd_refine(args) -> int:
+    import cv2
+
+    from . import viz
+    from .geometry import rotation_error_deg, translation_error
+    from .render import RaycastRenderer
+
+    _need_file(args.image, "image file")
+    img = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
+    if img is None:
+        raise CliError(f"{args.image}: unreadable image")
+    camera = load_camera(args.camera)
+    _check_size(img, camera, str(args.image), args.camera)
+    model = load_mesh(args.mesh)
+    pose0 = load_pose(args.pose)
+    for p in (args.out, args.overlay):
+        if p:
+            _mkparent(p)
+    refiner = _refiner(model, camera, args, iterations=args.iterations)
+    res = refiner.refine(img, pose0)
+    dr, dt = rotation_error_deg(res.pose, pose0), translation_error(res.pose, pose0)
+    print(f"refined {args.image}: ok={res.ok} q={res.score:.3f} ({res.n_inliers}/{res.n_matches} inliers, "
+          f"{res.iterations} iterations, {res.timings.get('total', 0):.0f} ms); moved {dr:.2f} deg, {dt:.2f} units"
+          + (f"; {res.reason}" if res.reason and not res.ok else ""))
+    if args.out:
+        Path(args.out).write_text(json.dumps(dict(
+            pose=pose_to_json(res.pose), score=float(res.score), ok=bool(res.ok), iterations=int(res.iterations),
+            n_matches=int(res.n_matches), n_inliers=int(res.n_inliers), reason=res.reason,
+            timings_ms={k: round(float(v), 3) for k, v in res.timings.items()}, input_pose=pose_to_json(pose0)), indent=1))
+        print(f"wrote {args.out}")
+    if args.overlay:
+        renderer = RaycastRenderer(model)
+        ov = viz.draw_pose(img, renderer, camera, pose0, color=(0, 0, 255), axes=False, thickness=1)
+        ov = viz.draw_pose(ov, renderer, camera, res.pose, color=(0, 255, 0))
+        ov = viz.draw_status(ov, [f"red: input pose, green: refined (q={res.score:.2f})"], res.ok)
+        if not cv2.imwrite(str(args.overlay), ov):
+            raise CliError(f"{args.overlay}: cannot write the image there (extension? use .png or .jpg)")
+        print(f"wrote {args.overlay}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# eval
+# ---------------------------------------------------------------------------------------------
+def _scenes(path) -> list[Path]:
+    d = Path(path)
+    if not d.is_dir():
+        raise CliError(f"{path}: dataset folder not found" if not d.exists() else f"{path}: not a folder")
+    if (d / "scene_camera.json").is_file():
+        return [d]
+    scenes = sorted(p for p in d.iterdir() if (p / "scene_camera.json").is_file())
+    if not scenes:
+        raise CliError(f"{path}: neither a BOP scene (no scene_camera.json) nor a split folder of scenes")
+    return scenes
+
+
+def _models(args, scenes):
+    """obj_id -> (ObjectModel, models_info entry or {})."""
+    from .data.bop import read_models_info
+
+    if args.mesh:
+        return {args.obj_id: (load_mesh(args.mesh), {})} if args.obj_id is not None else {None: (load_mesh(args.mesh), {})}
+    mdir = Path(args.models) if args.models else None
+    if mdir is None:
+        root = scenes[0].parent
+        for c in (root / "models", root.parent / "models", root.parent.parent / "models"):
+            if c.is_dir():
+                mdir = c
+                break
+        if mdir is None:
+            raise CliError(f"{scenes[0]}: no --mesh or --models given and no models/ folder next to the dataset")
+    if not mdir.is_dir():
+        raise CliError(f"{mdir}: models folder not found")
+    info = read_models_info(mdir / "models_info.json") if (mdir / "models_info.json").is_file() else {}
+    out = {}
+    for p in sorted(mdir.glob("obj_*.ply")):
+        try:
+            oid = int(p.stem.split("_")[1])
+        except (IndexError, ValueError):
+            continue
+        out[oid] = (p, info.get(oid, {}))
+    if not out:
+        raise CliError(f"{mdir}: no obj_XXXXXX.ply meshes in the models folder")
+    return out
+
+
+def _bop_names(path) -> tuple[str, str]:
+    d = Path(path).resolve()
+    if (d / "scene_camera.json").is_file():
+        d = d.parent
+    return d.parent.name or "dataset", d.name or "test"
+
+
+def cmd_eval(args) -> int:
+    import cv2
+
+    from . import viz
+    from .data.bop import read_scene, write_results_csv
+    from .geometry import perturb_pose, rotation_error_deg, translation_error
+    from .metrics import add, adds, auc, cm_deg_success, mspd, mspd_recall, mssd, mssd_recall, \
+        symmetries_from_models_info
+
+    scenes = _scenes(args.dataset)
+    objs = _models(args, scenes)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    upc = args.units_per_cm
+    rng = np.random.default_rng(args.seed)
+    records = []  # one per (scene, im, obj, instance)
+    series = {}
+    loaded = {}
+
+    def model_for(oid):
+        key = oid if oid in objs else (None if None in objs else "missing")
+        if key == "missing":
+            return None, {}
+        m, info = objs[key]
+        if key not in loaded:
+            loaded[key] = load_mesh(m) if isinstance(m, (str, Path)) else m
+        return loaded[key], info
+
+    for sdir in scenes:
+        scene = read_scene(sdir)
+        scene_id = int(sdir.name) if sdir.name.isdigit() else 0
+        if scene.scene_gt is None:
+            raise CliError(f"{sdir / 'scene_gt.json'}: ground truth not found (eval needs scene_gt.json)")
+        im_ids = scene.im_ids[:args.max_frames] if args.max_frames else scene.im_ids
+        if not im_ids:
+            continue
+        cam = scene.camera(im_ids[0])
+        # instances: (obj_id, index among that obj_id's entries in the frame)
+        inst = []
+        for oid in sorted({g[0] for g in scene.gt(im_ids[0])}):
+            if args.obj_id is not None and oid != args.obj_id:
+                continue
+            if args.mesh and args.obj_id is None and inst:
+                break  # one mesh without --obj-id: the first object id of the scene
+            n_same = sum(1 for g in scene.gt(im_ids[0]) if g[0] == oid)
+            inst += [(oid, k) for k in range(n_same)]
+        workers = {}
+        for oid, k in inst:
+            model, info = model_for(oid)
+            if model is None:
+                continue
+            syms = symmetries_from_models_info(info) if info else None
+            diam = float(info.get("diameter", model.diameter)) if info else model.diameter
+            w = dict(model=model, syms=syms, diam=diam, pts=model.sample_points(1000), resets=0, errs=[])
+            if args.mode == "track":
+                w["tracker"] = _tracker(model, cam, args)
+            else:
+                w["refiner"] = _refiner(model, cam, args)
+            workers[(oid, k)] = w
+        if not workers:
+            raise CliError(f"{sdir}: no object of the scene has a model (check --mesh/--models/--obj-id)")
+        for j, im_id in enumerate(_progress(im_ids, len(im_ids), f"scene {scene_id}")):
+            img = scene.image(im_id)
+            cam = scene.camera(im_id)
+            gts = scene.gt(im_id)
+            for (oid, k), w in workers.items():
+                same = [T for o, T in gts if o == oid]
+                if k >= len(same):
+                    continue
+                Tgt = same[k]
+                t0 = time.perf_counter()
+                if args.mode == "track":
+                    tr = w["tracker"]
+                    if j == 0:
+                        ok = tr.init(img, Tgt)
+                        T, score, event = tr.pose.copy(), tr.score, "init"
+                    else:
+                        ok, T = tr.update(img)
+                        score, event = tr.score, tr.last_event
+                else:
+                    pose0 = perturb_pose(Tgt, rng, args.rot_deg, args.trans)
+                    res = w["refiner"].refine(img, pose0)
+                    ok, T, score, event = res.ok, res.pose, res.score, ""
+                dt = time.perf_counter() - t0
+                e_r, e_t = rotation_error_deg(T, Tgt), translation_error(T, Tgt)
+                success = cm_deg_success(T, Tgt, units_per_cm=upc)
+                counted = not (args.mode == "track" and j == 0)
+                if args.mode == "track" and not success and j > 0:
+                    # RBOT protocol: a 5 cm / 5 deg failure counts, and the tracker restarts from the
+                    # ground truth of this frame
+                    w["resets"] += 1
+                    tr.init(img, Tgt)
+                    event = "reset"
+                rec = dict(scene_id=scene_id, im_id=int(im_id), obj_id=int(oid), instance=k, ok=bool(ok),
+                           score=float(score), event=event, time=dt, counted=counted, success=bool(success),
+                           rot_err=e_r, trans_err=e_t, add=add(T, Tgt, w["pts"]), adds=adds(T, Tgt, w["pts"]),
+                           mssd=mssd(T, Tgt, w["pts"], w["syms"]), mspd=mspd(T, Tgt, w["pts"], cam, w["syms"]),
+                           diameter=w["diam"], width=cam.width, pose=T)
+                records.append(rec)
+                w["errs"].append((e_r, e_t))
+        for (oid, k), w in workers.items():
+            e = np.array(w["errs"]).reshape(-1, 2)
+            series[f"s{scene_id} obj{oid}" + (f".{k}" if k else "")] = e
+            w["stats"] = w["tracker"].stats.as_dict() if args.mode == "track" else None
+    if not records:
+        raise CliError(f"{args.dataset}: no frames with ground truth to evaluate")
+
+    # --- table
+    def summarize(rs):
+        rs = [r for r in rs if r["counted"]]
+        if not rs:
+            return None
+        a = lambda k: np.array([r[k] for r in rs], dtype=np.float64)  # noqa: E731
+        d = a("diameter")
+        return dict(n=len(rs), success_5cm5deg=100 * a("success").mean(), add_auc=auc(a("add"), 10 * upc),
+                    adds_auc=auc(a("adds"), 10 * upc), add_01d=100 * float((a("add") < 0.1 * d).mean()),
+                    ar_mssd=100 * mssd_recall(a("mssd"), d), ar_mspd=100 * mspd_recall(a("mspd"), float(rs[0]["width"])),
+                    rot_err_mean=float(a("rot_err").mean()), trans_err_mean=float(a("trans_err").mean()),
+                    ok_share=100 * a("ok").mean(), ms=1e3 * float(a("time").mean()),
+                    resets=int(sum(1 for r in rs if not r["success"])) if args.mode == "track" else None)
+
+    groups = {}
+    for r in records:
+        groups.setdefault((r["scene_id"], r["obj_id"]), []).append(r)
+    table = [(f"scene {s} obj {o}", summarize(rs)) for (s, o), rs in sorted(groups.items())]
+    table.append(("all", summarize(records)))
+    table = [(n, s) for n, s in table if s]
+    cols = [("frames" if args.mode == "track" else "samples", "n", "{:d}"), ("5cm5deg %", "success_5cm5deg", "{:.1f}"),
+            ("ADD AUC", "add_auc", "{:.1f}"), ("ADD-S AUC", "adds_auc", "{:.1f}"), ("ADD<0.1d %", "add_01d", "{:.1f}"),
+            ("AR_MSSD", "ar_mssd", "{:.1f}"), ("AR_MSPD", "ar_mspd", "{:.1f}"), ("rot deg", "rot_err_mean", "{:.2f}"),
+            ("trans", "trans_err_mean", "{:.2f}"), ("ok %", "ok_share", "{:.1f}"), ("ms", "ms", "{:.1f}")]
+    if args.mode == "track":
+        cols.insert(2, ("resets", "resets", "{:d}"))
+    head = ["", *[c[0] for c in cols]]
+    body = [[n, *[fmt.format(s[k]) for _, k, fmt in cols]] for n, s in table]
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
+    proto = ("RBOT protocol: reset to ground truth after a 5 cm / 5 deg failure" if args.mode == "track" else
+             f"refinement from ground truth perturbed by {args.rot_deg} deg and {args.trans} units")
+    print(f"gotrack-cv eval --mode {args.mode} on {args.dataset} ({proto}); matcher {args.matcher}"
+          + (f", flow {args.flow}" if args.mode == "track" else ""))
+    for row in [head, *body]:
+        print("  ".join(str(x).rjust(w) for x, w in zip(row, widths)))
+
+    # --- files: BOP CSV (same time for all rows of one image), JSON report, error plot
+    dataset, split = _bop_names(args.dataset)
+    csv_path = out / f"gotrackcv_{dataset}-{split}.csv"
+    per_image = {}
+    for r in records:
+        per_image[(r["scene_id"], r["im_id"])] = per_image.get((r["scene_id"], r["im_id"]), 0.0) + r["time"]
+    write_results_csv(csv_path, [dict(scene_id=r["scene_id"], im_id=r["im_id"], obj_id=r["obj_id"], score=r["score"],
+                                      pose=r["pose"], time=round(per_image[(r["scene_id"], r["im_id"])], 6))
+                                 for r in records])
+    report = dict(dataset=str(args.dataset), mode=args.mode, matcher=args.matcher,
+                  flow=args.flow if args.mode == "track" else None, units_per_cm=upc,
+                  perturbation=dict(rot_deg=args.rot_deg, trans=args.trans) if args.mode == "refine" else None,
+                  summary={n: s for n, s in table},
+                  frames=[{k: (pose_to_json(v) if k == "pose" else v) for k, v in r.items()
+                           if k not in ("diameter", "width", "counted")} for r in records])
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
+    xlabel = "frame" if args.mode == "track" else "sample"
+    rot_plot = viz.plot_errors({k: v[:, 0] for k, v in series.items()}, ylabel="rotation error (deg)",
+                               title=f"{args.mode}: rotation error per {xlabel}")
+    tra_plot = viz.plot_errors({k: v[:, 1] for k, v in series.items()}, ylabel="translation error",
+                               title=f"{args.mode}: translation error per {xlabel}")
+    cv2.imwrite(str(out / "errors.png"), np.vstack([rot_plot, tra_plot]))
+    print(f"wrote {csv_path}, {out / 'report.json'}, {out / 'errors.png'}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# info
+# ---------------------------------------------------------------------------------------------
+def cmd_info(args) -> int:
+    import platform
+    from importlib import metadata
+
+    import gotrack_cv
+    from .flow import available_flows
+    from .learned import DEFAULT_XFEAT
+    from .match import available_matchers
+
+    def ver(pkg):
+        try:
+            return metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    import cv2
+    import onnxruntime as ort
+
+    print(f"gotrack_cv {gotrack_cv.__version__} ({Path(gotrack_cv.__file__).parent})")
+    print(f"python {platform.python_version()}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}")
+    print(f"opencv {cv2.__version__}, numpy {np.__version__}, onnxruntime {ort.__version__}, "
+          f"open3d {ver('open3d')}, scipy {ver('scipy')}, scikit-image {ver('scikit-image')}")
+    print(f"flows: {', '.join(available_flows())}")
+    print(f"matchers: {', '.join(available_matchers())}")
+    print(f"onnx providers: {', '.join(ort.get_available_providers())}")
+    print(f"xfeat model: {DEFAULT_XFEAT} ({'found' if os.path.isfile(DEFAULT_XFEAT) else 'missing'})")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# parser and entry point
+# ---------------------------------------------------------------------------------------------
+def _add_backend_args(p, flow=True):
+    if flow:
+        p.add_argument("--flow", default="dis_ultrafast", help="frame-to-frame flow backend (gotrack-cv info lists them)")
+        p.add_argument("--flow-model", help="ONNX flow model for --flow onnx")
+    p.add_argument("--matcher", default="flow", help="model-to-frame matcher (gotrack-cv info lists them)")
+    p.add_argument("--matcher-model", help="ONNX model for --matcher onnx")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="gotrack-cv", description="GoTrack 6DoF object pose refinement and tracking "
+                                 "(CAD model + RGB) for OpenCV apps.",
+                                 epilog="Poses: JSON 4x4 model->camera, {'R','t'} or {'rvec','tvec'}; mesh units "
+                                        "(BOP: mm).  Add --debug to any command for tracebacks.")
+    ap.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("demo", help="track a generated sequence; writes a video, PNGs and poses.json")
+    p.add_argument("--out", default="gotrack_demo", help="output folder (default ./gotrack_demo)")
+    p.add_argument("--frames", type=int, default=120, help="sequence length (default 120)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--background", help="scikit-image sample photo name (default by seed)")
+    p.add_argument("--init-rot-deg", type=float, default=5.0, help="error of the initial pose, degrees")
+    p.add_argument("--init-trans", type=float, default=5.0, help="error of the initial pose, mm")
+    _add_backend_args(p)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("track", help="track an object through a video or a folder of frames")
+    p.add_argument("--mesh", required=True, help="object mesh (PLY, OBJ, GLB, STL); its units are the poses' units")
+    p.add_argument("--camera", required=True, help="camera JSON: {K, width, height, dist?} or BOP camera.json")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--video", help="video file")
+    src.add_argument("--frames", help="folder of images, tracked in file-name order")
+    p.add_argument("--init-pose", required=True, help="pose in the first frame (JSON 4x4, R/t or rvec/tvec)")
+    p.add_argument("--out", help="JSONL output: one line per frame {frame, ok, score, event, pose}")
+    p.add_argument("--overlay", help="overlay video (.mp4)")
+    p.add_argument("--fps", type=float, help="frame rate of the overlay video (default: the input's)")
+    p.add_argument("--max-frames", type=int, help="stop after this many frames")
+    _add_backend_args(p)
+    p.set_defaults(func=cmd_track)
+
+    p = sub.add_parser("refine", help="refine a coarse pose in one image")
+    p.add_argument("--mesh", required=True)
+    p.add_argument("--camera", required=True)
+    p.add_argument("--image", required=True)
+    p.add_argument("--pose", required=True, help="coarse pose (JSON 4x4, R/t or rvec/tvec)")
+    p.add_argument("--out", help="JSON output {pose, score, ok, ...}")
+    p.add_argument("--overlay", help="overlay image (.png): input pose red, refined pose green")
+    p.add_argument("--iterations", type=int, default=5)
+    _add_backend_args(p, flow=False)
+    p.set_defaults(func=cmd_refine)
+
+    p = sub.add_parser("eval", help="evaluate on a BOP-format scene or split folder")
+    p.add_argument("dataset", help="BOP scene folder (with scene_camera.json, scene_gt.json, rgb/) or a folder of scenes")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--mesh", help="one mesh for the object(s) (with --obj-id: only that object)")
+    g.add_argument("--models", help="BOP models folder (obj_XXXXXX.ply, models_info.json); default: models/ nearby")
+    p.add_argument("--obj-id", type=int, help="evaluate only this object id")
+    p.add_argument("--mode", choices=("track", "refine"), default="track",
+                   help="track: RBOT protocol (reset on 5cm-5deg failure); refine: from perturbed ground truth")
+    p.add_argument("--rot-deg", type=float, default=10.0, help="refine mode: rotation perturbation, degrees")
+    p.add_argument("--trans", type=float, default=10.0, help="refine mode: translation perturbation, mesh units")
+    p.add_argument("--units-per-cm", type=float, default=10.0, help="mesh units per cm (BOP mm: 10)")
+    p.add_argument("--max-frames", type=int, help="use only the first N images of each scene")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="gotrack_eval", help="output folder (default ./gotrack_eval)")
+    _add_backend_args(p)
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("info", help="versions, flow backends, matchers, ONNX providers")
+    p.set_defaults(func=cmd_info)
+    return ap
+
+
+def _bad_input_types():
+    from .errors import GoTrackError
+
+    return (CliError, GoTrackError, ValueError, TypeError, OSError, KeyError)
+
+
+def _format_error(exc) -> str:
+    if isinstance(exc, OSError) and exc.filename is not None:
+        why = exc.strerror or str(exc)
+        msg = f"{exc.filename}: {why}"
+    else:
+        msg = str(exc) or type(exc).__name__
+        if isinstance(exc, KeyError):
+            msg = f"missing key {msg}"
+    return " ".join(msg.split())  # one line
+
+
+def _showwarning(message, category, filename, lineno, file=None, line=None):
+    print(f"gotrack-cv: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
+    args = build_parser().parse_args(argv)
+    args.debug = debug
+    if not debug:
+        warnings.showwarning = _showwarning
+        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # FFmpeg's own messages on unreadable videos
+        os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("gotrack-cv: interrupted", file=sys.stderr)
+        return 130
+    except _bad_input_types() as exc:
+        if debug:
+            raise
+        print(f"gotrack-cv: error: {_format_error(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())
