@@ -8,7 +8,7 @@ import tempfile
 
 import cv2
 
-from gotrack_cv.cli import synthetic_sequence  # = data.synthetic.make_sequence, rendered faster
+from gotrack_cv.data.synthetic import make_sequence
 from gotrack_cv.data import meshes, synthetic
 
 
@@ -19,7 +19,7 @@ def make_demo_inputs(folder: str | None = None, n_frames: int = 30, seed: int = 
     folder = folder or tempfile.mkdtemp(prefix="gotrack_example_")
     model = meshes.textured_box(seed=seed)
     camera = synthetic.rbot_camera().scaled(scale)
-    frames = list(synthetic_sequence(model, camera, n_frames, seed=seed))
+    frames = list(make_sequence(model, camera, n_frames, seed=seed))
     p = {k: os.path.join(folder, v) for k, v in dict(video="video.mp4", mesh="box.obj", camera="camera.json",
                                                       init_pose="init_pose.json", gt="gt_poses.json").items()}
     w = cv2.VideoWriter(p["video"], cv2.VideoWriter_fourcc(*"mp4v"), 30.0, camera.size)

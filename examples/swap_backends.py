@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 import gotrack_cv as gt
-from gotrack_cv.cli import synthetic_sequence  # = data.synthetic.make_sequence, rendered faster
+from gotrack_cv.data.synthetic import make_sequence
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.geometry import rotation_error_deg, translation_error
 from gotrack_cv.match import FlowMatcher
@@ -44,7 +44,7 @@ print("matchers:     ", ", ".join(gt.available_matchers()))
 
 model = meshes.textured_box()
 camera = synthetic.rbot_camera().scaled(0.5)
-frames = list(synthetic_sequence(model, camera, 20, seed=2))
+frames = list(make_sequence(model, camera, 20, seed=2))
 
 variants = {
     # name -> (flow, flow_kwargs, matcher)

@@ -3,7 +3,7 @@
 Pose convention: 4x4 float64 model->camera, OpenCV camera axes (x right, y down, z forward),
 translation in the mesh's own units. See :mod:`gotrack_cv.geometry`.
 """
-from . import geometry
+from . import geometry, metrics, viz
 from .camera import Camera
 from .crop import VirtualCrop, make_crop
 from .errors import GoTrackError, InvalidInputError, InvalidTypeError, ModelFileError

@@ -269,52 +269,6 @@ class _VideoOut:
             self.writer.release()
 
 
-class _RoiRenderer:
-    """Renders only the object's image box (a sub-camera with a shifted principal point, exact)
-    and pastes it into a full frame: 10-20x faster than ray-casting the whole frame for
-    generating synthetic frames with :class:`~gotrack_cv.data.synthetic.SceneRenderer`."""
-
-    def __init__(self, renderer):
-        self.inner, self.model = renderer, renderer.model
-
-    def render(self, pose, camera, light=None, **kw):
-        from .camera import Camera
-        from .geometry import transform_points
-        from .render import Rendering
-
-        W, H = camera.width, camera.height
-        P = transform_points(pose, self.model.vertices)
-        if not np.all(P[:, 2] > 0) or kw:
-            return self.inner.render(pose, camera, light=light, **kw)
-        uv = camera.project(P)
-        x0, y0 = (int(v) for v in np.clip(np.floor(uv.min(0)) - 4, 0, [W, H]))
-        x1, y1 = (int(v) for v in np.clip(np.ceil(uv.max(0)) + 5, 0, [W, H]))
-        bgr = np.empty((H, W, 3), np.uint8)
-        bgr[:] = self.inner.background
-        depth, mask = np.zeros((H, W), np.float32), np.zeros((H, W), bool)
-        if x1 > x0 and y1 > y0:
-            K = camera.K.copy()
-            K[0, 2] -= x0
-            K[1, 2] -= y0
-            r = self.inner.render(pose, Camera(K, x1 - x0, y1 - y0, camera.dist), light=light)
-            bgr[y0:y1, x0:x1], depth[y0:y1, x0:x1], mask[y0:y1, x0:x1] = r.bgr, r.depth, r.mask
-        return Rendering(bgr, depth, mask)
-
-
-def synthetic_sequence(model, camera, n_frames: int, seed: int = 0, background_name=None, rot_speed_deg=2.0):
-    """Frames of :func:`gotrack_cv.data.synthetic.make_sequence` (variant "regular"), rendered
-    through :class:`_RoiRenderer` (same images, much faster)."""
-    from .data import images, synthetic
-    from .render import RaycastRenderer
-
-    poses = synthetic.smooth_trajectory(model, camera, n_frames, seed, rot_speed_deg=rot_speed_deg)
-    bg = images.background(camera.width, camera.height, seed,
-                           name=background_name or images.PHOTOS[seed % 9])
-    scene = synthetic.SceneRenderer(model, camera, seed, renderer=_RoiRenderer(RaycastRenderer(model)))
-    for i, T in enumerate(poses):
-        yield scene.frame(T, bg, index=i)
-
-
 def _status_lines(i, ok, score, event=""):
     return [f"frame {i}  {'ok' if ok else 'LOST'}  q={score:.2f}" + (f"  {event}" if event else "")]
 
@@ -343,7 +297,7 @@ def cmd_demo(args) -> int:
           f"{model.bbox[1][1] - model.bbox[0][1]:.0f} x {model.bbox[1][2] - model.bbox[0][2]:.0f} mm over the "
           f"scikit-image photo '{photo}', {args.frames} frames {camera.width}x{camera.height}, "
           f"flow {args.flow}, matcher {args.matcher}")
-    frames = list(_progress(synthetic_sequence(model, camera, args.frames, args.seed, photo),
+    frames = list(_progress(synthetic.make_sequence(model, camera, args.frames, args.seed, background_name=photo),
                             args.frames, "generating"))
     t_gen = time.perf_counter() - t_start
 

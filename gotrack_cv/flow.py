@@ -4,7 +4,7 @@
 (H, W, 3) uint8 BGR of equal size, ``flow`` (H, W, 2) float32 such that pixel ``(x, y)`` of
 ``img0`` moves to ``(x + flow[y, x, 0], y + flow[y, x, 1])`` in ``img1``.
 
-Select by name with :func:`create_flow` (``"dis"``, ``"dis_fast"``, ``"dis_medium"``,
+Select by name with :func:`create_flow` (``"dis"``, ``"dis_ultrafast"``, ``"dis_fast"``, ``"dis_medium"``,
 ``"farneback"``, ``"rlof"``, ``"deepflow"``, ``"tvl1"``, ``"onnx"``) or pass any object
 with a ``calc`` method.
 """
@@ -91,7 +91,10 @@ class _OptflowBackend(FlowBackend):
 
 
 _FLOWS: dict[str, Callable[..., FlowBackend]] = {
-    "dis": lambda **kw: DISFlow(**{"preset": "fast", **kw}),
+    # "dis": tuned for frame-to-frame tracking on ~160 px crops: the ultrafast preset at the
+    # finest scale 0 (measured on a rendered pair with 3 px motion: 0.14 px median error, vs 0.27
+    # at scale 1 and 0.94 at the preset's own scale 2; tracking drift drops ~2x)
+    "dis": lambda **kw: DISFlow(**{"preset": "ultrafast", "finest_scale": 0, **kw}),
     "dis_ultrafast": lambda **kw: DISFlow("ultrafast", **kw),
     "dis_fast": lambda **kw: DISFlow("fast", **kw),
     "dis_medium": lambda **kw: DISFlow("medium", **kw),

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from .camera import Camera, sample_bilinear
-from .geometry import as_pose, invert
+from .geometry import as_pose, invert, transform_points
 from .model import GREY, ObjectModel
 
 
@@ -52,7 +52,7 @@ class Renderer(ABC):
 
     @abstractmethod
     def render(self, pose, camera: Camera, normals: bool = False, triangle_ids: bool = False,
-               light: Light | None = None) -> Rendering:
+               light: Light | None = None, roi: bool = False) -> Rendering:
         """Render ``model`` at 4x4 model->camera ``pose`` as seen by ``camera``."""
 
 
@@ -110,9 +110,37 @@ class RaycastRenderer(Renderer):
         return g
 
     def render(self, pose, camera: Camera, normals: bool = False, triangle_ids: bool = False,
-               light: Light | None = None) -> Rendering:
-        o3d = self._o3d
+               light: Light | None = None, roi: bool = False) -> Rendering:
+        """``roi=True`` ray-casts only the object's image box (the box of the projected vertices,
+        as a sub-camera with a shifted principal point, exact with distortion too) and pastes it
+        into full-frame outputs: the cost follows the object's size, not the frame's."""
         T = as_pose(pose)
+        if not roi:
+            return self._render(T, camera, normals, triangle_ids, light)
+        W, H = camera.width, camera.height
+        P = transform_points(T, self.model.vertices)
+        x0, y0, x1, y1 = 0, 0, W, H
+        if np.all(P[:, 2] > 0):
+            uv = camera.project(P)
+            x0, y0 = (int(v) for v in np.clip(np.floor(uv.min(0)) - 4, 0, [W, H]))
+            x1, y1 = (int(v) for v in np.clip(np.ceil(uv.max(0)) + 5, 0, [W, H]))
+        out = Rendering(np.empty((H, W, 3), np.uint8), np.zeros((H, W), np.float32), np.zeros((H, W), bool),
+                        np.zeros((H, W, 3), np.float32) if normals else None,
+                        np.full((H, W), -1, np.int32) if triangle_ids else None)
+        out.bgr[:] = self.background
+        if x1 <= x0 or y1 <= y0:
+            return out
+        K = camera.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        r = self._render(T, Camera(K, x1 - x0, y1 - y0, camera.dist), normals, triangle_ids, light)
+        for name in ("bgr", "depth", "mask", "normals", "triangle_ids"):
+            if getattr(r, name) is not None:
+                getattr(out, name)[y0:y1, x0:x1] = getattr(r, name)
+        return out
+
+    def _render(self, T, camera: Camera, normals: bool, triangle_ids: bool, light: Light | None) -> Rendering:
+        o3d = self._o3d
         H, W = camera.height, camera.width
         d_cam = self._ray_grid(camera)
         Tc2m = invert(T)
@@ -197,7 +225,7 @@ class FilamentRenderer(Renderer):
         self.r.scene.set_background(np.r_[self.background[::-1] / 255.0, 1.0].astype(np.float32))
 
     def render(self, pose, camera: Camera, normals: bool = False, triangle_ids: bool = False,
-               light: Light | None = None) -> Rendering:
+               light: Light | None = None, roi: bool = False) -> Rendering:
         if normals or triangle_ids:
             raise NotImplementedError("FilamentRenderer renders colour and depth only; use RaycastRenderer")
         if camera.size != self.size:

@@ -25,6 +25,7 @@ from .crop import make_crop
 from .errors import GoTrackError, InvalidInputError
 from .flow import create_flow
 from .geometry import as_pose, transform_points
+from .match import _local_ncc as local_ncc
 from .model import ObjectModel
 from .pnp import PnPParams, refine_lm, solve_pnp
 from .refine import Correspondences, Refiner
@@ -78,18 +79,22 @@ class TrackerGoTrack:
         registration for ``ok``; ``mode``: ``"f2f"`` (GoTrack tracking) or ``"refine"`` (refine
         every frame from the last pose, no flow); ``refiner``: Refiner.Params used for
         registrations and (re-)initialisation; ``registration_iterations`` per fallback;
-        ``reacquire_every``: attempt re-acquisition every N frames while lost."""
+        ``reacquire_every``: attempt re-acquisition every N frames while lost;
+        ``max_f2f_frames``: a registration is forced after this many frame-to-frame frames in a
+        row (classical flow drifts by ~0.1-0.25 deg per frame where the paper's RAFT does not:
+        see docs/BENCHMARKS.md); ``min_ncc``: a propagated point counts as an inlier only if the
+        7x7 patches around it in both frames correlate at least this much."""
 
         tau_i: float = 0.8
         r: float = 2.0
         max_correspondences: int = 10000
         f2f_points: int = 1000
-        flow: object = "dis_ultrafast"
-        flow_kwargs: dict = field(default_factory=lambda: dict(finest_scale=1))
+        flow: object = "dis"
+        flow_kwargs: dict = field(default_factory=dict)
         crop_size: int = 160
         margin: float = 1.15
         f2f_solver: str = "lm"
-        threshold: float = 2.0
+        threshold: float = 3.0
         min_correspondences: float = 0.5
         min_score: float = 0.5
         mode: str = "f2f"
@@ -97,6 +102,9 @@ class TrackerGoTrack:
         registration_iterations: int = 2
         init_iterations: int = 5
         reacquire_every: int = 1
+        max_f2f_frames: int = 10
+        propagation: str = "consecutive"
+        min_ncc: float = 0.5
         seed: int = 0
 
     def __init__(self, model: ObjectModel, camera: Camera, params: "TrackerGoTrack.Params | None" = None,
@@ -104,6 +112,8 @@ class TrackerGoTrack:
         self.params = p = params or TrackerGoTrack.Params()
         if p.mode not in ("f2f", "refine"):
             raise InvalidInputError(f"mode: expected 'f2f' or 'refine', got {p.mode!r}")
+        if p.propagation not in ("keyframe", "consecutive"):
+            raise InvalidInputError(f"propagation: expected 'keyframe' or 'consecutive', got {p.propagation!r}")
         if p.f2f_solver not in ("lm", "ransac"):
             raise InvalidInputError(f"f2f_solver: expected 'lm' or 'ransac', got {p.f2f_solver!r}")
         if not 0.0 < p.tau_i <= 1.0:
@@ -140,11 +150,12 @@ class TrackerGoTrack:
         self.ok = False
         self.corr = Correspondences.empty()
         self._prev_gray = None
+        self._f2f_run = 0
         self._initialized = True
         res = self.refiner.refine(img, T, self.params.init_iterations)
         if res.ok:
             self._accept_registration(res.pose, res.score, res.correspondences)
-        self._prev_gray = as_gray(img)
+        self._prev_gray = self._key_gray = as_gray(img)
         return self.ok
 
     def update(self, image) -> tuple[bool, np.ndarray]:
@@ -157,6 +168,8 @@ class TrackerGoTrack:
         t0 = time.perf_counter()
         gray = as_gray(img)
         tm = self.stats.stage_ms
+        self._registered_now = False
+        was_ok = self.ok
         if not self.ok:
             self._reacquire(img)
         elif self.params.mode == "refine":
@@ -164,6 +177,10 @@ class TrackerGoTrack:
         else:
             self._track_step(img, gray, tm)
         self._prev_gray = gray
+        if self._registered_now:
+            self._key_gray = gray
+        self.last_event = ("lost" if not self.ok else "reacquired" if not was_ok
+                           else "registration" if self._registered_now else "f2f")
         self.stats.frames += 1
         self.stats.lost_frames += int(not self.ok)
         self.stats.total_ms += (time.perf_counter() - t0) * 1e3
@@ -172,7 +189,11 @@ class TrackerGoTrack:
     # -- steps -------------------------------------------------------------------------------------
     def _accept_registration(self, pose, score, corr: Correspondences):
         inl = corr.inliers
-        self._set_corr(corr.points3d[inl], corr.points2d[inl], corr.weights[inl])
+        X = corr.points3d[inl]
+        # anchor the 2D side at the accepted pose: the inliers agree with it to within the
+        # threshold, and their projections carry none of the matcher's per-point noise
+        self._set_corr(X, self.camera.project(transform_points(pose, X)), corr.weights[inl])
+        self._registered_now = True
         self._registered_count = max(min(len(self.corr), self.params.f2f_points), 1)
         self.pose, self.score = pose, float(score)
         self.ok = bool(score >= self.params.min_score and self.refiner.in_view(pose))
@@ -223,8 +244,9 @@ class TrackerGoTrack:
             V = make_crop(self.model, self.pose, self.camera, p.crop_size, p.margin)
         except InvalidInputError:
             return self._lose(0.0)
-        if len(self.corr) >= self.pnp.min_points:
-            prev = V.warp(self._prev_gray)
+        due = self._f2f_run >= p.max_f2f_frames
+        if len(self.corr) >= self.pnp.min_points and not due:
+            prev = V.warp(self._key_gray if p.propagation == "keyframe" else self._prev_gray)
             cur = V.warp(gray)
             t1 = time.perf_counter()
             flow = self.flow.calc(prev, cur)
@@ -243,18 +265,24 @@ class TrackerGoTrack:
             for k, dt in (("f2f_crop", t1 - t0), ("f2f_flow", t2 - t1), ("f2f_pnp", t3 - t2)):
                 tm[k] = tm.get(k, 0.0) + dt * 1e3
             if fit.ok:
+                # the moved points must also look the same in both frames (rejects flow over a
+                # blank, covered or unrelated frame, which PnP alone would happily fit)
+                fit.inliers &= _appearance_consistent(prev, cur, flow, uv, p.min_ncc)
                 ratio = float(fit.inliers.mean())
                 f2f_pose = V.pose_from_crop(fit.pose)
                 enough = fit.inliers.sum() >= p.min_correspondences * self._registered_count
                 if ratio >= p.tau_i and enough and self.refiner.in_view(f2f_pose):
                     self.stats.f2f_accepted += 1
-                    inl = fit.inliers
-                    self.corr = Correspondences(X[inl], V.crop_to_image(moved[inl]), self.corr.weights[inl],
-                                                np.ones(int(inl.sum()), bool))
+                    self._f2f_run += 1
+                    if p.propagation == "consecutive":  # the inliers move on to this frame
+                        inl = fit.inliers
+                        self.corr = Correspondences(X[inl], V.crop_to_image(moved[inl]), self.corr.weights[inl],
+                                                    np.ones(int(inl.sum()), bool))
                     self.pose, self.score, self.last_good = f2f_pose, ratio, f2f_pose
                     return
         # model-to-frame registration, fused with the propagated correspondences
         t4 = time.perf_counter()
+        self._f2f_run = 0
         self.stats.registrations += 1
         start = f2f_pose if f2f_pose is not None else self.pose
         try:
@@ -285,3 +313,12 @@ class TrackerGoTrack:
         pose = crop.pose_from_crop(fit.pose)
         inl = fit.inliers
         self._accept_registration(pose, q, Correspondences(Xa, crop.crop_to_image(xa), wa, inl))
+
+
+def _appearance_consistent(prev, cur, flow, uv, min_ncc: float) -> np.ndarray:
+    """(N,) bool: local NCC between ``prev`` and ``cur`` pulled back along ``flow`` at ``uv``."""
+    H, W = prev.shape[:2]
+    gy, gx = np.mgrid[0:H, 0:W].astype(np.float32)
+    back = cv2.remap(cur, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    ncc, _ = local_ncc(prev.astype(np.float32), back.astype(np.float32), 7)
+    return sample_bilinear(ncc, uv[:, 0], uv[:, 1])[:, 0] >= min_ncc

@@ -95,29 +95,9 @@ def draw_axes(image, camera: Camera, pose, length: float, thickness: int = 2) ->
 
 
 def render_mask(renderer, camera: Camera, pose) -> np.ndarray:
-    """(H, W) bool silhouette of ``renderer.model`` at ``pose``, full frame.
-
-    Only the box around the projected model is ray-cast (a sub-camera with a shifted principal
-    point, exact with distortion too), so the cost follows the object's size, not the frame's.
-    """
-    T = as_pose(pose)
-    model = renderer.model
-    H, W = camera.height, camera.width
-    out = np.zeros((H, W), bool)
-    P = transform_points(T, np.vstack([model.vertices, model.sample_points(2000)]))
-    x0, y0, x1, y1 = 0, 0, W, H
-    if np.all(P[:, 2] > 0):
-        uv = camera.project(P)
-        lo, hi = np.floor(uv.min(0)) - 4, np.ceil(uv.max(0)) + 5
-        x0, y0 = (int(v) for v in np.clip(lo, 0, [W, H]))
-        x1, y1 = (int(v) for v in np.clip(hi, 0, [W, H]))
-        if x1 <= x0 or y1 <= y0:
-            return out
-    K = camera.K.copy()
-    K[0, 2] -= x0
-    K[1, 2] -= y0
-    out[y0:y1, x0:x1] = renderer.render(T, Camera(K, x1 - x0, y1 - y0, camera.dist)).mask
-    return out
+    """(H, W) bool silhouette of ``renderer.model`` at ``pose``, full frame (only the object's
+    image box is ray-cast)."""
+    return renderer.render(as_pose(pose), camera, roi=True).mask
 
 
 def draw_pose(image, renderer, camera: Camera, pose, color=(0, 255, 0), axes: bool = True,

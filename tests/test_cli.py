@@ -22,7 +22,7 @@ def data(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
     model = meshes.textured_box(seed=0)
     camera = synthetic.rbot_camera().scaled(0.5)  # 320 x 256: fast
-    frames = list(cli.synthetic_sequence(model, camera, N_FRAMES, seed=4))
+    frames = list(synthetic.make_sequence(model, camera, N_FRAMES, seed=4))
     model.save(d / "box.obj")
     (d / "camera.json").write_text(json.dumps(camera.to_dict()))
     K = camera.K

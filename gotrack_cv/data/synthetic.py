@@ -61,7 +61,7 @@ class SceneRenderer:
               occluder_center=None, index: int = 0) -> Frame:
         """Render ``pose`` over ``bg`` (H, W, 3); ``occluder_center`` (x, y) px places the occluder."""
         c = corruption or Corruption()
-        r = self.renderer.render(pose, self.camera, light=light)
+        r = self.renderer.render(pose, self.camera, light=light, roi=True)
         img = np.where(r.mask[..., None], r.bgr, bg).astype(np.uint8)
         # soften the silhouette a little, as a real camera would
         edge = cv2.dilate(r.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) ^ cv2.erode(

@@ -1,0 +1,120 @@
+"""TrackerGoTrack on rendered sequences with known ground truth."""
+import cv2
+import numpy as np
+import pytest
+
+import gotrack_cv as g
+from gotrack_cv.data.synthetic import make_sequence
+from gotrack_cv.errors import GoTrackError, InvalidInputError
+from gotrack_cv.geometry import rotation_error_deg, translation_error
+
+
+@pytest.fixture(scope="module")
+def sequence(box, camera):
+    return list(make_sequence(box, camera, n_frames=50, seed=3))
+
+
+@pytest.fixture(scope="module")
+def slow_sequence(box, camera):
+    return list(make_sequence(box, camera, n_frames=40, seed=4, rot_speed_deg=1.0))
+
+
+def run(tracker, frames):
+    tracker.init(frames[0].bgr, frames[0].pose)
+    out = [tracker.update(f.bgr) for f in frames[1:]]
+    rot = [rotation_error_deg(p, f.pose) for (_, p), f in zip(out, frames[1:])]
+    tra = [translation_error(p, f.pose) for (_, p), f in zip(out, frames[1:])]
+    return out, np.array(rot), np.array(tra)
+
+
+def test_tracks_accurately_and_uses_frame_to_frame(box, camera, sequence):
+    tr = g.TrackerGoTrack.create(box, camera)
+    out, rot, tra = run(tr, sequence)
+    assert all(ok for ok, _ in out)
+    # (a face-on view of the box late in this sequence makes rotation ill-conditioned for any
+    # monocular method: bound the 90th percentile rather than the worst frame)
+    assert np.percentile(rot, 90) < 5.0 and np.median(rot) < 2.0
+    assert np.percentile(tra, 90) < 10.0 and np.median(tra) < 4.0  # mm, object 500 mm away
+    st = tr.stats
+    assert st.frames == len(sequence) - 1
+    assert st.f2f_accepted >= 0.75 * st.frames  # most frames need no registration
+    assert st.registrations <= 0.25 * st.frames
+    assert 0.8 <= tr.score <= 1.0
+    assert set(st.stage_ms) >= {"f2f_flow", "f2f_pnp"}
+
+
+def test_refine_every_frame_mode(box, camera, sequence):
+    tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(mode="refine"))
+    out, rot, tra = run(tr, sequence[:12])
+    assert all(ok for ok, _ in out) and rot.max() < 3.0
+    assert tr.stats.registrations == tr.stats.frames and tr.stats.f2f_accepted == 0
+
+
+def test_loss_is_reported_and_recovered(box, camera, slow_sequence):
+    frames = slow_sequence
+    tr = g.TrackerGoTrack.create(box, camera)
+    tr.init(frames[0].bgr, frames[0].pose)
+    oks, events = [], []
+    for i, f in enumerate(frames[1:], 1):
+        img = np.zeros_like(f.bgr) if 15 <= i < 19 else f.bgr  # blank frames: camera covered
+        ok, pose = tr.update(img)
+        oks.append(ok)
+        events.append(tr.last_event)
+        if 15 <= i < 19:
+            assert not ok and tr.score < 0.5 and tr.last_event == "lost"
+        if tr.last_event == "reacquired":
+            assert rotation_error_deg(pose, f.pose) < 3.0
+    assert all(oks[:14])
+    assert all(oks[-10:])  # re-acquired without user action
+    assert tr.stats.reacquisitions >= 1 and "reacquired" in events
+
+
+def test_object_leaving_view_is_a_state(box, camera, sequence):
+    tr = g.TrackerGoTrack.create(box, camera)
+    tr.init(sequence[0].bgr, sequence[0].pose)
+    bg = sequence[0].bgr.copy()
+    bg[:] = cv2.GaussianBlur(sequence[0].bgr, (0, 0), 30)  # object gone
+    oks = [tr.update(bg)[0] for _ in range(3)]
+    assert not any(oks)
+    ok, pose = tr.update(sequence[1].bgr)  # it comes back near the last pose
+    assert ok and rotation_error_deg(pose, sequence[1].pose) < 3.0
+
+
+@pytest.mark.parametrize("flow", [f for f in g.available_flows() if f != "onnx"])
+def test_every_flow_backend_tracks(box, camera, sequence, flow):
+    tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(flow=flow, flow_kwargs={}))
+    out, rot, _ = run(tr, sequence[:4])
+    assert all(ok for ok, _ in out) and rot.max() < 3.0
+
+
+def test_user_flow_object(box, camera, sequence):
+    class Farneback(g.FlowBackend):
+        calls = 0
+
+        def calc(self, a, b):
+            Farneback.calls += 1
+            return cv2.calcOpticalFlowFarneback(g.camera.as_gray(a), g.camera.as_gray(b), None,
+                                                0.5, 3, 15, 3, 5, 1.2, 0)
+
+    tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(flow=Farneback()))
+    out, rot, _ = run(tr, sequence[:4])
+    assert Farneback.calls >= 3 and rot.max() < 3.0
+
+
+def test_bad_input(box, camera, sequence):
+    tr = g.TrackerGoTrack.create(box, camera)
+    with pytest.raises(GoTrackError, match="before init"):
+        tr.update(sequence[0].bgr)
+    bad = sequence[0].pose.copy()
+    bad[1, 3] = np.nan
+    with pytest.raises(InvalidInputError, match="NaN"):
+        tr.init(sequence[0].bgr, bad)
+    tr.init(sequence[0].bgr, sequence[0].pose)
+    with pytest.raises(InvalidInputError, match="does not match"):
+        tr.update(cv2.resize(sequence[1].bgr, (320, 256)))
+    with pytest.raises(InvalidInputError, match="tau_i"):
+        g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(tau_i=1.5))
+    # grayscale and BGRA frames are converted, not rejected
+    ok1, _ = tr.update(cv2.cvtColor(sequence[1].bgr, cv2.COLOR_BGR2GRAY))
+    ok2, p2 = tr.update(cv2.cvtColor(sequence[2].bgr, cv2.COLOR_BGR2BGRA))
+    assert ok1 and ok2 and rotation_error_deg(p2, sequence[2].pose) < 3.0
