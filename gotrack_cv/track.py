@@ -103,7 +103,6 @@ class TrackerGoTrack:
         init_iterations: int = 5
         reacquire_every: int = 1
         max_f2f_frames: int = 10
-        propagation: str = "consecutive"
         min_ncc: float = 0.5
         seed: int = 0
 
@@ -112,8 +111,6 @@ class TrackerGoTrack:
         self.params = p = params or TrackerGoTrack.Params()
         if p.mode not in ("f2f", "refine"):
             raise InvalidInputError(f"mode: expected 'f2f' or 'refine', got {p.mode!r}")
-        if p.propagation not in ("keyframe", "consecutive"):
-            raise InvalidInputError(f"propagation: expected 'keyframe' or 'consecutive', got {p.propagation!r}")
         if p.f2f_solver not in ("lm", "ransac"):
             raise InvalidInputError(f"f2f_solver: expected 'lm' or 'ransac', got {p.f2f_solver!r}")
         if not 0.0 < p.tau_i <= 1.0:
@@ -155,7 +152,7 @@ class TrackerGoTrack:
         res = self.refiner.refine(img, T, self.params.init_iterations)
         if res.ok:
             self._accept_registration(res.pose, res.score, res.correspondences)
-        self._prev_gray = self._key_gray = as_gray(img)
+        self._prev_gray = as_gray(img)
         return self.ok
 
     def update(self, image) -> tuple[bool, np.ndarray]:
@@ -177,8 +174,6 @@ class TrackerGoTrack:
         else:
             self._track_step(img, gray, tm)
         self._prev_gray = gray
-        if self._registered_now:
-            self._key_gray = gray
         self.last_event = ("lost" if not self.ok else "reacquired" if not was_ok
                            else "registration" if self._registered_now else "f2f")
         self.stats.frames += 1
@@ -246,7 +241,7 @@ class TrackerGoTrack:
             return self._lose(0.0)
         due = self._f2f_run >= p.max_f2f_frames
         if len(self.corr) >= self.pnp.min_points and not due:
-            prev = V.warp(self._key_gray if p.propagation == "keyframe" else self._prev_gray)
+            prev = V.warp(self._prev_gray)
             cur = V.warp(gray)
             t1 = time.perf_counter()
             flow = self.flow.calc(prev, cur)
@@ -274,10 +269,9 @@ class TrackerGoTrack:
                 if ratio >= p.tau_i and enough and self.refiner.in_view(f2f_pose):
                     self.stats.f2f_accepted += 1
                     self._f2f_run += 1
-                    if p.propagation == "consecutive":  # the inliers move on to this frame
-                        inl = fit.inliers
-                        self.corr = Correspondences(X[inl], V.crop_to_image(moved[inl]), self.corr.weights[inl],
-                                                    np.ones(int(inl.sum()), bool))
+                    inl = fit.inliers  # the inliers move on to this frame
+                    self.corr = Correspondences(X[inl], V.crop_to_image(moved[inl]), self.corr.weights[inl],
+                                                np.ones(int(inl.sum()), bool))
                     self.pose, self.score, self.last_good = f2f_pose, ratio, f2f_pose
                     return
         # model-to-frame registration, fused with the propagated correspondences
