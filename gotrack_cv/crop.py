@@ -43,10 +43,10 @@ class VirtualCrop:
         return cv2.remap(image, mx, my, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=border_value)
 
     def _distorted_maps(self):
-        w, h = self.camera.size
-        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-        uv = self.crop_to_image(np.stack([u.ravel(), v.ravel()], 1)).astype(np.float32)
-        return uv[:, 0].reshape(h, w), uv[:, 1].reshape(h, w)
+        """Source (distorted) pixel of every crop pixel: ``cv2.initUndistortRectifyMap`` with the
+        crop's rotation as the rectification and its K as the new camera matrix."""
+        return cv2.initUndistortRectifyMap(self.source.K, self.source.dist, self.R, self.camera.K,
+                                           self.camera.size, cv2.CV_32FC1)
 
     def pose_to_crop(self, pose) -> np.ndarray:
         """Model->source-camera pose -> model->crop-camera pose."""
