@@ -96,7 +96,7 @@ class TrackerGoTrack:
         f2f_solver: str = "lm"
         threshold: float = 3.0
         min_correspondences: float = 0.5
-        min_score: float = 0.5
+        min_score: float = 0.4
         mode: str = "f2f"
         refiner: Refiner.Params = field(default_factory=Refiner.Params)
         registration_iterations: int = 2
