@@ -162,3 +162,25 @@ def test_results_csv_errors(tmp_path):
     (tmp_path / "c.csv").write_text("a,b\n")
     with pytest.raises(ModelFileError, match="header"):
         read_results_csv(tmp_path / "c.csv")
+
+
+def test_synthetic_sequence_round_trips_through_bop(tmp_path):
+    import gotrack_cv as g
+    from gotrack_cv.data import bop, meshes, synthetic
+
+    model = meshes.textured_box()
+    cam = synthetic.rbot_camera().scaled(0.5)
+    frames = list(synthetic.make_sequence(model, cam, n_frames=3, seed=2, variant="occlusion"))
+    scene_dir = synthetic.write_bop(frames, tmp_path, model, cam, obj_id=5)
+    scene = bop.read_scene(scene_dir)
+    assert scene.im_ids == [0, 1, 2]
+    for f in frames:
+        (obj_id, pose), = scene.gt(f.index)
+        assert obj_id == 5 and np.allclose(pose, f.pose, atol=1e-6)
+        np.testing.assert_array_equal(scene.image(f.index), f.bgr)
+        assert scene.gt_info(f.index)[0]["visib_fract"] == pytest.approx(f.visib_fract)
+    np.testing.assert_allclose(scene.camera(0).K, cam.K)
+    info = bop.read_models_info(tmp_path / "models" / "models_info.json")
+    assert info[5]["diameter"] == pytest.approx(model.diameter)
+    loaded = g.ObjectModel.load(tmp_path / "models" / "obj_000005.obj")
+    assert loaded.diameter == pytest.approx(model.diameter, rel=1e-6)

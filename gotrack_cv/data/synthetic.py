@@ -209,3 +209,43 @@ def make_refinement_samples(model, camera: Camera | None = None, n: int = 20, se
         light = Light(direction=tuple(rng.normal(size=2) * 0.5) + (-1.0,), ambient=rng.uniform(0.3, 0.5),
                       diffuse=rng.uniform(0.5, 0.8))
         yield scene.frame(T, bg, light, corruption, index=i)
+
+
+def write_bop(frames, dataset_dir, model, camera: Camera, obj_id: int = 1, scene_id: int = 1,
+              depth: bool = False, progress: bool = False):
+    """Write synthetic :class:`Frame` objects as a BOP dataset: ``models/obj_{obj_id:06d}.ply``
+    (``.obj`` for a UV-textured model) and ``models_info.json``, and ``<split>/{scene_id:06d}/`` with rgb/, scene_camera.json,
+    scene_gt.json and scene_gt_info.json (``visib_fract``, ``bbox_obj``, ``bbox_visib``, pixel
+    counts).  ``dataset_dir`` is the split folder's parent: the scene goes to
+    ``dataset_dir/test/{scene_id:06d}``.  Returns the scene folder."""
+    from pathlib import Path
+
+    from .bop import BopSceneWriter, write_models_info
+
+    root = Path(dataset_dir)
+    (root / "models").mkdir(parents=True, exist_ok=True)
+    # BOP meshes are PLY with vertex colours; a UV-textured model is written as OBJ + texture
+    model.save(root / "models" / f"obj_{obj_id:06d}.{'obj' if model.texture is not None else 'ply'}")
+    write_models_info(root / "models" / "models_info.json", {obj_id: {
+        "diameter": model.diameter, "min_x": model.bbox[0][0], "min_y": model.bbox[0][1], "min_z": model.bbox[0][2],
+        "size_x": model.bbox[1][0] - model.bbox[0][0], "size_y": model.bbox[1][1] - model.bbox[0][1],
+        "size_z": model.bbox[1][2] - model.bbox[0][2]}})
+    scene_dir = root / "test" / f"{scene_id:06d}"
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, desc="writing BOP", unit="frame")
+    with BopSceneWriter(scene_dir) as w:
+        for f in frames:
+            info = {"visib_fract": f.visib_fract, "px_count_all": int(f.mask.sum()),
+                    "px_count_visib": int(f.visible.sum()), "bbox_obj": _bbox(f.mask), "bbox_visib": _bbox(f.visible)}
+            w.add_frame(f.index, f.bgr, camera, [(obj_id, f.pose)], [info], depth=f.depth if depth else None)
+    return scene_dir
+
+
+def _bbox(mask: np.ndarray) -> list:
+    """BOP box [x, y, w, h] of a mask ([-1, -1, -1, -1] when empty)."""
+    if not mask.any():
+        return [-1, -1, -1, -1]
+    x, y, w, h = cv2.boundingRect(mask.astype(np.uint8))
+    return [int(x), int(y), int(w), int(h)]
