@@ -48,12 +48,12 @@ frames = list(make_sequence(model, camera, 20, seed=2))
 
 variants = {
     # name -> (flow, flow_kwargs, matcher)
-    "default (dis_ultrafast + flow)": ("dis_ultrafast", dict(finest_scale=1), "flow"),
-    "flow by name: farneback": ("farneback", {}, "flow"),     # flow_kwargs={}: the default holds DIS options
+    "default (dis + flow)": ("dis", {}, "flow"),
+    "flow by name: farneback": ("farneback", {}, "flow"),
     "flow by object: HalfResDIS()": (HalfResDIS(), {}, "flow"),
     "flow registered: 'half_res_dis'": ("half_res_dis", {}, "flow"),
-    "matcher by name: xfeat+flow (ONNX)": ("dis_ultrafast", dict(finest_scale=1), "xfeat+flow"),
-    "matcher by object: FlowMatcher(dis_fast)": ("dis_ultrafast", dict(finest_scale=1), FlowMatcher(flow="dis_fast")),
+    "matcher by name: xfeat+flow (ONNX)": ("dis", {}, "xfeat+flow"),
+    "matcher by object: FlowMatcher(dis_fast)": ("dis", {}, FlowMatcher(flow="dis_fast")),
 }
 print(f"\n{'variant':44s} {'rot deg':>8s} {'trans mm':>9s} {'ms/frame':>9s} {'registr.':>9s}")
 for name, (flow, flow_kwargs, matcher) in variants.items():

@@ -191,7 +191,7 @@ class FrameSource:
 
 
 def _flow_spec(name, model=None):
-    """(flow, flow_kwargs) for TrackerGoTrack.Params: DIS keeps the tracker's finest_scale=1."""
+    """(flow, flow_kwargs) for TrackerGoTrack.Params."""
     from .flow import available_flows
 
     if name not in available_flows():
@@ -201,7 +201,7 @@ def _flow_spec(name, model=None):
         return name, dict(model=str(model))
     if name == "onnx":
         raise CliError("--flow onnx needs --flow-model PATH.onnx (see models/README.md)")
-    return name, (dict(finest_scale=1) if name.startswith("dis") else {})
+    return name, {}
 
 
 def _matcher_spec(name, model=None):
@@ -529,14 +529,14 @@ def _models(args, scenes):
         raise CliError(f"{mdir}: models folder not found")
     info = read_models_info(mdir / "models_info.json") if (mdir / "models_info.json").is_file() else {}
     out = {}
-    for p in sorted(mdir.glob("obj_*.ply")):
+    for p in sorted(q for q in mdir.glob("obj_*.*") if q.suffix.lower() in (".ply", ".obj", ".glb", ".stl")):
         try:
             oid = int(p.stem.split("_")[1])
         except (IndexError, ValueError):
             continue
         out[oid] = (p, info.get(oid, {}))
     if not out:
-        raise CliError(f"{mdir}: no obj_XXXXXX.ply meshes in the models folder")
+        raise CliError(f"{mdir}: no obj_XXXXXX.ply (or .obj/.glb/.stl) meshes in the models folder")
     return out
 
 
@@ -717,6 +717,25 @@ def cmd_eval(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# generate
+# ---------------------------------------------------------------------------------------------
+def cmd_generate(args) -> int:
+    from .data import meshes, synthetic
+
+    if args.frames < 1:
+        raise CliError(f"--frames: need at least 1 frame, got {args.frames}")
+    model = {"box": lambda: meshes.textured_box(seed=args.seed),
+             "blob": lambda: meshes.textured_blob(triangles=20000, seed=args.seed),
+             "blob_untextured": lambda: meshes.textured_blob(triangles=20000, seed=args.seed, textured=False)}[args.object]()
+    camera = synthetic.rbot_camera()
+    frames = synthetic.make_sequence(model, camera, args.frames, args.seed, variant=args.variant)
+    scene = synthetic.write_bop(_progress(frames, args.frames, "generating"), args.out, model, camera, depth=args.depth)
+    print(f"wrote {args.frames} frames ({args.variant}, {args.object}) to {scene}; "
+          f"try: gotrack-cv eval {scene} --out {Path(args.out) / 'eval'}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
 # info
 # ---------------------------------------------------------------------------------------------
 def cmd_info(args) -> int:
@@ -753,7 +772,7 @@ def cmd_info(args) -> int:
 # ---------------------------------------------------------------------------------------------
 def _add_backend_args(p, flow=True):
     if flow:
-        p.add_argument("--flow", default="dis_ultrafast", help="frame-to-frame flow backend (gotrack-cv info lists them)")
+        p.add_argument("--flow", default="dis", help="frame-to-frame flow backend (gotrack-cv info lists them)")
         p.add_argument("--flow-model", help="ONNX flow model for --flow onnx")
     p.add_argument("--matcher", default="flow", help="model-to-frame matcher (gotrack-cv info lists them)")
     p.add_argument("--matcher-model", help="ONNX model for --matcher onnx")
@@ -819,6 +838,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="gotrack_eval", help="output folder (default ./gotrack_eval)")
     _add_backend_args(p)
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("generate", help="write a synthetic BOP-format sequence with ground truth (no downloads)")
+    p.add_argument("out", help="dataset folder (models/ and test/000001/ are written into it)")
+    p.add_argument("--frames", type=int, default=100)
+    p.add_argument("--variant", default="regular", choices=("regular", "dynamic_light", "noisy", "occlusion"))
+    p.add_argument("--object", default="box", choices=("box", "blob", "blob_untextured"))
+    p.add_argument("--depth", action="store_true", help="also write depth/ (uint16 mm)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("info", help="versions, flow backends, matchers, ONNX providers")
     p.set_defaults(func=cmd_info)

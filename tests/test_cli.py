@@ -279,3 +279,12 @@ def test_usage_error_exits_2(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["track", "--mesh", "x.ply"])
     assert e.value.code == 2
+
+
+def test_generate_then_eval(tmp_path, capsys):
+    rc, out, _ = run_main(capsys, "generate", tmp_path / "ds", "--frames", 4, "--variant", "noisy")
+    assert rc == 0 and (tmp_path / "ds" / "test" / "000001" / "scene_gt.json").is_file()
+    rc, out, _ = run_main(capsys, "eval", tmp_path / "ds" / "test" / "000001", "--out", tmp_path / "ev")
+    assert rc == 0 and (tmp_path / "ev" / "report.json").is_file()
+    report = json.loads((tmp_path / "ev" / "report.json").read_text())
+    assert "5cm5deg" in json.dumps(report)

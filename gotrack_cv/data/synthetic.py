@@ -212,7 +212,7 @@ def make_refinement_samples(model, camera: Camera | None = None, n: int = 20, se
 
 
 def write_bop(frames, dataset_dir, model, camera: Camera, obj_id: int = 1, scene_id: int = 1,
-              depth: bool = False, progress: bool = False):
+              depth: bool = False):
     """Write synthetic :class:`Frame` objects as a BOP dataset: ``models/obj_{obj_id:06d}.ply``
     (``.obj`` for a UV-textured model) and ``models_info.json``, and ``<split>/{scene_id:06d}/`` with rgb/, scene_camera.json,
     scene_gt.json and scene_gt_info.json (``visib_fract``, ``bbox_obj``, ``bbox_visib``, pixel
@@ -231,10 +231,6 @@ def write_bop(frames, dataset_dir, model, camera: Camera, obj_id: int = 1, scene
         "size_x": model.bbox[1][0] - model.bbox[0][0], "size_y": model.bbox[1][1] - model.bbox[0][1],
         "size_z": model.bbox[1][2] - model.bbox[0][2]}})
     scene_dir = root / "test" / f"{scene_id:06d}"
-    if progress:
-        from tqdm import tqdm
-
-        frames = tqdm(frames, desc="writing BOP", unit="frame")
     with BopSceneWriter(scene_dir) as w:
         for f in frames:
             info = {"visib_fract": f.visib_fract, "px_count_all": int(f.mask.sum()),
