@@ -286,5 +286,5 @@ def test_generate_then_eval(tmp_path, capsys):
     assert rc == 0 and (tmp_path / "ds" / "test" / "000001" / "scene_gt.json").is_file()
     rc, out, _ = run_main(capsys, "eval", tmp_path / "ds" / "test" / "000001", "--out", tmp_path / "ev")
     assert rc == 0 and (tmp_path / "ev" / "report.json").is_file()
-    report = json.loads((tmp_path / "ev" / "report.json").read_text())
-    assert "5cm5deg" in json.dumps(report)
+    summary = json.loads((tmp_path / "ev" / "report.json").read_text())["summary"]["all"]
+    assert summary["n"] == 3 and summary["success_5cm5deg"] >= 66.0
