@@ -214,17 +214,22 @@ class TrackerGoTrack:
     def _reacquire(self, img):
         if self.stats.lost_frames % max(self.params.reacquire_every, 1):
             return
-        self.stats.registrations += 1
-        res = self.refiner.refine(img, self.last_good, self.params.init_iterations)
+        res = self._full_refine(img, self.last_good, self.params.init_iterations, "reacquire")
         if res.ok:
             self.stats.reacquisitions += 1
             self._accept_registration(res.pose, res.score, res.correspondences)
         else:
             self.score = res.score
 
-    def _refine_step(self, img):
+    def _full_refine(self, img, pose, iterations, stage):
+        """A complete refinement (counted as a registration, timed as ``stage``)."""
         self.stats.registrations += 1
-        res = self.refiner.refine(img, self.pose, self.params.registration_iterations)
+        res = self.refiner.refine(img, pose, iterations)
+        self.stats.stage_ms[stage] = self.stats.stage_ms.get(stage, 0.0) + res.timings.get("total", 0.0)
+        return res
+
+    def _refine_step(self, img):
+        res = self._full_refine(img, self.pose, self.params.registration_iterations, "refine")
         if res.ok:
             self._accept_registration(res.pose, res.score, res.correspondences)
         else:
