@@ -33,7 +33,7 @@ import onnxruntime as ort
 from .camera import as_bgr
 from .errors import InvalidInputError, ModelFileError
 from .flow import FlowBackend, register_flow
-from .match import Matcher, Matches, Template, create_matcher, register_matcher
+from .match import CombinedMatcher, Matcher, Matches, Template, create_matcher, register_matcher  # noqa: F401
 
 DEFAULT_XFEAT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models", "xfeat.onnx")
 IMAGENET_MEAN = np.float32([0.485, 0.456, 0.406])
@@ -286,31 +286,7 @@ class OnnxFlowVisibilityMatcher(Matcher):
         return Matches(txy, txy + flow[ys, xs], vis[ys, xs].astype(np.float32))
 
 
-class CombinedMatcher(Matcher):
-    """Concatenated matches of several matchers, e.g. XFeat (large errors) + dense flow (precision).
-
-    ``matchers``: names (resolved now with :func:`~gotrack_cv.match.create_matcher`) or Matcher
-    instances; ``kwargs[name]`` is the kwargs dict for the matcher called ``name``.
-    ``n_candidates`` of the result: sum over the parts of max(n_candidates, matches).
-    """
-
-    def __init__(self, matchers=("xfeat", "flow"), **kwargs):
-        names = [m.lower() for m in matchers if isinstance(m, str)]
-        if set(kwargs) - set(names):
-            raise InvalidInputError(f"matcher kwargs {sorted(set(kwargs) - set(names))} name no matcher in {names}")
-        self.matchers = [create_matcher(m, **kwargs.get(m.lower(), {})) if isinstance(m, str) else create_matcher(m)
-                         for m in matchers]
-        self.name = "+".join(m.name for m in self.matchers)
-
-    def match(self, template: Template, crop_bgr: np.ndarray) -> Matches:
-        parts = [m.match(template, crop_bgr) for m in self.matchers]
-        out = Matches.concat(parts)
-        out.n_candidates = sum(max(p.n_candidates, len(p)) for p in parts)
-        return out
-
-
 register_matcher("xfeat", XFeatMatcher)
 register_matcher("onnx", OnnxFlowVisibilityMatcher)
-register_matcher("combined", CombinedMatcher)
 register_matcher("xfeat+flow", lambda **kw: CombinedMatcher(("xfeat", "flow"), **kw))
 register_flow("onnx", OnnxFlow)

@@ -40,12 +40,23 @@ def test_pose_convention_survives_refinement(refiner, scenes):
 
 
 def test_poorly_textured_object_converges(grey_blob, camera):
+    """A uniformly coloured blob over a photo, lit from the side (its shadowed rim is dark on a
+    dark background): silhouette and shading carry the signal (the default matcher's shading part)."""
+    from gotrack_cv.metrics import adds
+
     s = next(make_refinement_samples(grey_blob, camera, n=1, seed=3))
     ref = g.Refiner.create(grey_blob, camera)
     P = perturb_pose(s.pose, np.random.default_rng(0), 5.0, 3.0)
     res = ref.refine(s.bgr, P)
-    assert rotation_error_deg(res.pose, s.pose) < rotation_error_deg(P, s.pose)
+    pts = grey_blob.sample_points(500)
+    assert rotation_error_deg(res.pose, s.pose) < min(2.0, rotation_error_deg(P, s.pose))
     assert translation_error(res.pose, s.pose) < translation_error(P, s.pose)
+    assert adds(res.pose, s.pose, pts) < min(0.02 * grey_blob.diameter, adds(P, s.pose, pts))
+    assert res.ok and res.score >= 0.5
+    # flow alone (brightness constancy on shading) cannot do it: that is what the shading part adds
+    flow_only = g.Refiner.create(grey_blob, camera, g.Refiner.Params(matcher_kwargs=dict(shading=False),
+                                                                      hypotheses_deg=0))
+    assert not flow_only.refine(s.bgr, P).ok
 
 
 def test_hypotheses_pick_the_right_one(refiner, scenes, box):
