@@ -190,30 +190,20 @@ class FrameSource:
                 yield i, str(p), img
 
 
-def _flow_spec(name, model=None):
-    """(flow, flow_kwargs) for TrackerGoTrack.Params."""
+def _backend_spec(kind: str, name: str, model=None):
+    """(name, kwargs) of a ``--flow`` or ``--matcher`` choice (``kind``), checked against the
+    registry; ``model`` is the ONNX file for the ``onnx`` backends."""
     from .flow import available_flows
-
-    if name not in available_flows():
-        raise CliError(f"--flow: unknown backend {name!r}; available: {', '.join(available_flows())}")
-    if model is not None:
-        _need_file(model, "flow model")
-        return name, dict(model=str(model))
-    if name == "onnx":
-        raise CliError("--flow onnx needs --flow-model PATH.onnx (see models/README.md)")
-    return name, {}
-
-
-def _matcher_spec(name, model=None):
     from .match import available_matchers
 
-    if name not in available_matchers():
-        raise CliError(f"--matcher: unknown matcher {name!r}; available: {', '.join(available_matchers())}")
+    available = available_flows() if kind == "flow" else available_matchers()
+    if name not in available:
+        raise CliError(f"--{kind}: unknown {kind} {name!r}; available: {', '.join(available)}")
     if model is not None:
-        _need_file(model, "matcher model")
+        _need_file(model, f"{kind} model")
         return name, dict(model=str(model))
     if name == "onnx":
-        raise CliError("--matcher onnx needs --matcher-model PATH.onnx (see models/README.md)")
+        raise CliError(f"--{kind} onnx needs --{kind}-model PATH.onnx (see models/README.md)")
     return name, {}
 
 
@@ -221,8 +211,8 @@ def _tracker(model, camera, args):
     from .refine import Refiner
     from .track import TrackerGoTrack
 
-    flow, fkw = _flow_spec(args.flow, getattr(args, "flow_model", None))
-    matcher, mkw = _matcher_spec(args.matcher, getattr(args, "matcher_model", None))
+    flow, fkw = _backend_spec("flow", args.flow, getattr(args, "flow_model", None))
+    matcher, mkw = _backend_spec("matcher", args.matcher, getattr(args, "matcher_model", None))
     params = TrackerGoTrack.Params(flow=flow, flow_kwargs=fkw,
                                    refiner=Refiner.Params(matcher=matcher, matcher_kwargs=mkw))
     return TrackerGoTrack.create(model, camera, params)
@@ -231,7 +221,7 @@ def _tracker(model, camera, args):
 def _refiner(model, camera, args, **kw):
     from .refine import Refiner
 
-    matcher, mkw = _matcher_spec(args.matcher, getattr(args, "matcher_model", None))
+    matcher, mkw = _backend_spec("matcher", args.matcher, getattr(args, "matcher_model", None))
     return Refiner.create(model, camera, Refiner.Params(matcher=matcher, matcher_kwargs=mkw, **kw))
 
 
