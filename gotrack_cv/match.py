@@ -229,7 +229,7 @@ class FlowMatcher(Matcher):
         ta = cv2.cvtColor(template.bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
         cb = cv2.remap(cv2.cvtColor(crop_bgr, cv2.COLOR_BGR2GRAY).astype(np.float32), map_x, map_y,
                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        ncc, std_a = _local_ncc(ta, cb, self.ncc_window)
+        ncc, std_a = local_ncc(ta, cb, self.ncc_window)
         weight = np.exp(-(fb / self.fb_sigma) ** 2) * np.clip(ncc, 0.0, 1.0)
         if self.texture_sigma > 0:  # texture = high-pass detail inside the mask (not shading, not the rim)
             std_a = texture_map(ta, template.mask, self.texture_sigma, self.ncc_window)
@@ -275,7 +275,7 @@ def texture_map(grey: np.ndarray, mask: np.ndarray, sigma: float = 2.0, win: int
     return np.sqrt(np.maximum(cv2.blur(hp * hp, k) / cnt - mu * mu, 0.0))
 
 
-def _local_ncc(a: np.ndarray, b: np.ndarray, win: int):
+def local_ncc(a: np.ndarray, b: np.ndarray, win: int):
     """Normalised cross-correlation of two float images over ``win`` x ``win`` windows
     (box filters), and the local std of ``a``.  A small floor keeps flat regions at ~0."""
     import cv2

@@ -25,7 +25,7 @@ from .crop import make_crop
 from .errors import GoTrackError, InvalidInputError
 from .flow import create_flow
 from .geometry import as_pose, transform_points
-from .match import _local_ncc as local_ncc
+from .match import local_ncc
 from .model import ObjectModel
 from .pnp import PnPParams, refine_lm, solve_pnp
 from .refine import Correspondences, Refiner
