@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .camera import Camera, as_gray, sample_bilinear
+from .camera import Camera, as_bgr, as_gray, sample_bilinear
 from .crop import make_crop
 from .errors import GoTrackError, InvalidInputError
 from .flow import create_flow
@@ -146,7 +146,6 @@ class TrackerGoTrack:
         self.score = 0.0
         self.ok = False
         self.corr = Correspondences.empty()
-        self._prev_gray = None
         self._f2f_run = 0
         self._initialized = True
         res = self.refiner.refine(img, T, self.params.init_iterations)
@@ -159,8 +158,6 @@ class TrackerGoTrack:
         """Track into ``image``; returns ``(ok, pose)``.  Never raises for tracking failure."""
         if not self._initialized:
             raise GoTrackError("update() called before init(): call tracker.init(frame, pose) first")
-        from .camera import as_bgr
-
         img = as_bgr(image, "image", self.camera)
         t0 = time.perf_counter()
         gray = as_gray(img)
