@@ -92,8 +92,8 @@ class _OptflowBackend(FlowBackend):
 
 _FLOWS: dict[str, Callable[..., FlowBackend]] = {
     # "dis": tuned for frame-to-frame tracking on ~160 px crops: the ultrafast preset at the
-    # finest scale 0 (measured on a rendered pair with 3 px motion: 0.14 px median error, vs 0.27
-    # at scale 1 and 0.94 at the preset's own scale 2; tracking drift drops ~2x)
+    # finest scale 0 (benchmarks/flow_match.py: 0.10 px median error vs 0.19 at scale 1 and 0.69
+    # at the preset's own scale 2, for ~2.4 ms; tracking drift drops ~2x)
     "dis": lambda **kw: DISFlow(**{"preset": "ultrafast", "finest_scale": 0, **kw}),
     "dis_ultrafast": lambda **kw: DISFlow("ultrafast", **kw),
     "dis_fast": lambda **kw: DISFlow("fast", **kw),

@@ -1,0 +1,98 @@
+"""Flow backends and matchers on a rendered crop pair with known motion (accuracy and speed).
+
+    python benchmarks/flow_match.py --doc docs/BENCHMARKS.md
+
+Flow: the textured box over a photo, rendered at two poses ~2 deg / 1% of the diameter apart and
+warped into one 160 px virtual crop (the tracker's setting); ground-truth flow comes from the
+first frame's depth.  Reports median / 90th-percentile end-point error (px) on object pixels
+and median ms.  Matchers: one template -> crop call at 224 px from a 5 deg perturbation, median
+ms and the median error of their matches against the true crop positions of the template's
+surface points (for silhouette matches, which slide along the surface, this is not their error).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import gotrack_cv as g
+from gotrack_cv.camera import sample_bilinear
+from gotrack_cv.data.meshes import textured_box
+from gotrack_cv.data.synthetic import make_sequence, rbot_camera
+from gotrack_cv.geometry import invert, perturb_pose, transform_points
+
+from common import markdown_table, provenance, write_section
+
+HEADING = "Flow backends and matchers (benchmarks/flow_match.py)"
+FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}),
+         ("dis_ultrafast, finest scale 1", "dis_ultrafast", dict(finest_scale=1)),
+         ("dis_ultrafast (preset)", "dis_ultrafast", {}), ("dis_fast (preset)", "dis_fast", {}),
+         ("dis_medium (preset)", "dis_medium", {}), ("farneback", "farneback", {}), ("rlof", "rlof", {}),
+         ("deepflow", "deepflow", {}), ("tvl1", "tvl1", {})]
+MATCHERS = ["flow", "contour", "shading", "xfeat", "xfeat+flow"]
+
+
+def timed(fn, repeats):
+    out = fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append((time.perf_counter() - t0) * 1e3)
+    return out, float(np.median(ts))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
+    args = ap.parse_args()
+    model, cam = textured_box(), rbot_camera()
+    f0, f1 = list(make_sequence(model, cam, n_frames=2, seed=7))
+    V = g.make_crop(model, f0.pose, cam, 160)
+    a, b = V.warp(f0.bgr), V.warp(f1.bgr)
+    r = g.RaycastRenderer(model).render(V.pose_to_crop(f0.pose), V.camera)
+    v, u = np.nonzero(r.mask & (g.camera.as_gray(a) > 0))
+    X = transform_points(invert(V.pose_to_crop(f0.pose)), V.camera.backproject(np.c_[u, v], r.depth[v, u]))
+    gt = V.camera.project(transform_points(V.pose_to_crop(f1.pose), X)) - np.c_[u, v]
+    rows = []
+    for label, name, kw in FLOWS:
+        backend = g.create_flow(name, **kw)
+        fl, ms = timed(lambda: backend.calc(a, b), args.repeats if name.startswith("dis") else 3)
+        epe = np.linalg.norm(fl[v, u] - gt, axis=1)
+        rows.append([label, f"{np.median(epe):.2f}", f"{np.percentile(epe, 90):.2f}", f"{ms:.2f}"])
+    motion = np.median(np.linalg.norm(gt, axis=1))
+    flow_table = markdown_table(["flow (160 px crop)", "median EPE px", "p90 EPE px", "median ms"], rows)
+
+    rng = np.random.default_rng(0)
+    P = perturb_pose(f0.pose, rng, 5.0, 3.0)
+    C = g.make_crop(model, P, cam, 224)
+    Tc = C.pose_to_crop(P)
+    t = g.RaycastRenderer(model).render(Tc, C.camera)
+    tmpl = g.Template(t.bgr, t.depth, t.mask, C.camera, Tc)
+    crop = C.warp(f0.bgr)
+    rows = []
+    for name in MATCHERS:
+        matcher = g.create_matcher(name)
+        m, ms = timed(lambda: matcher.match(tmpl, crop), 5)
+        err = "-"
+        if len(m):
+            Xm = g.Refiner.lift(m, tmpl)
+            ok = np.isfinite(Xm).all(1)
+            true = C.camera.project(transform_points(C.pose_to_crop(f0.pose), Xm[ok]))
+            err = f"{np.median(np.linalg.norm(true - m.crop_xy[ok], axis=1)):.2f}"
+        rows.append([name, len(m), err, f"{ms:.1f}"])
+    match_table = markdown_table(["matcher (224 px, 5 deg / 3 mm off)", "matches", "median error px", "median ms"], rows)
+    prov = provenance()
+    body = (f"- Command: `{prov['command']}`\n- Machine: {prov['machine']}; date {prov['date']}; commit "
+            f"`{prov['commit']}`\n- Median true motion of the object pixels in the flow pair: {motion:.2f} px.\n"
+            f"- Target (issue 5): XFeat on a 224 px crop pair <= 25 ms on 2 cores.\n\n"
+            f"{flow_table}\n\n{match_table}\n")
+    print(body)
+    if args.doc:
+        write_section(args.doc, HEADING, body)
+
+
+if __name__ == "__main__":
+    main()
