@@ -119,17 +119,21 @@ def refine_lm(points3d, points2d, K, pose, threshold: float = 4.0, min_points: i
               coarse_threshold: float = 20.0) -> PnPResult:
     """Robust local fit from an initial ``pose``: LM on the points within ``coarse_threshold`` px
     of the initial pose (the motion since then may be several px), then LM again on those within
-    ``threshold`` px of that estimate.  Cheaper than RANSAC when the initial pose is close."""
+    ``threshold`` px of that estimate, unless they are (almost) the same points.  Cheaper than
+    RANSAC when the initial pose is close."""
     X = np.ascontiguousarray(points3d, dtype=np.float64).reshape(-1, 3)
     x = np.ascontiguousarray(points2d, dtype=np.float64).reshape(-1, 2)
     rvec, tvec = rvec_tvec_from_pose(pose)
     cur = np.asarray(pose, np.float64)
-    for th in (max(coarse_threshold, threshold), threshold):
-        inl = reprojection_errors(cur, X, x, K) < th
-        if inl.sum() < min_points:
+    used = reprojection_errors(cur, X, x, K) < max(coarse_threshold, threshold)
+    for _ in range(2):
+        if used.sum() < min_points:
             return PnPResult.failed(len(X))
-        rvec, tvec = cv2.solvePnPRefineLM(X[inl], x[inl], K, None, rvec, tvec)
+        rvec, tvec = cv2.solvePnPRefineLM(X[used], x[used], K, None, rvec, tvec)
         cur = pose_from_rvec_tvec(rvec, tvec)
-    inl = reprojection_errors(cur, X, x, K) < threshold
+        inl = reprojection_errors(cur, X, x, K) < threshold
+        if (used & ~inl).sum() <= 0.01 * used.sum():
+            break  # the second pass would fit (almost) the same points again
+        used = inl
     ok = bool(np.isfinite(cur).all() and inl.sum() >= min_points)
     return PnPResult(cur if ok else None, inl, ok)

@@ -82,7 +82,9 @@ class RaycastRenderer(Renderer):
             h, w = self._tex.shape[:2]
             # texel coordinates of each triangle corner (OBJ convention: v = 0 is the bottom row)
             uv = model.triangle_uvs
-            self._tuv = np.stack([uv[..., 0] * w - 0.5, (1.0 - uv[..., 1]) * h - 0.5], -1).astype(np.float32)
+            tuv = np.stack([uv[..., 0] * w - 0.5, (1.0 - uv[..., 1]) * h - 0.5], -1).astype(np.float32)
+            # texel = corner 0 + u * edge 1 + v * edge 2 (barycentric u, v as Open3D returns them)
+            self._tuv0, self._tuv1, self._tuv2 = tuv[:, 0], tuv[:, 1] - tuv[:, 0], tuv[:, 2] - tuv[:, 0]
         else:
             col = model.vertex_colors if model.vertex_colors is not None else np.full(
                 (len(model.vertices), 3), GREY, np.float32)
@@ -166,7 +168,7 @@ class RaycastRenderer(Renderer):
             n_m /= np.maximum(np.linalg.norm(n_m, axis=1, keepdims=True), 1e-12)
         else:
             n_m = ans["primitive_normals"].numpy()[idx]
-        facing = np.einsum("nc,nc->n", n_m, rays[idx, 3:]) > 0
+        facing = (n_m * rays[idx, 3:]).sum(1) > 0
         lt = light or self.light
         ldir = np.asarray(lt.direction, np.float32)
         l_m = (ldir / np.linalg.norm(ldir)) @ T[:3, :3].astype(np.float32)  # light in model frame
@@ -175,7 +177,7 @@ class RaycastRenderer(Renderer):
         shade = lt.ambient + lt.diffuse * np.clip(nl, 0.0, None)
 
         if self.model.texture is not None:
-            tuv = np.einsum("nk,nkc->nc", w, self._tuv[prim])
+            tuv = self._tuv0[prim] + bary[:, :1] * self._tuv1[prim] + bary[:, 1:] * self._tuv2[prim]
             albedo = sample_bilinear(self._tex, tuv[:, 0], tuv[:, 1], cv2.BORDER_WRAP)
         else:
             albedo = np.einsum("nk,nkc->nc", w, self._fc[prim])
