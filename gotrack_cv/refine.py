@@ -144,11 +144,8 @@ class Refiner:
             m = m.subset(cm[xi[:, 1], xi[:, 0]])
         t3 = time.perf_counter()
         X = self.lift(m, tmpl)
-        if X is None:
-            good = np.zeros(len(m), bool)
-        else:
-            good = np.isfinite(X).all(1)
-        m, X = m.subset(good), (X[good] if X is not None else np.zeros((0, 3)))
+        good = np.isfinite(X).all(1)
+        m, X = m.subset(good), X[good]
         res = solve_pnp(X, m.crop_xy, crop.camera.K, p.pnp, self.rng)
         t4 = time.perf_counter()
         for k, dt in (("crop", t1 - t0), ("render", t2 - t1), ("match", t3 - t2), ("pnp", t4 - t3)):
@@ -160,11 +157,11 @@ class Refiner:
         return new_pose, score, corr, debug
 
     @staticmethod
-    def lift(m: Matches, tmpl: Template) -> np.ndarray | None:
+    def lift(m: Matches, tmpl: Template) -> np.ndarray:
         """Back-project template pixels with the template depth into model coordinates, (N, 3);
         NaN where the pixel is off the object."""
         if not len(m):
-            return None
+            return np.zeros((0, 3))
         H, W = tmpl.depth.shape
         xi = np.clip(np.round(m.template_xy[:, 0]).astype(int), 0, W - 1)
         yi = np.clip(np.round(m.template_xy[:, 1]).astype(int), 0, H - 1)
