@@ -49,3 +49,16 @@ def write_section(path, heading: str, body: str) -> None:
     pat = re.compile(rf"^## {re.escape(heading)}\n.*?(?=^## |\Z)", re.S | re.M)
     text = pat.sub(lambda _: section, text, count=1) if pat.search(text) else text.rstrip() + "\n\n" + section
     path.write_text(text.rstrip() + "\n")
+
+
+def publish(doc, heading: str, notes: list[str], tables: list[str]) -> str:
+    """Body of a results section: command, machine, date and commit, then ``notes`` (one bullet
+    each) and ``tables``; printed, and written to the ``## heading`` section of ``doc`` if given."""
+    prov = provenance()
+    lines = [f"- Command: `{prov['command']}`",
+             f"- Machine: {prov['machine']}; date {prov['date']}; commit `{prov['commit']}`"]
+    body = "\n".join(lines + [f"- {n}" for n in notes]) + "\n\n" + "\n\n".join(tables) + "\n"
+    print(body)
+    if doc:
+        write_section(doc, heading, body)
+    return body

@@ -22,7 +22,7 @@ from gotrack_cv.data.meshes import textured_box
 from gotrack_cv.data.synthetic import make_sequence, rbot_camera
 from gotrack_cv.geometry import invert, perturb_pose, transform_points
 
-from common import markdown_table, provenance, write_section
+from common import markdown_table, publish
 
 HEADING = "Flow backends and matchers (benchmarks/flow_match.py)"
 FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}),
@@ -84,14 +84,9 @@ def main():
             err = f"{np.median(np.linalg.norm(true - m.crop_xy[ok], axis=1)):.2f}"
         rows.append([name, len(m), err, f"{ms:.1f}"])
     match_table = markdown_table(["matcher (224 px, 5 deg / 3 mm off)", "matches", "median error px", "median ms"], rows)
-    prov = provenance()
-    body = (f"- Command: `{prov['command']}`\n- Machine: {prov['machine']}; date {prov['date']}; commit "
-            f"`{prov['commit']}`\n- Median true motion of the object pixels in the flow pair: {motion:.2f} px.\n"
-            f"- Target (issue 5): XFeat on a 224 px crop pair <= 25 ms on 2 cores.\n\n"
-            f"{flow_table}\n\n{match_table}\n")
-    print(body)
-    if args.doc:
-        write_section(args.doc, HEADING, body)
+    publish(args.doc, HEADING, [f"Median true motion of the object pixels in the flow pair: {motion:.2f} px.",
+                                "Target (issue 5): XFeat on a 224 px crop pair <= 25 ms on 2 cores."],
+            [flow_table, match_table])
 
 
 if __name__ == "__main__":

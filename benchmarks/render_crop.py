@@ -21,7 +21,7 @@ from gotrack_cv.data.meshes import textured_blob, textured_box
 from gotrack_cv.data.synthetic import rbot_camera
 from gotrack_cv.geometry import invert, look_at_pose
 
-from common import markdown_table, provenance, write_section
+from common import markdown_table, publish
 
 HEADING = "Rendering and crops (benchmarks/render_crop.py)"
 
@@ -79,13 +79,8 @@ def main():
     except Exception as exc:  # no Vulkan/EGL here: say so instead of failing
         rows.append(["box", "12", f"Filament: not available ({type(exc).__name__})", "-", "-", "-"])
     table = markdown_table(["mesh", "triangles", "operation", "median ms", "bare cast ms", "ratio"], rows)
-    prov = provenance()
-    body = (f"- Command: `{prov['command']}`\n- Machine: {prov['machine']}; date {prov['date']}; commit "
-            f"`{prov['commit']}`\n- Target (issue 2): a 224x224 RGB-D template of a 50k-triangle textured mesh "
-            f"in about 10 ms or less on 2 cores.\n\n{table}\n")
-    print(body)
-    if args.doc:
-        write_section(args.doc, HEADING, body)
+    publish(args.doc, HEADING, ["Target (issue 2): a 224x224 RGB-D template of a 50k-triangle textured mesh in "
+                                "about 10 ms or less on 2 cores."], [table])
 
 
 if __name__ == "__main__":
