@@ -17,7 +17,6 @@ import time
 import numpy as np
 
 import gotrack_cv as g
-from gotrack_cv.camera import sample_bilinear
 from gotrack_cv.data.meshes import textured_box
 from gotrack_cv.data.synthetic import make_sequence, rbot_camera
 from gotrack_cv.geometry import invert, perturb_pose, transform_points

@@ -16,7 +16,6 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import open3d as o3d
 from tqdm import tqdm
@@ -24,9 +23,10 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, provenance, write_section  # noqa: E402
+from peers import RAPID_SCHEDULE, NoRefinement, RapidRefiner  # noqa: E402
 from gotrack_cv.data import meshes, synthetic  # noqa: E402
-from gotrack_cv.geometry import (perturb_pose, pose_from_rvec_tvec, rotation_error_deg,  # noqa: E402
-                                 rvec_tvec_from_pose, translation_error)
+from gotrack_cv.geometry import (perturb_pose, rotation_error_deg,  # noqa: E402
+                                 translation_error)
 from gotrack_cv.metrics import add, adds  # noqa: E402
 
 HEADING = "Refinement (benchmarks/refine_synthetic.py)"
@@ -34,47 +34,11 @@ LEVELS = (5, 15, 30)                 # degrees, and mm for a 150 mm object
 REF_DIAMETER = 150.0                 # translation = level mm * diameter / REF_DIAMETER
 RECALL_TARGETS = {5: 99.0, 15: 95.0, 30: 75.0}   # ADD < 0.1 d recall, textured objects
 SPEED_TARGET_MS = 15.0               # one iteration, 224 px crop, 50k-triangle mesh
-# cv2.rapid: (search lines, search radius px, calls); coarse to fine.  Tuned on 10 samples per
-# object at 5 and 15 deg: a fixed radius of 20 px drifts more, 5 px alone cannot pull in 15 deg.
-RAPID_SCHEDULE = ((200, 20, 3), (200, 10, 3), (200, 5, 4))
-RAPID_ONE_ITER = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1.0)  # 2+ raise in OpenCV 5.1
-
-
 def objects():
     """name -> (model, textured?); sizes in mm."""
     return {"box 100x70x50": (meshes.textured_box(), True),
             "blob 50k tris": (meshes.textured_blob(triangles=50000), True),
             "blob untextured": (meshes.textured_blob(textured=False), False)}
-
-
-class RapidRefiner:
-    """cv2.rapid.Rapid on a <= 2k-triangle copy of the mesh, run as a refiner (RAPID_SCHEDULE)."""
-
-    def __init__(self, model, camera):
-        d = model.decimated(2000)
-        self.tracker = cv2.rapid.Rapid_create(d.vertices.astype(np.float32), d.faces.astype(np.int32))
-        self.K = camera.K
-
-    def refine(self, image, pose0):
-        t0 = time.perf_counter()
-        rvec, tvec = rvec_tvec_from_pose(pose0)
-        calls = 0
-        try:
-            for num, radius, n in RAPID_SCHEDULE:
-                for _ in range(n):
-                    _, rv, tv = self.tracker.compute(image, num, radius, self.K, rvec, tvec, RAPID_ONE_ITER)
-                    if tv[2] <= 0:
-                        raise cv2.error("estimate behind the camera")
-                    rvec, tvec, calls = rv, tv, calls + 1
-        except cv2.error:  # lost the object: keep the last estimate
-            pass
-        return gt.RefineResult(pose_from_rvec_tvec(rvec, tvec), iterations=calls,
-                               timings={"total": (time.perf_counter() - t0) * 1e3})
-
-
-class NoRefinement:
-    def refine(self, image, pose0):
-        return gt.RefineResult(pose0, timings={"total": 0.0})
 
 
 def summarize(res, model, frames, points, ours):

@@ -27,15 +27,14 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, provenance, write_section  # noqa: E402
+from peers import CvRapid, Static  # noqa: E402
 from gotrack_cv.data import meshes, synthetic  # noqa: E402
-from gotrack_cv.geometry import (pose_from_rvec_tvec, rotation_error_deg, rvec_tvec_from_pose,  # noqa: E402
-                                 translation_error)
+from gotrack_cv.geometry import (rotation_error_deg, translation_error)
 from gotrack_cv.metrics import add, auc  # noqa: E402
 
 HEADING = "Tracking (benchmarks/track_synthetic.py)"
 VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion")
 SUCCESS_MM, SUCCESS_DEG = 50.0, 5.0
-ONE_ITER = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1.0)  # 2+ iterations assert in OpenCV 5.1
 # cv2.rapid settings (search lines, search radius px, compute() calls per frame): the best success with
 # reset of TUNE_GRID with `--tune --frames 100 --seed 100` (held-out sequences, regular variant).
 # Radii >= 8 px or more calls drift faster on these textured objects over cluttered photos.
@@ -48,42 +47,6 @@ OURS, REFINE, RAPID, STATIC = "ours", "ours, refine every frame", "cv2.rapid Rap
 
 def objects():
     return {"box": meshes.textured_box(), "blob 20k": meshes.textured_blob(triangles=20000)}
-
-
-class CvRapid:
-    """A ``cv2.rapid`` tracker on a <= 2k-triangle copy of the mesh, ``calls`` one-iteration compute()
-    calls per frame; keeps the last estimate when compute() raises or the object goes behind the camera."""
-
-    def __init__(self, factory, model, camera, num, radius, calls):
-        d = model.decimated(2000)
-        self.tracker = factory(d.vertices.astype(np.float32), d.faces.astype(np.int32))
-        self.K, self.num, self.radius, self.calls = camera.K, num, radius, calls
-
-    def init(self, bgr, pose):
-        self.tracker.clearState()
-        self.rvec, self.tvec = rvec_tvec_from_pose(pose)
-
-    def update(self, bgr):
-        rvec, tvec = self.rvec.copy(), self.tvec.copy()
-        try:
-            for _ in range(self.calls):
-                _, rvec, tvec = self.tracker.compute(bgr, self.num, self.radius, self.K, rvec, tvec, ONE_ITER)
-            ok = bool(tvec[2] > 0 and np.isfinite(rvec).all())
-        except cv2.error:
-            ok = False
-        if ok:
-            self.rvec, self.tvec = rvec, tvec
-        return ok, pose_from_rvec_tvec(self.rvec, self.tvec)
-
-
-class Static:
-    """Never moves: the floor."""
-
-    def init(self, bgr, pose):
-        self.pose = pose.copy()
-
-    def update(self, bgr):
-        return True, self.pose.copy()
 
 
 def make_methods(model, camera):
