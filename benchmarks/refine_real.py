@@ -1,0 +1,215 @@
+"""Pose refinement on real photographs: LM-O (BOP) test scene 000002, issue 9's protocol.
+
+Every visible object (visible fraction >= 0.1) of the first ``--frames`` photos of ``--split``
+(default ``dev``: im_id < 600; ``test`` is for acceptance runs only, never for tuning) has its
+ground-truth pose perturbed by exactly 5 deg / 5 mm, 15 deg / 15 mm and 30 deg / 30 mm (random
+axis and direction, fixed seeds: every method and model variant gets the same start poses), and
+each method in ``--methods`` refines it in the same run.  Two model variants are separate rows:
+the LM-O vertex-coloured meshes, and the same meshes without colours (an untextured CAD model of
+a textured real object).
+
+Per level and method: ADD(-S) < 0.1 d (ADD-S for the symmetric eggbox 10 and glue 11), BOP
+AR_MSPD / AR_MSSD, median rotation / translation errors, ms per refinement (wall clock, and as a
+ratio of cv2.rapid's in the same run), share of ``ok``, share where ``ok`` equals success, and
+the AUROC of ``score`` for success.
+
+    python benchmarks/refine_real.py --quick
+    python benchmarks/refine_real.py --doc docs/BENCHMARKS.md
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import rankdata
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import gotrack_cv as gt  # noqa: E402
+import real_data  # noqa: E402
+from common import markdown_table, publish  # noqa: E402
+from peers import NoRefinement, RapidRefiner  # noqa: E402
+from gotrack_cv.geometry import perturb_pose, rotation_error_deg, translation_error  # noqa: E402
+from gotrack_cv.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
+
+HEADING = "Refinement on real photographs (benchmarks/refine_real.py)"
+LEVELS = (5, 15, 30)                       # degrees and mm
+TARGETS = {5: (99.0, 0.95), 15: (80.0, 0.88), 30: (50.0, 0.65)}  # ADD(-S) %, AR_MSPD (issue 9)
+AUROC_TARGET, AGREE_TARGET, MS_TARGET = 0.90, 90.0, 150.0
+
+
+def _refiner(**params):
+    return lambda model, camera: gt.Refiner.create(model, camera, gt.Refiner.Params(**params))
+
+
+#: method name -> factory(model, camera) of an object with ``refine(image, pose0) -> RefineResult``.
+METHODS = {
+    "none": lambda model, camera: NoRefinement(),
+    "rapid": RapidRefiner,
+    "ours": _refiner(),
+}
+
+
+def symmetries(obj_id: int, model: gt.ObjectModel) -> list:
+    """Identity, and for the symmetric LM-O objects (eggbox 10, glue 11) the 180 deg turn about
+    the model's z axis through its box centre (their BOP discrete symmetry)."""
+    S = [np.eye(4)]
+    if obj_id in real_data.LMO_SYMMETRIC:
+        T = np.diag([-1.0, -1.0, 1.0, 1.0])
+        c = model.center
+        T[:2, 3] = 2.0 * c[:2]
+        S.append(T)
+    return S
+
+
+def auroc(scores, labels) -> float | None:
+    """Area under the ROC curve of ``scores`` for binary ``labels`` (Mann-Whitney U with tied
+    ranks); None when only one class is present."""
+    s, y = np.asarray(scores, float), np.asarray(labels, bool)
+    n1, n0 = int(y.sum()), int((~y).sum())
+    if n1 == 0 or n0 == 0:
+        return None
+    r = rankdata(s)
+    return float((r[y].sum() - n1 * (n1 + 1) / 2.0) / (n1 * n0))
+
+
+def untextured(model: gt.ObjectModel) -> gt.ObjectModel:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return gt.ObjectModel(model.vertices, model.faces, name=model.name + " (grey)")
+
+
+def evaluate(res, t0s, targets, models, camera, points):
+    """Numbers of one (variant, level, method) cell."""
+    e_add, e_mspd, e_mssd, e_rot, e_tr, diam = [], [], [], [], [], []
+    for r, t in zip(res, targets):
+        m, P = models[t.obj_id], points[t.obj_id]
+        sym = symmetries(t.obj_id, m)
+        e_add.append((adds if t.obj_id in real_data.LMO_SYMMETRIC else add)(r.pose, t.pose_gt, P))
+        e_mspd.append(mspd(r.pose, t.pose_gt, P, camera.K, sym))
+        e_mssd.append(mssd(r.pose, t.pose_gt, P, sym))
+        e_rot.append(rotation_error_deg(r.pose, t.pose_gt))
+        e_tr.append(translation_error(r.pose, t.pose_gt))
+        diam.append(m.diameter)
+    success = np.array(e_add) < 0.1 * np.array(diam)
+    ok = np.array([bool(r.ok) for r in res])
+    scores = np.array([float(r.score) for r in res])
+    return dict(n=len(res), add_recall=100.0 * success.mean(), ar_mspd=mspd_recall(e_mspd, camera.width),
+                ar_mssd=mssd_recall(e_mssd, np.array(diam)), rot_med=float(np.median(e_rot)),
+                trans_med=float(np.median(e_tr)), ms=float(np.mean(t0s)), ok=100.0 * ok.mean(),
+                agree=100.0 * (ok == success).mean(), auroc=auroc(scores, success),
+                success=success.tolist(), ok_list=ok.tolist(), scores=scores.tolist())
+
+
+def fmt(x, spec=".1f"):
+    return "-" if x is None else format(x, spec)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=50, help="photos of the split (all visible objects of each)")
+    ap.add_argument("--split", default="dev", choices=("dev", "test"),
+                    help="dev (im_id < 600, for development) or test (held out: acceptance only)")
+    ap.add_argument("--methods", default="none,rapid,ours", help=f"comma list of {list(METHODS)}")
+    ap.add_argument("--variants", default="textured,untextured", help="model variants: textured, untextured")
+    ap.add_argument("--levels", default=",".join(map(str, LEVELS)), help="perturbation levels (deg = mm)")
+    ap.add_argument("--objects", help="comma list of obj_ids to keep (default all)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="10 photos, smoke test")
+    ap.add_argument("--json", help="write all numbers to this file")
+    ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
+    args = ap.parse_args()
+    if args.quick:
+        args.frames = 10
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        ap.error(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
+    levels = [int(v) for v in args.levels.split(",")]
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+
+    targets = real_data.lmo_targets(min_visib=0.1, max_frames=args.frames, split=args.split)
+    if args.objects:
+        keep = {int(o) for o in args.objects.split(",")}
+        targets = [t for t in targets if t.obj_id in keep]
+    camera = real_data.lmo_camera()
+    base = real_data.lmo_models()
+    points = {oid: m.sample_points(1000) for oid, m in base.items()}
+    images = {}
+    for t in targets:
+        if t.im_id not in images:
+            images[t.im_id] = real_data.lmo_image(t.im_id)
+    pose0 = {level: [perturb_pose(t.pose_gt, np.random.default_rng([args.seed, level, i]), level, float(level))
+                     for i, t in enumerate(targets)] for level in levels}
+
+    rows, t_start = [], time.perf_counter()
+    bar = tqdm(total=len(variants) * len(levels) * len(methods) * len(targets), desc="refine", unit="pose")
+    for variant in variants:
+        models = base if variant == "textured" else {oid: untextured(m) for oid, m in base.items()}
+        refiners = {m: {oid: METHODS[m](mod, camera) for oid, mod in models.items()} for m in methods}
+        for level in levels:
+            for method in methods:
+                res, ms = [], []
+                for t, p0 in zip(targets, pose0[level]):
+                    ref = refiners[method][t.obj_id]
+                    t0 = time.perf_counter()
+                    res.append(ref.refine(images[t.im_id], p0))
+                    ms.append((time.perf_counter() - t0) * 1e3)
+                    bar.update()
+                rows.append(dict(variant=variant, level=level, method=method,
+                                 **evaluate(res, ms, targets, models, camera, points)))
+    bar.close()
+    wall = time.perf_counter() - t_start
+
+    rapid_ms = {(r["variant"], r["level"]): r["ms"] for r in rows if r["method"] == "rapid"}
+    table = markdown_table(
+        ["model", "error", "method", "n", "ADD(-S)<0.1d %", "AR_MSPD", "AR_MSSD", "med rot deg", "med trans mm",
+         "ms/refine", "x cv2.rapid time", "ok %", "ok=success %", "score AUROC"],
+        [[r["variant"], f"{r['level']} deg / {r['level']} mm", r["method"], r["n"], fmt(r["add_recall"]),
+          fmt(r["ar_mspd"], ".3f"), fmt(r["ar_mssd"], ".3f"), fmt(r["rot_med"], ".2f"), fmt(r["trans_med"], ".1f"),
+          fmt(r["ms"], ".0f"),
+          fmt(r["ms"] / rapid_ms[(r["variant"], r["level"])], ".1f") if (r["variant"], r["level"]) in rapid_ms else "-",
+          fmt(r["ok"], ".0f") if r["method"] not in ("none", "rapid") else "-",
+          fmt(r["agree"], ".0f") if r["method"] not in ("none", "rapid") else "-",
+          fmt(r["auroc"], ".3f") if r["method"] not in ("none", "rapid") else "-"] for r in rows])
+    trows = []
+    for r in rows:
+        if r["method"] in ("none", "rapid") or r["level"] not in TARGETS:
+            continue
+        t_add, t_mspd = TARGETS[r["level"]]
+        met = [r["add_recall"] >= t_add, r["ar_mspd"] >= t_mspd, (r["auroc"] or 0) >= AUROC_TARGET,
+               r["agree"] >= AGREE_TARGET, r["ms"] <= MS_TARGET]
+        trows.append([r["variant"], f"{r['level']} deg", r["method"],
+                      f"{r['add_recall']:.1f} / >= {t_add:g}", f"{r['ar_mspd']:.3f} / >= {t_mspd:g}",
+                      f"{fmt(r['auroc'], '.3f')} / >= {AUROC_TARGET:g}", f"{r['agree']:.0f} / >= {AGREE_TARGET:g}",
+                      f"{r['ms']:.0f} / <= {MS_TARGET:g}", "yes" if all(met) else "no"])
+    target_table = markdown_table(["model", "error", "method", "ADD(-S) %", "AR_MSPD", "AUROC", "ok=success %",
+                                   "ms", "all met"], trows)
+    n_frames = len({t.im_id for t in targets})
+    notes = [
+        f"Data: LM-O test scene 000002 (real 640x480 photos), split `{args.split}`, {n_frames} photos, "
+        f"{len(targets)} targets (visible fraction >= 0.1; objects "
+        + ", ".join(f"{o}: {sum(t.obj_id == o for t in targets)}" for o in sorted({t.obj_id for t in targets}))
+        + "); GT perturbed by exactly the stated rotation (random axis) and translation (random direction), "
+        f"seed {args.seed}, the same start poses for every method and model.",
+        "Models: `textured` = the LM-O vertex-coloured meshes; `untextured` = the same meshes without colours "
+        "(renders mid-grey: a CAD model of a textured object).",
+        "Success: ADD < 0.1 d (ADD-S for eggbox 10 and glue 11); AR_MSPD / AR_MSSD use the identity and, for "
+        "10 and 11, the 180 deg turn about the model z axis. ok=success: share of targets where `ok` equals "
+        "success; AUROC: of `score` for success. `none` returns the start pose; `rapid` is cv2.rapid.Rapid "
+        "as a refiner (benchmarks/peers.py). `ours`: `Refiner` defaults.",
+        f"ms/refine: wall clock per refinement on this machine (shared cores; see the load average); "
+        f"wall {wall / 60:.1f} min.",
+    ]
+    publish(args.doc, HEADING, notes, [table, "Targets (issue 9; value / target):", target_table])
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(args=vars(args), wall_s=wall, rows=rows), indent=1))
+
+
+if __name__ == "__main__":
+    main()
