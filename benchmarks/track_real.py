@@ -1,0 +1,172 @@
+"""Tracking on a real video: ViSP's ``mbt/cube`` (218 real 640x480 grey frames of a hand-moved
+84 mm cube covered in printed photos; bare 8-corner CAD model, no texture).
+
+Every method starts from the given frame-0 pose and tracks frames 1..N-1: ours
+(``TrackerGoTrack`` defaults), ``cv2.rapid`` Rapid (128 search lines, 10 px, 2 one-iteration
+compute() calls per frame: docs/FIELD_NOTES.md) and a static pose (the floor).  There is no per-frame
+ground truth, so each estimate is scored against the image: the contour-to-edge distance
+(``real_data.contour_edge_distance``: mean px from the outer contour of the model's silhouette at the
+estimate to the nearest Canny edge; the given frame-0 pose scores 1.8 px), "aligned" when <= 3 px.
+
+    python benchmarks/track_real.py --frames 40                       # quick look
+    python benchmarks/track_real.py --doc docs/BENCHMARKS.md          # full run, writes the section
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import warnings
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import gotrack_cv as gt  # noqa: E402
+import real_data  # noqa: E402
+from common import ROOT, markdown_table, publish  # noqa: E402
+from peers import CvRapid, Static  # noqa: E402
+
+HEADING = "Tracking on a real video (benchmarks/track_real.py)"
+ALIGNED_PX = 3.0
+RAPID = (128, 10, 2)  # search lines, search radius px, compute() calls per frame (docs/FIELD_NOTES.md)
+OURS, RAPID_NAME, STATIC = "ours", "cv2.rapid Rapid", "static (floor)"
+SHEET = "docs/track_real_cube.png"
+
+
+def make_methods(seq):
+    """name -> fresh tracker with ``init(frame, pose)`` / ``update(frame)``."""
+    return {OURS: lambda: gt.TrackerGoTrack.create(seq.model, seq.camera),
+            RAPID_NAME: lambda: CvRapid(cv2.rapid.Rapid_create, seq.model, seq.camera, *RAPID),
+            STATIC: Static}
+
+
+def lost_for_good(aligned) -> int | None:
+    """First frame of the final run of non-aligned frames when that run is longer than 10 frames
+    (the method never comes back), else None."""
+    a = np.asarray(aligned, bool)
+    if a[-1] or len(a) == 0:
+        return None
+    last = np.flatnonzero(a)
+    start = int(last[-1]) + 1 if len(last) else 0
+    return start + 1 if len(a) - start > 10 else None  # +1: frame index (frame 0 is the init)
+
+
+def run(tracker, frames, seq, renderer, edges):
+    """Track ``frames[1:]`` from ``seq.pose0``; per-frame records."""
+    ok0 = tracker.init(frames[0], seq.pose0)
+    ours = isinstance(tracker, gt.TrackerGoTrack)
+    rec = dict(init=ok0, ok=[], ms=[], dist=[], event=[], poses=[])
+    for img in frames[1:]:
+        t0 = time.perf_counter()
+        ok, pose = tracker.update(img)
+        rec["ms"].append((time.perf_counter() - t0) * 1e3)
+        rec["ok"].append(bool(ok))
+        rec["poses"].append(pose)
+        rec["event"].append(tracker.last_event if ours else "")
+    # scored after tracking so that the scoring never competes with the timed calls
+    for k, pose in enumerate(rec["poses"], 1):
+        try:
+            mask = renderer.render(pose, seq.camera, roi=True).mask
+            rec["dist"].append(real_data.contour_edge_distance(frames[k], mask, edges[k]))
+        except gt.InvalidInputError:
+            rec["dist"].append(float("inf"))
+    if ours:
+        rec["stats"] = tracker.stats.as_dict()
+    return rec
+
+
+def summary(rec):
+    ok, dist = np.array(rec["ok"]), np.array(rec["dist"])
+    aligned = dist <= ALIGNED_PX
+    ms = np.array(rec["ms"])
+    f2f = [m for m, e in zip(rec["ms"], rec["event"]) if e == "f2f"]
+    lfg = lost_for_good(aligned)
+    return dict(init=rec["init"], ok=100 * ok.mean(), aligned=100 * aligned.mean(), agree=100 * (ok == aligned).mean(),
+                dist_median=float(np.median(dist)), ms_mean=float(ms.mean()), ms_max=float(ms.max()),
+                ms_f2f=float(np.mean(f2f)) if f2f else None, events=dict(Counter(e for e in rec["event"] if e)),
+                lost_for_good=lfg)
+
+
+def fmt(x, spec=".1f"):
+    return "-" if x is None else format(x, spec)
+
+
+def contact_sheet(frames, recs, renderer, camera, n=8, width=200):
+    """Every method's silhouette outline on ``n`` evenly spaced frames (ours green, cv2.rapid red,
+    static blue), small enough for the docs."""
+    colors = {OURS: (0, 220, 0), RAPID_NAME: (0, 0, 255), STATIC: (255, 128, 0)}
+    idx = np.linspace(1, len(frames) - 1, n).round().astype(int)
+    tiles, labels = [], []
+    for k in idx:
+        img = cv2.cvtColor(frames[k], cv2.COLOR_GRAY2BGR)
+        for name, rec in recs.items():
+            try:
+                img = gt.viz.draw_contour(img, renderer.render(rec["poses"][k - 1], camera, roi=True).mask,
+                                          colors[name], 2)
+            except gt.InvalidInputError:
+                pass
+        tiles.append(img)
+        labels.append(f"#{k} ours {recs[OURS]['dist'][k - 1]:.1f}px")
+    return gt.viz.contact_sheet(tiles, cols=4, width=width, labels=labels)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=0, help="use only the first N frames (0: all 218)")
+    ap.add_argument("--methods", default=",".join((OURS, RAPID_NAME, STATIC)), help="comma-separated subset")
+    ap.add_argument("--sheet", default=SHEET, help="contact sheet PNG path ('' for none)")
+    ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
+    args = ap.parse_args()
+    warnings.filterwarnings("ignore", message=".*renders mid-grey.*")
+    seq = real_data.visp_cube()
+    n = args.frames or len(seq.frames)
+    frames = [seq.image(i) for i in range(n)]
+    edges = [cv2.Canny(cv2.GaussianBlur(f, (3, 3), 0), 50, 150) for f in frames]
+    renderer = gt.RaycastRenderer(seq.model)
+    d0 = real_data.contour_edge_distance(frames[0], renderer.render(seq.pose0, seq.camera, roi=True).mask, edges[0])
+    methods = {k: v for k, v in make_methods(seq).items() if k in args.methods.split(",")}
+    recs, res = {}, {}
+    for name, make in methods.items():
+        recs[name] = run(make(), frames, seq, renderer, edges)
+        res[name] = summary(recs[name])
+        print(name, {k: v for k, v in res[name].items()}, file=sys.stderr, flush=True)
+    rapid_ms = res[RAPID_NAME]["ms_mean"] if RAPID_NAME in res else None
+    rows = [[name, "yes" if r["init"] else "no", fmt(r["ok"]), fmt(r["aligned"]), fmt(r["agree"]),
+             fmt(r["dist_median"], ".2f"), fmt(r["ms_mean"], ".2f"), fmt(r["ms_f2f"], ".2f"), fmt(r["ms_max"], ".1f"),
+             fmt(r["ms_mean"] / rapid_ms if rapid_ms else None, ".2f"),
+             ", ".join(f"{k} {v}" for k, v in sorted(r["events"].items())) or "-",
+             "no" if r["lost_for_good"] is None else f"from frame {r['lost_for_good']}"]
+            for name, r in res.items()]
+    table = markdown_table(["method", "init ok", "ok %", "aligned %", "ok = aligned %", "median px", "ms mean",
+                            "ms f2f-only", "ms max", "x Rapid", "events", "lost for good"], rows)
+    notes = [f"Data: ViSP `mbt/cube` (Debian visp-images-data), {n} real {seq.camera.width}x{seq.camera.height} "
+             f"grey frames, bare cube CAD model ({seq.model.diameter:.0f} mm diagonal, {len(seq.model.faces)} "
+             "triangles, no texture); every method starts from the given frame-0 pose and tracks frames 1.."
+             f"{n - 1}. Times are wall ms per `update()` on grey frames read before tracking.",
+             f"Aligned: contour-to-edge distance <= {ALIGNED_PX:g} px (mean px from the outer contour of the "
+             "silhouette at the estimate to the nearest Canny edge, 3x3 blur, 50/150; the given frame-0 pose "
+             f"scores {d0:.2f} px). ok = aligned %: frames whose `ok` equals aligned. Lost for good: the final "
+             "run of non-aligned frames is longer than 10 frames.",
+             f"cv2.rapid Rapid: {RAPID[0]} search lines, {RAPID[1]} px, {RAPID[2]} one-iteration compute() calls "
+             "per frame, on the same mesh. The machine is shared: compare times only as ratios within this run."]
+    if OURS in recs:
+        st = recs[OURS]["stats"]
+        notes.append(f"Ours, stats: {st['frames']} updates, {st['f2f_accepted']} frame-to-frame, "
+                     f"{st['registrations']} registrations, {st['reacquisitions']} re-acquisitions, "
+                     f"{st['lost_frames']} lost; mean ms by stage: "
+                     + (", ".join(f"{k} {v:.2f}" for k, v in st["stage_ms"].items()) or "-"))
+    if args.sheet and len(recs) == len(make_methods(seq)):
+        sheet = contact_sheet(frames, recs, renderer, seq.camera)
+        path = ROOT / args.sheet
+        cv2.imwrite(str(path), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        notes.append(f"Contact sheet: [{args.sheet}]({Path(args.sheet).name}) (ours green, cv2.rapid red, static "
+                     f"blue; {path.stat().st_size // 1024} KB).")
+    publish(args.doc, HEADING, notes, [table])
+
+
+if __name__ == "__main__":
+    main()
