@@ -130,8 +130,10 @@ class FitParams:
 
     iterations: int = 3            # Gauss-Newton steps
     damping: float = 1e-3          # Levenberg-Marquardt damping, relative to the Hessian's diagonal
-    prior_rot: float = 0.0         # Tikhonov weight on the rotation update (1 / rad^2)
-    prior_trans: float = 0.0       # Tikhonov weight on the translation update (1 / model unit^2)
+    step_rot: float = 0.0          # Tikhonov damping of each step's rotation (1 / rad^2), as ICG's
+    step_trans: float = 0.0        # ... and translation (1 / diameter^2): tames weakly observed directions
+    prior_rot: float = 0.0         # Tikhonov prior pulling the total update back to the start (1 / rad^2)
+    prior_trans: float = 0.0       # ... and its translation part (1 / diameter^2)
     max_step_rot_deg: float = 10.0  # steps are clipped to this rotation (deg) ...
     max_step_trans: float = 0.1    # ... and this translation (fraction of the object diameter)
     stop_rot_deg: float = 0.01     # stop when a step is smaller than this rotation (deg) ...
@@ -181,7 +183,9 @@ def fit(modalities, pose, center_model, diameter: float, params: FitParams | Non
     for m in modalities:
         if isinstance(m, PointModality):
             m.center = center
-    prior = np.diag([p.prior_rot] * 3 + [p.prior_trans] * 3)
+    d2 = max(diameter, 1e-12) ** 2
+    prior = np.diag([p.prior_rot] * 3 + [p.prior_trans / d2] * 3)
+    damp = np.diag([p.step_rot] * 3 + [p.step_trans / d2] * 3)
     out = FitResult(pose.copy())
     total = np.zeros(6)  # the update so far: the prior pulls it back towards the start pose
     for it in range(p.iterations):
@@ -191,7 +195,7 @@ def fit(modalities, pose, center_model, diameter: float, params: FitParams | Non
         out.cost, out.information, out.n_residuals = cost, H, n
         if n == 0:
             break
-        A = H + prior + p.damping * np.diag(np.maximum(np.diag(H), 1e-12))
+        A = H + prior + damp + p.damping * np.diag(np.maximum(np.diag(H), 1e-12))
         try:
             step = -np.linalg.solve(A, g + prior @ total)
         except np.linalg.LinAlgError:

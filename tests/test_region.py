@@ -1,0 +1,69 @@
+"""Region modality: colour statistics along contour normals pull a perturbed pose back (no
+appearance match needed: the mesh is grey, the rendered object is coloured)."""
+import numpy as np
+import pytest
+
+from gotrack_cv.camera import Camera
+from gotrack_cv.data import images, meshes
+from gotrack_cv.errors import InvalidInputError
+from gotrack_cv.geometry import look_at_pose, perturb_pose
+from gotrack_cv.metrics import add
+from gotrack_cv.model import ObjectModel
+from gotrack_cv.region import RegionModality, RegionParams
+from gotrack_cv.render import RaycastRenderer
+
+CAM = Camera([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], 640, 480)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    box = meshes.textured_box(size=(100.0, 60.0, 40.0), texture_size=64)
+    grey = ObjectModel(box.vertices, box.faces)  # the CAD model: no colour
+    orange = ObjectModel(box.vertices, box.faces, np.tile([[0.95, 0.55, 0.1]], (len(box.vertices), 1)))
+    pose = look_at_pose([160.0, -220.0, 300.0])
+    pose[:3, 3] += [15.0, 10.0, 60.0]
+    r = RaycastRenderer(orange).render(pose, CAM)
+    img = images.background(640, 480, seed=3).copy()
+    img[r.mask] = r.bgr[r.mask]
+    return grey, img, pose
+
+
+def test_region_refine_pulls_a_perturbed_pose_back(scene):
+    grey, img, pose = scene
+    rng = np.random.default_rng(0)
+    pts = grey.sample_points(300)
+    region = RegionModality(grey, CAM)
+    before, after = [], []
+    for _ in range(4):
+        T0 = perturb_pose(pose, rng, 8.0, 8.0)
+        region.start(img, T0)          # statistics learned at the wrong pose, as a refiner must
+        before.append(add(T0, pose, pts))
+        after.append(add(region.refine(img, T0), pose, pts))
+    assert np.mean(after) < 0.5 * np.mean(before)
+    assert max(after) < 0.05 * grey.diameter
+
+
+def test_score_prefers_the_true_pose(scene):
+    grey, img, pose = scene
+    region = RegionModality(grey, CAM)
+    off = perturb_pose(pose, np.random.default_rng(1), 10.0, 10.0)
+    assert region.score(img, pose) > region.score(img, off) + 0.1
+    assert region.hist_f is None  # score() without start() does not keep the statistics it used
+
+
+def test_out_of_view_pose_gives_no_lines_and_zero_score(scene):
+    grey, img, pose = scene
+    region = RegionModality(grey, CAM)
+    behind = pose.copy()
+    behind[2, 3] = -500.0
+    assert region.prepare(img, behind) == 0
+    assert len(region.residuals(behind)) == 0
+    assert region.score(img, behind) == 0.0
+
+
+def test_bad_params_raise():
+    grey = meshes.textured_blob(radius=50.0, triangles=500, textured=False)
+    with pytest.raises(InvalidInputError, match="distribution_length"):
+        RegionModality(grey, CAM, RegionParams(distribution_length=12))
+    with pytest.raises(InvalidInputError, match="n_lines"):
+        RegionModality(grey, CAM, RegionParams(n_lines=2))
