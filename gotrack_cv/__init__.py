@@ -11,9 +11,9 @@ from .model import ObjectModel
 from .render import FilamentRenderer, Light, RaycastRenderer, Renderer, Rendering, create_renderer
 
 __version__ = "0.1.0"
-from .match import Matcher, Matches, Template, available_matchers, create_matcher, register_matcher
+from .matchers import Matcher, Matches, Template, available_matchers, create_matcher, register_matcher
 from .flow import FlowBackend, available_flows, create_flow, register_flow
 from .pnp import PnPParams, solve_pnp
 from .refine import Refiner, RefineResult
-from . import learned  # registers the ONNX matchers/flow ("xfeat", "onnx", "xfeat+flow")
+from . import learned  # registers the "onnx" flow backend
 from .track import TrackerGoTrack, TrackerStats

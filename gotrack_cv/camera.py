@@ -164,21 +164,3 @@ def as_gray(image, name: str = "image") -> np.ndarray:
         return img
     return cv2.cvtColor(as_bgr(img, name), cv2.COLOR_BGR2GRAY)
 
-
-def sample_bilinear(img: np.ndarray, x, y, border: int = cv2.BORDER_REPLICATE) -> np.ndarray:
-    """Bilinear samples of a (H, W[, C]) image at N float pixel coordinates -> (N, C) float32.
-
-    ``cv2.remap`` maps must stay below 32767 rows, so the N lookups are laid out in rows of 1024.
-    """
-    img = np.asarray(img)
-    c = 1 if img.ndim == 2 else img.shape[2]
-    n = len(x)
-    if n == 0:
-        return np.zeros((0, c), np.float32)
-    cols = 1024
-    rows = -(-n // cols)
-    m = np.zeros((rows * cols, 2), np.float32)
-    m[:n, 0], m[:n, 1] = x, y
-    m = m.reshape(rows, cols, 2)
-    out = cv2.remap(img, m[..., 0], m[..., 1], cv2.INTER_LINEAR, borderMode=border)
-    return out.reshape(-1, c)[:n].astype(np.float32)

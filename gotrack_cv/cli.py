@@ -194,7 +194,7 @@ def _backend_spec(kind: str, name: str, model=None):
     """(name, kwargs) of a ``--flow`` or ``--matcher`` choice (``kind``), checked against the
     registry; ``model`` is the ONNX file for the ``onnx`` backends."""
     from .flow import available_flows
-    from .match import available_matchers
+    from .matchers import available_matchers
 
     available = available_flows() if kind == "flow" else available_matchers()
     if name not in available:
@@ -377,8 +377,7 @@ def _template_panel(model, camera, frames, rng, args, path):
     if not dbg:
         return
     tpl, crop_bgr, matches = dbg["template"], dbg["crop_bgr"], dbg["matches"]
-    vis = getattr(refiner.matcher, "last_visibility", None)
-    flow = getattr(refiner.matcher, "last_flow", None)
+    vis, flow = matches.visibility, matches.flow
     if vis is not None:
         vis = cv2.dilate(vis, np.ones((3, 3), np.uint8))
     if flow is not None:
@@ -734,8 +733,8 @@ def cmd_info(args) -> int:
 
     import gotrack_cv
     from .flow import available_flows
-    from .learned import DEFAULT_XFEAT
-    from .match import available_matchers
+    from .learned import shipped_model
+    from .matchers import available_matchers
 
     def ver(pkg):
         try:
@@ -753,7 +752,8 @@ def cmd_info(args) -> int:
     print(f"flows: {', '.join(available_flows())}")
     print(f"matchers: {', '.join(available_matchers())}")
     print(f"onnx providers: {', '.join(ort.get_available_providers())}")
-    print(f"xfeat model: {DEFAULT_XFEAT} ({'found' if os.path.isfile(DEFAULT_XFEAT) else 'missing'})")
+    xfeat = shipped_model("xfeat.onnx")
+    print(f"xfeat model: {xfeat} ({'found' if os.path.isfile(xfeat) else 'missing'})")
     return 0
 
 

@@ -11,13 +11,12 @@ with a ``calc`` method.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Callable
-
 import cv2
 import numpy as np
 
 from .camera import as_gray, as_bgr
 from .errors import InvalidInputError
+from .registry import Registry
 
 
 class FlowBackend(ABC):
@@ -76,11 +75,11 @@ class FarnebackFlow(FlowBackend):
 
 
 class _OptflowBackend(FlowBackend):
-    """Wraps a ``cv2.optflow`` / ``cv2`` DenseOpticalFlow object (contrib)."""
+    """Wraps a ``cv2.optflow`` DenseOpticalFlow object (contrib), made by ``cv2.optflow.<create>()``."""
 
-    def __init__(self, name: str, factory, color: bool = False):
+    def __init__(self, name: str, create: str, color: bool = False):
         self.name = name
-        self.impl = factory()
+        self.impl = getattr(cv2.optflow, create)()
         self.color = color
 
     def calc(self, img0, img1):
@@ -90,37 +89,31 @@ class _OptflowBackend(FlowBackend):
         return self.impl.calc(a, b, None)
 
 
-_FLOWS: dict[str, Callable[..., FlowBackend]] = {
-    # "dis": tuned for frame-to-frame tracking on ~160 px crops: the ultrafast preset at the
-    # finest scale 0 (benchmarks/flow_match.py: 0.10 px median error vs 0.19 at scale 1 and 0.69
-    # at the preset's own scale 2, for ~2.4 ms; tracking drift drops ~2x)
-    "dis": lambda **kw: DISFlow(**{"preset": "ultrafast", "finest_scale": 0, **kw}),
-    "dis_ultrafast": lambda **kw: DISFlow("ultrafast", **kw),
-    "dis_fast": lambda **kw: DISFlow("fast", **kw),
-    "dis_medium": lambda **kw: DISFlow("medium", **kw),
-    "farneback": lambda **kw: FarnebackFlow(**kw),
-    "rlof": lambda **kw: _OptflowBackend("rlof", cv2.optflow.DenseRLOFOpticalFlow_create, color=True),
-    "deepflow": lambda **kw: _OptflowBackend("deepflow", cv2.optflow.createOptFlow_DeepFlow),
-    "tvl1": lambda **kw: _OptflowBackend("tvl1", cv2.optflow.DualTVL1OpticalFlow_create),
-}
+FLOWS = Registry("flow", "backend", lambda obj: callable(getattr(obj, "calc", None)),
+                 "an object with calc(img0, img1)")
+# "dis": tuned for frame-to-frame tracking on ~160 px crops: the ultrafast preset at the
+# finest scale 0 (benchmarks/flow_match.py: 0.10 px median error vs 0.19 at scale 1 and 0.69
+# at the preset's own scale 2, for ~2.4 ms; tracking drift drops ~2x)
+FLOWS.register("dis", DISFlow, preset="ultrafast", finest_scale=0)
+FLOWS.register("dis_ultrafast", DISFlow, preset="ultrafast")
+FLOWS.register("dis_fast", DISFlow, preset="fast")
+FLOWS.register("dis_medium", DISFlow, preset="medium")
+FLOWS.register("farneback", FarnebackFlow)
+FLOWS.register("rlof", _OptflowBackend, name="rlof", create="DenseRLOFOpticalFlow_create", color=True)
+FLOWS.register("deepflow", _OptflowBackend, name="deepflow", create="createOptFlow_DeepFlow")
+FLOWS.register("tvl1", _OptflowBackend, name="tvl1", create="DualTVL1OpticalFlow_create")
 
 
-def register_flow(name: str, factory: Callable[..., FlowBackend]) -> None:
-    """Make ``factory(**kwargs)`` selectable as ``flow=name``."""
-    _FLOWS[name.lower()] = factory
+def register_flow(name: str, factory, /, **preset) -> None:
+    """Make ``factory(**preset, **kwargs)`` selectable as ``flow=name``."""
+    FLOWS.register(name, factory, **preset)
 
 
 def available_flows() -> list[str]:
-    return sorted(_FLOWS)
+    """Names accepted by :func:`create_flow`."""
+    return FLOWS.available()
 
 
 def create_flow(spec="dis", **kwargs) -> FlowBackend:
     """A flow backend from a name in :func:`available_flows`, or any object with ``calc``."""
-    if not isinstance(spec, str):
-        if callable(getattr(spec, "calc", None)):
-            return spec
-        raise InvalidInputError(f"flow: expected a backend name or an object with calc(img0, img1), got {spec!r}")
-    key = spec.lower()
-    if key not in _FLOWS:
-        raise InvalidInputError(f"flow: unknown backend {spec!r}; available: {available_flows()}")
-    return _FLOWS[key](**kwargs)
+    return FLOWS.create(spec, **kwargs)

@@ -17,7 +17,7 @@ from .camera import Camera, as_bgr
 from .crop import VirtualCrop, make_crop
 from .errors import InvalidInputError, InvalidTypeError
 from .geometry import as_pose, invert, rotation_error_deg, transform_points
-from .match import Matches, Template, create_matcher, quality
+from .matchers import Matches, Template, create_matcher, quality
 from .model import ObjectModel
 from .pnp import PnPParams, solve_pnp
 from .render import Light, RaycastRenderer

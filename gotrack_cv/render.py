@@ -14,8 +14,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import Camera, sample_bilinear
+from .camera import Camera
 from .geometry import as_pose, invert, transform_points
+from .imgops import sample_bilinear
 from .model import GREY, ObjectModel
 
 

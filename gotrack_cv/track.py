@@ -20,12 +20,12 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .camera import Camera, as_bgr, as_gray, sample_bilinear
+from .camera import Camera, as_bgr, as_gray
 from .crop import make_crop
 from .errors import GoTrackError, InvalidInputError
 from .flow import create_flow
 from .geometry import as_pose, transform_points
-from .match import local_ncc
+from .imgops import local_ncc, sample_bilinear
 from .model import ObjectModel
 from .pnp import PnPParams, refine_lm, solve_pnp
 from .refine import Correspondences, Refiner

@@ -175,7 +175,7 @@ def template_panel(template_bgr, crop_bgr, visibility=None, flow=None, matches=N
     """Labelled side-by-side figure: template | crop [| visibility heat map] [| flow colours].
 
     All inputs share one (H, W) size: ``visibility`` (H, W) bool or float in [0, 1], ``flow``
-    (H, W, 2) px; ``matches`` (a :class:`~gotrack_cv.match.Matches`) draws up to ``max_lines``
+    (H, W, 2) px; ``matches`` (a :class:`~gotrack_cv.matchers.Matches`) draws up to ``max_lines``
     evenly subsampled template -> crop lines.  Returns (H + 22, n*W + 4*(n-1), 3).
     """
     tpl = as_bgr(template_bgr, "template_bgr")

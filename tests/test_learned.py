@@ -8,7 +8,7 @@ import pytest
 from gotrack_cv import learned
 from gotrack_cv.errors import ModelFileError
 from gotrack_cv.flow import create_flow
-from gotrack_cv.match import Template, create_matcher
+from gotrack_cv.matchers import OnnxFlowVisibilityMatcher, Template, XFeatMatcher, create_matcher
 
 IMG = ["N", 3, "H", "W"]
 
@@ -94,7 +94,7 @@ def test_flow_visibility_matcher(tmp_path, with_mask):
     np.testing.assert_allclose(res.crop_xy - res.template_xy, expected, atol=1e-5)
     v = 1 / (1 + np.exp(-(200 / 255 - 0.485) / 0.229))
     np.testing.assert_allclose(res.weights, v, rtol=1e-5)
-    m.max_matches = 10
+    m.params.max_matches = 10
     sub = m.match(Template(bgr, None, mask, None, np.eye(4)), bgr)
     assert len(sub) == 10 and (sub.template_xy[:, 0] >= 25).all()
 
@@ -102,8 +102,8 @@ def test_flow_visibility_matcher(tmp_path, with_mask):
 def test_corrupt_or_missing_files(tmp_path):
     bad = tmp_path / "corrupt.onnx"
     bad.write_bytes(b"this is not an onnx model")
-    for make in (lambda p: learned.OnnxFlow(p), lambda p: learned.XFeatMatcher(p),
-                 lambda p: learned.OnnxFlowVisibilityMatcher(p)):
+    for make in (lambda p: learned.OnnxFlow(p), lambda p: XFeatMatcher(model=p),
+                 lambda p: OnnxFlowVisibilityMatcher(model=p)):
         for p in (bad, tmp_path / "missing.onnx"):
             with pytest.raises(ModelFileError, match=p.name):
                 make(p)
@@ -114,9 +114,9 @@ def test_corrupt_or_missing_files(tmp_path):
 def test_wrong_contract(tmp_path):
     flow = flow_model(tmp_path / "flowmodel.onnx")
     with pytest.raises(ModelFileError, match="flowmodel.onnx.*'template'"):
-        learned.OnnxFlowVisibilityMatcher(flow)
+        OnnxFlowVisibilityMatcher(model=flow)
     with pytest.raises(ModelFileError, match="flowmodel.onnx.*'image'"):
-        learned.XFeatMatcher(flow)
+        XFeatMatcher(model=flow)
     rank3 = save_model(tmp_path / "rank3.onnx", [node("ReduceMax", ["image0", "ax1"], "flow", keepdims=0)],
                        [("image0", IMG), ("image1", IMG)], [("flow", ["N", "H", "W"])], [("ax1", np.int64([1]))])
     with pytest.raises(ModelFileError, match="rank3.onnx.*'flow' has shape"):
@@ -164,17 +164,17 @@ def test_xfeat_matches_known_homography():
 def test_xfeat_pads_odd_sizes_and_combined(tmp_path):
     template, crop, _ = textured_pair()
     t = Template(template.bgr[:150, :131], None, template.mask[:150, :131], None, np.eye(4))
-    a = learned.XFeatMatcher().match(t, crop[:150, :131])
+    a = XFeatMatcher().match(t, crop[:150, :131])
     assert len(a) > 10 and (a.crop_xy < [131, 150]).all() and a.n_candidates >= len(a)
     g = gotrack_model(tmp_path / "g.onnx")
     m = create_matcher("combined", matchers=["xfeat", "onnx"], onnx={"model": g})
-    b = learned.OnnxFlowVisibilityMatcher(g).match(t, crop[:150, :131])
+    b = OnnxFlowVisibilityMatcher(model=g).match(t, crop[:150, :131])
     c = m.match(t, crop[:150, :131])
     assert m.name == "xfeat+onnx" and len(c) == len(a) + len(b) and c.n_candidates == a.n_candidates + len(b)
 
 
 def test_xfeat_plus_flow():
-    from gotrack_cv.match import available_matchers
+    from gotrack_cv.matchers import available_matchers
     if "flow" not in available_matchers():
         pytest.skip("no 'flow' matcher registered")
     template, crop, _ = textured_pair()

@@ -7,8 +7,8 @@ import gotrack_cv as g
 from gotrack_cv.crop import make_crop
 from gotrack_cv.data.images import background
 from gotrack_cv.geometry import invert, perturb_pose, pose_from_rt, transform_points
-from gotrack_cv.match import (CombinedMatcher, ContourMatcher, FlowMatcher, Matcher, Matches, ShadingMatcher,
-                              Template, available_matchers, create_matcher, quality)
+from gotrack_cv.matchers import (CombinedMatcher, ContourMatcher, FlowMatcher, Matcher, Matches, ShadingMatcher,
+                                 Template, available_matchers, create_matcher, quality)
 
 
 def view(model, camera, seed=0):
@@ -38,9 +38,9 @@ def photo():
     return background(224, 224, seed=4)
 
 
-def normal_offsets(cm, res):
+def normal_offsets(cr):
     """Signed match displacement along each kept contour point's outward normal."""
-    n = cm.last_normals[cm.last_kept]
+    res, n = cr.matches, cr.normals[cr.kept]
     return ((res.crop_xy - res.template_xy) * n).sum(1), n
 
 
@@ -54,13 +54,13 @@ def test_contour_follows_known_image_motion(grey_scene):
     Hm = cam.K @ R @ np.linalg.inv(cam.K)
     t = render(ren, A, cam)
     _, crop = render(ren, pose_from_rt(R, [0, 0, 0]) @ A, cam, bg=np.uint8([70, 40, 30]))
-    cm = ContourMatcher()
-    res = cm.match(t, crop)
+    cr = ContourMatcher().match_detailed(t, crop)
+    res = cr.matches
     assert len(res) > 0.8 * res.n_candidates and res.n_candidates >= 50
     assert ((res.weights > 0) & (res.weights <= 1)).all()
     x, y = np.round(res.template_xy).astype(int).T
     assert t.mask[y, x].all()  # contour points lie inside the mask: valid template depth
-    d, n = normal_offsets(cm, res)
+    d, n = normal_offsets(cr)
     moved = cv2.perspectiveTransform(res.template_xy[None].astype(np.float64), Hm)[0]
     gt = ((moved - res.template_xy) * n).sum(1)
     assert np.median(np.abs(gt)) > 3.0  # the motion is not trivially small
@@ -133,8 +133,9 @@ def test_flow_ignores_untextured_pixels(grey_scene, textured_view):
     flow_only = FlowMatcher(shading=False).match(t, t.bgr)
     assert flow_only.n_candidates < 0.15 * (t.mask[::2, ::2].sum())
     fm = FlowMatcher()
-    both = fm.match(t, t.bgr)
-    assert fm.shading.last is not None and len(both) > 3 * len(flow_only)
+    fr = fm.match_detailed(t, t.bgr)
+    both = fr.matches
+    assert fr.shading.motion is not None and len(both) > 3 * len(flow_only)
     box_all = fm.match(textured_view, textured_view.bgr)
     box_flow = FlowMatcher(shading=False).match(textured_view, textured_view.bgr)
     assert box_all.n_candidates - box_flow.n_candidates < 0.15 * box_all.n_candidates  # mostly flow
@@ -148,8 +149,8 @@ def test_shading_recovers_3d_motion_under_other_light(grey_scene, photo):
     B = perturb_pose(A, np.random.default_rng(3), 5.0, 2.0)
     t = render(ren, A, cam)
     _, crop = render(ren, B, cam, light=g.Light((-0.5, 0.3, -1.0), 0.4, 0.7), bg=photo)
-    sm = ShadingMatcher()
-    res = sm.match(t, crop)
+    sr = ShadingMatcher().match_detailed(t, crop)
+    res = sr.matches
     assert len(res) > 500 and res.n_candidates >= len(res)
     xi = np.round(res.template_xy).astype(int)
     X = cam.backproject(res.template_xy, t.depth[xi[:, 1], xi[:, 0]])
@@ -159,7 +160,7 @@ def test_shading_recovers_3d_motion_under_other_light(grey_scene, photo):
     assert np.median(before) > 2.0
     assert np.median(err) < 0.8, (np.median(before), np.median(err))
     assert np.mean(err < 2.0) > 0.9
-    assert sm.last["support"] > 0.4 and quality(res.weights, err < 4.0, res.n_candidates) > 0.4
+    assert sr.support > 0.4 and quality(res.weights, err < 4.0, res.n_candidates) > 0.4
 
 
 def test_shading_needs_depth_and_camera(textured_view):
@@ -195,7 +196,6 @@ def test_registry():
     for n in ("flow", "contour", "shading", "flow+contour", "combined", "xfeat+flow"):
         assert n in names
     m = create_matcher("flow+contour", contour={"search_px": 8})
-    assert isinstance(m, CombinedMatcher) and m.name == "flow+contour" and m.matchers[1].search_px == 8
+    assert isinstance(m, CombinedMatcher) and m.name == "flow+contour" and m.matchers[1].params.search_px == 8
     assert isinstance(create_matcher("flow"), FlowMatcher) and create_matcher("flow").shading is not None
     assert create_matcher("flow", shading=False).shading is None
-    assert g.learned.CombinedMatcher is CombinedMatcher  # moved, still importable from learned

@@ -6,7 +6,7 @@ import pytest
 from gotrack_cv.camera import Camera
 from gotrack_cv.errors import InvalidInputError
 from gotrack_cv.geometry import look_at_pose, transform_points
-from gotrack_cv.match import Matches
+from gotrack_cv.matchers import Matches
 from gotrack_cv.model import ObjectModel
 from gotrack_cv.render import RaycastRenderer
 from gotrack_cv import viz
