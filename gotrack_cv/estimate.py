@@ -1,0 +1,315 @@
+"""Pose from a 2D box: template retrieval over SO(3) + multi-hypothesis refinement
+(docs/METHOD.md, section "Pose from a box").
+
+1. A virtual crop camera looks through the box centre (as the refiner's crops, docs/METHOD.md,
+   section 1) with a focal length that maps the box's larger side to ``Params.box_px`` pixels.
+2. LINE-2D-style response maps of the crop: gradient orientation quantised to 8 bins over 180
+   degrees, spread over a neighbourhood, cosine similarity to each bin.
+3. Every onboarded template (view x in-plane rotation, :mod:`gotrack_cv.onboarding`) is placed in
+   the crop so that its 2D box matches the given box; its feature points are looked up in the
+   response maps.  The best ``n_rerank`` are searched again over a few scales and shifts with a
+   tighter spread.
+4. Each retained template gives a pose: rotation = template rotation, turned by the ray through the
+   object centre (the virtual-camera correction); distance = template distance x focal ratio / scale.
+5. The top ``top_k`` poses are refined by :class:`~gotrack_cv.refine.Refiner`; the best q wins.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .camera import Camera, as_bgr
+from .crop import VirtualCrop
+from .errors import InvalidInputError, InvalidTypeError
+from .model import ObjectModel
+from .onboarding import N_BINS, OnboardingParams, Templates, gradients, onboard
+from .refine import Refiner
+from .render import Light
+
+
+@dataclass
+class Candidate:
+    """One retrieved template: ``view`` / ``inplane`` indices, retrieval ``score`` (higher is better),
+    ``scale`` (crop px per template px), object-centre pixel ``center`` in the crop, ``pose``
+    (4x4 model->camera) before refinement."""
+
+    view: int
+    inplane: int
+    score: float
+    scale: float
+    center: tuple
+    pose: np.ndarray
+
+
+@dataclass
+class EstimateResult:
+    """Outcome of :meth:`PoseEstimator.estimate`.
+
+    ``pose`` best hypothesis after refinement (4x4 model->camera; the best retrieved pose when
+    nothing refines), ``score`` its quality q in [0, 1], ``ok`` the refiner trusts it,
+    ``hypotheses`` [(pose, score), ...] best first, ``retrieved`` the retrieval candidates (before
+    refinement, best first), ``timings`` ms per stage.
+    """
+
+    pose: np.ndarray
+    score: float
+    ok: bool
+    hypotheses: list = field(default_factory=list)
+    retrieved: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+
+
+def validate_box(box, camera: Camera) -> tuple[float, float, float, float]:
+    """``box`` as (x, y, w, h) floats; raises :class:`InvalidInputError` naming ``box`` when it is
+    not 4 finite numbers, has no area, or lies entirely outside the image."""
+    try:
+        b = np.asarray(box, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise InvalidTypeError(f"box: expected 4 numbers (x, y, w, h), got {box!r}") from exc
+    if b.size != 4:
+        raise InvalidInputError(f"box: expected 4 numbers (x, y, w, h), got {b.size}: {box!r}")
+    if not np.isfinite(b).all():
+        raise InvalidInputError(f"box: contains NaN or infinite values: {box!r}")
+    x, y, w, h = (float(v) for v in b)
+    if w <= 0 or h <= 0:
+        raise InvalidInputError(f"box: width and height must be positive, got w={w:g}, h={h:g}")
+    if x >= camera.width or y >= camera.height or x + w <= 0 or y + h <= 0:
+        raise InvalidInputError(f"box: ({x:g}, {y:g}, {w:g}, {h:g}) lies outside the "
+                                f"{camera.width}x{camera.height} image")
+    return x, y, w, h
+
+
+def _axis_rotation(z: np.ndarray) -> np.ndarray:
+    """Rotation whose rows are the axes of a camera looking along ``z`` (as :func:`make_crop`)."""
+    z = z / np.linalg.norm(z)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])
+
+
+def response_maps(bgr: np.ndarray, radius: int, min_gradient: float, sharpness: float = 4.0) -> np.ndarray:
+    """(8, H, W) float32 LINE-2D responses: for orientation bin i, the best |cos|^``sharpness`` similarity of a
+    gradient (magnitude >= ``min_gradient``) within ``radius`` px."""
+    mag, ang = gradients(bgr)
+    b = np.floor(ang / np.pi * N_BINS + 0.5).astype(np.int64) % N_BINS
+    ok = mag >= min_gradient
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    spread = np.stack([cv2.dilate(((b == i) & ok).astype(np.uint8), k) for i in range(N_BINS)]).astype(np.float32)
+    d = np.arange(N_BINS)
+    lut = np.abs(np.cos((d[:, None] - d[None]) * np.pi / N_BINS)) ** sharpness  # (i, j)
+    lut[lut < 0.3] = 0.0
+    return np.max(lut[:, :, None, None] * spread[None], axis=1).astype(np.float32)
+
+
+class PoseEstimator:
+    """6DoF pose of one object from an image and its 2D box (x, y, w, h).
+
+    >>> est = PoseEstimator.create(model, camera)       # onboards (or loads cached templates)
+    >>> res = est.estimate(image_bgr, (x, y, w, h))     # res.pose, res.score, res.ok, res.hypotheses
+    """
+
+    @dataclass
+    class Params:
+        """Retrieval and refinement settings."""
+
+        onboarding: OnboardingParams = field(default_factory=OnboardingParams)  # template set (cache key)
+        cache_dir: str | None = None      # template cache folder (None: $GOTRACK_CV_CACHE/templates or ~/.cache/gotrack_cv/templates)
+        use_cache: bool = True            # read/write the template cache
+        progress: bool = True             # tqdm bar while onboarding
+        box_px: int = 96                  # the box's larger side in the retrieval crop, px
+        crop_scale: float = 1.6           # retrieval crop side = box_px x this
+        min_gradient: float = 10.0        # Sobel magnitude of a crop gradient that counts
+        radius_coarse: int = 6            # response spread (px) of the first pass over all templates
+        radius_fine: int = 3              # response spread (px) of the re-ranking pass
+        sharpness: float = 1.0            # orientation similarity |cos(difference)|^sharpness (below 0.3: 0)
+        interior_weight: float = 0.5      # weight of interior features vs contour features (0..1)
+        grid: int = 24                    # side of the box-normalised colour grid, px
+        grid_fill: float = 0.9            # the box's larger side spans this share of the grid
+        colour_weight: float = 0.1        # weight of the colour NCC (in [-1, 1]) added to the orientation score
+        aspect_weight: float = 0.05       # weight of |log aspect ratio difference| of template and box, subtracted
+        n_rerank: int = 60                # templates re-searched over scale and shift
+        scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
+        shift: float = 0.06               # shift step in re-ranking, fraction of box_px (-1, 0, +1 steps)
+        top_k: int = 3                    # hypotheses refined (0: retrieval only)
+        min_view_gap_deg: float = 15.0    # hypotheses kept are at least this far apart in rotation
+        refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
+        refiner: object = None            # Refiner.Params for the hypotheses (None: defaults)
+        light: Light = field(default_factory=Light)  # template light (part of the cache key)
+
+    def __init__(self, model: ObjectModel, camera: Camera, params: "PoseEstimator.Params | None" = None,
+                 refiner: Refiner | None = None):
+        if not isinstance(model, ObjectModel):
+            raise InvalidTypeError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
+        if not isinstance(camera, Camera):
+            raise InvalidTypeError(f"camera: expected gotrack_cv.Camera, got {type(camera).__name__}")
+        self.model, self.camera = model, camera
+        self.params = p = params or PoseEstimator.Params()
+        if p.top_k < 0 or p.n_rerank < 1 or p.box_px < 16:
+            raise InvalidInputError(f"params: top_k >= 0, n_rerank >= 1, box_px >= 16 required, got {p}")
+        t0 = time.perf_counter()
+        self.templates: Templates = onboard(model, p.onboarding, p.light, p.cache_dir, p.use_cache, p.progress)
+        self.onboarding_s = time.perf_counter() - t0
+        self._pts, self._bins, kinds, self._box_c, self._box_wh = self.templates.rotated()
+        w = np.where(kinds == 0, 1.0 - p.interior_weight, np.where(kinds == 1, p.interior_weight, 0.0))
+        n_c, n_i = (kinds == 0).sum(1, keepdims=True), (kinds == 1).sum(1, keepdims=True)
+        # each kind's weights sum to its share (a view without interior points relies on its contour)
+        w = np.where(kinds == 0, w / np.maximum(n_c, 1), np.where(kinds == 1, w / np.maximum(n_i, 1), 0.0))
+        self._w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)  # (V, N)
+        self._colour_descriptors()
+        self.refiner = refiner if refiner is not None else (
+            Refiner.create(model, camera, p.refiner) if p.top_k > 0 else None)
+
+    @classmethod
+    def create(cls, model: ObjectModel, camera: Camera, params: "PoseEstimator.Params | None" = None, **kwargs):
+        """cv2-style factory."""
+        return cls(model, camera, params, **kwargs)
+
+    def _colour_descriptors(self):
+        """Per template and channel: mask-weighted, zero-mean, unit-variance colour in the box grid
+        (so that masked NCC with a query is one matrix product), and the masks."""
+        G = self.params.grid
+        imgs, masks = self.templates.box_images(G, self.params.grid_fill)
+        T = imgs.shape[0] * imgs.shape[1]
+        w = masks.reshape(T, G * G)
+        x = imgs.reshape(T, G * G, 3)
+        sw = np.maximum(w.sum(1, keepdims=True), 1e-6)
+        mu = (w[..., None] * x).sum(1, keepdims=True) / sw[..., None]
+        d = w[..., None] * (x - mu)
+        var = (d * (x - mu)).sum(1, keepdims=True)
+        self._desc = np.ascontiguousarray((d / np.sqrt(np.maximum(var, 25.0 * sw[..., None]))).transpose(2, 0, 1))
+        self._desc_w, self._desc_sw = w, sw[:, 0]
+
+    def _colour_scores(self, crop_img: np.ndarray) -> np.ndarray:
+        """Masked NCC (mean over channels) of every template with the query's box grid, (V*P,)."""
+        p, G = self.params, self.params.grid
+        S = crop_img.shape[0]
+        k = G * p.grid_fill / p.box_px
+        A = np.array([[k, 0, (G - 1) / 2.0 - k * (S - 1) / 2.0], [0, k, (G - 1) / 2.0 - k * (S - 1) / 2.0]])
+        q = cv2.warpAffine(crop_img, A, (G, G), flags=cv2.INTER_AREA).reshape(G * G, 3).astype(np.float32)
+        s1, s2 = self._desc_w @ q, self._desc_w @ (q * q)
+        qvar = np.maximum(s2 - s1 * s1 / self._desc_sw[:, None], 1e-3)
+        num = np.stack([self._desc[c] @ q[:, c] for c in range(3)], 1)
+        return (num / np.sqrt(qvar)).mean(1)
+
+    # -- retrieval ---------------------------------------------------------------------------------
+    def box_crop(self, box) -> VirtualCrop:
+        """Virtual crop camera through the centre of ``box`` (x, y, w, h), larger side -> ``box_px``."""
+        x, y, w, h = box
+        p = self.params
+        ray = np.r_[self.camera.normalized([[x + (w - 1) / 2.0, y + (h - 1) / 2.0]])[0], 1.0]
+        R = _axis_rotation(ray)
+        f = p.box_px / max(w / self.camera.K[0, 0], h / self.camera.K[1, 1])
+        S = int(round(p.box_px * p.crop_scale))
+        c = (S - 1) / 2.0
+        return VirtualCrop(Camera(np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]]), S, S), R, self.camera)
+
+    def _scores(self, R: np.ndarray, views, inpl, scale, center) -> np.ndarray:
+        """Weighted mean response of templates (views[i], inpl[i]) at ``scale`` [i] and ``center`` [i, 2]."""
+        pts = self._pts[views, inpl] * scale[:, None, None] + center[:, None, :]  # (M, N, 2)
+        S = R.shape[1]
+        xi, yi = np.round(pts[..., 0]).astype(np.int64), np.round(pts[..., 1]).astype(np.int64)
+        inside = (xi >= 0) & (xi < S) & (yi >= 0) & (yi < S)
+        val = R[self._bins[views, inpl], np.clip(yi, 0, S - 1), np.clip(xi, 0, S - 1)] * inside
+        return (val * self._w[views]).sum(1)
+
+    def retrieve(self, image, box, n: int | None = None) -> list[Candidate]:
+        """The best ``n`` (default ``top_k``, at least 1) templates for ``box``, best first, with poses."""
+        img = as_bgr(image, "image", self.camera)
+        box = validate_box(box, self.camera)
+        return self._retrieve(img, box, n or max(self.params.top_k, 1), {})
+
+    def _retrieve(self, img, box, n, tm) -> list[Candidate]:
+        p = self.params
+        t0 = time.perf_counter()
+        crop = self.box_crop(box)
+        crop_img = crop.warp(img)
+        S = crop.camera.width
+        c = (S - 1) / 2.0
+        f = crop.camera.K[0, 0]
+        bw, bh = box[2] * f / self.camera.K[0, 0], box[3] * f / self.camera.K[1, 1]
+        Rc = response_maps(crop_img, p.radius_coarse, p.min_gradient, p.sharpness)
+        Rf = response_maps(crop_img, p.radius_fine, p.min_gradient, p.sharpness)
+        t1 = time.perf_counter()
+        V, P = self._bins.shape[:2]
+        views, inpl = np.divmod(np.arange(V * P), P)
+        wt, ht = self._box_wh[views, inpl, 0], self._box_wh[views, inpl, 1]
+        scale = np.sqrt(bw * bh / np.maximum(wt * ht, 1e-6))
+        center = np.array([c, c]) - self._box_c[views, inpl] * scale[:, None]
+        s1 = self._scores(Rc, views, inpl, scale, center)
+        # box-level cues shared by all placements of a template: colour NCC, box aspect agreement
+        prior = p.colour_weight * self._colour_scores(crop_img) - p.aspect_weight * np.abs(
+            np.log(np.maximum(wt, 1e-6) / np.maximum(ht, 1e-6)) - np.log(bw / bh))
+        s1 = s1 + prior
+        top = np.argsort(-s1)[:p.n_rerank]
+        # re-rank: a few scales and shifts around the box fit, tight spread
+        step = p.shift * p.box_px
+        offs = np.array([(a, b) for a in (-step, 0.0, step) for b in (-step, 0.0, step)])
+        fac = np.asarray(p.scales, np.float64)
+        M, F, O = len(top), len(fac), len(offs)
+        vv, ii = np.repeat(views[top], F * O), np.repeat(inpl[top], F * O)
+        sc = (scale[top][:, None] * fac[None]).repeat(O, 1).ravel()
+        bc = self._box_c[vv, ii]
+        ce = np.array([c, c]) + np.tile(offs, (M * F, 1)) - bc * sc[:, None]
+        s2 = self._scores(Rf, vv, ii, sc, ce).reshape(M, F * O)
+        s2 = s2 + prior[top][:, None]
+        best = s2.argmax(1)
+        order = np.argsort(-s2[np.arange(M), best])
+        t2 = time.perf_counter()
+        out: list[Candidate] = []
+        for m in order:
+            k = m * F * O + best[m]
+            T = self._pose(crop, int(vv[k]), int(ii[k]), float(sc[k]), ce[k])
+            if any(_rot_deg(T, o.pose) < p.min_view_gap_deg for o in out):
+                continue
+            out.append(Candidate(int(vv[k]), int(ii[k]), float(s2[m, best[m]]), float(sc[k]), tuple(ce[k]), T))
+            if len(out) == n:
+                break
+        tm["crop_ms"] = (t1 - t0) * 1e3
+        tm["retrieval_ms"] = (time.perf_counter() - t1) * 1e3
+        return out
+
+    def _pose(self, crop: VirtualCrop, view: int, inplane: int, scale: float, center) -> np.ndarray:
+        """Model->camera pose of template (view, inplane) drawn at ``scale`` with its object centre
+        at crop pixel ``center``: the template rotation seen along the ray through that pixel."""
+        t = self.templates
+        T_t = t.pose(view, inplane)
+        ray = np.r_[crop.camera.normalized(np.asarray(center, np.float64)[None])[0], 1.0]
+        M = _axis_rotation(ray).T  # ray-camera -> crop-camera coordinates
+        dist = t.distance * (crop.camera.K[0, 0] / t.camera.K[0, 0]) / scale
+        T = np.eye(4)
+        T[:3, :3] = M @ T_t[:3, :3]
+        T[:3, 3] = ray / np.linalg.norm(ray) * dist - T[:3, :3] @ self.model.center
+        return crop.pose_from_crop(T)
+
+    # -- public API --------------------------------------------------------------------------------
+    def estimate(self, image, box) -> EstimateResult:
+        """Pose of the object inside ``box`` = (x, y, w, h) pixels of ``image`` (BGR/gray uint8 of the
+        camera's size).  Raises for a malformed box or image; a box without the object gives
+        ``ok=False`` with the best guess."""
+        img = as_bgr(image, "image", self.camera)
+        box = validate_box(box, self.camera)
+        t0 = time.perf_counter()
+        tm: dict = {}
+        cands = self._retrieve(img, box, max(self.params.top_k, 1), tm)
+        if self.refiner is None:
+            res = EstimateResult(cands[0].pose, cands[0].score, False, [(c.pose, c.score) for c in cands], cands, tm)
+        else:
+            t1 = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                best = self.refiner.refine_hypotheses(img, [c.pose for c in cands], self.params.refine_iterations)
+            rs = sorted(getattr(best, "candidates", None) or [best], key=lambda r: (r.ok, r.score), reverse=True)
+            tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
+            res = EstimateResult(best.pose, float(best.score), bool(best.ok),
+                                 [(r.pose, float(r.score)) for r in rs], cands, tm)
+        tm["total_ms"] = (time.perf_counter() - t0) * 1e3
+        return res
+
+
+def _rot_deg(A: np.ndarray, B: np.ndarray) -> float:
+    c = (np.trace(A[:3, :3].T @ B[:3, :3]) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))

@@ -1,0 +1,114 @@
+"""PoseEstimator (pose from a 2D box) and its template cache, on rendered scenes with known poses."""
+import time
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+
+import gotrack_cv as g
+from gotrack_cv.data.images import background
+from gotrack_cv.data.synthetic import random_pose
+from gotrack_cv.errors import InvalidInputError
+from gotrack_cv.estimate import PoseEstimator
+from gotrack_cv.geometry import rotation_error_deg, translation_error
+from gotrack_cv.onboarding import cache_path
+
+
+def scene(model, camera, pose, seed=0):
+    """The model rendered at ``pose`` over a real photo, and its box (x, y, w, h)."""
+    r = g.RaycastRenderer(model).render(pose, camera)
+    img = np.where(r.mask[..., None], r.bgr, background(camera.width, camera.height, seed=seed))
+    return np.ascontiguousarray(img), cv2.boundingRect(r.mask.astype(np.uint8))
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("templates")
+
+
+@pytest.fixture(scope="module")
+def estimator(box, camera, cache):
+    return PoseEstimator.create(box, camera, PoseEstimator.Params(cache_dir=str(cache), progress=False))
+
+
+def test_right_template_is_retrieved_for_a_template_pose(estimator, box, camera):
+    t = estimator.templates
+    rng = np.random.default_rng(5)
+    hits = 0
+    for view, inplane in [(3, 2), (20, 7), (41, 11), (60, 0)]:
+        # the template's own rotation, moved off the image centre (the crop's ray correction applies)
+        c = t.pose(view, inplane)
+        c[:3, 3] = [rng.uniform(-40, 40), rng.uniform(-30, 30), 450.0] - c[:3, :3] @ box.center
+        img, bx = scene(box, camera, c, seed=view)
+        cand = estimator.retrieve(img, bx, 3)
+        errs = [rotation_error_deg(k.pose, c) for k in cand]
+        hits += errs[0] < 12.0
+        assert min(errs) < 12.0, errs
+        # translation from the box: centre ray and distance from the template's scale
+        assert translation_error(cand[int(np.argmin(errs))].pose, c) < 0.08 * np.linalg.norm(c[:3, 3])
+    assert hits >= 3
+
+
+def test_estimate_and_refine_recover_a_known_pose(estimator, box, camera):
+    rng = np.random.default_rng(11)
+    ok = 0
+    for k in range(3):
+        T = random_pose(box, camera, rng)
+        img, bx = scene(box, camera, T, seed=k)
+        res = estimator.estimate(img, bx)
+        assert res.pose.shape == (4, 4) and np.isfinite(res.pose).all()
+        assert len(res.hypotheses) >= 1 and res.hypotheses[0][1] == pytest.approx(res.score)
+        assert set(res.timings) >= {"retrieval_ms", "refine_ms", "total_ms"}
+        good = rotation_error_deg(res.pose, T) < 3.0 and translation_error(res.pose, T) < 5.0
+        ok += good
+        if good:
+            assert res.ok and res.score > 0.5
+    assert ok >= 2
+
+
+def test_template_cache_is_reused_and_rebuilt_when_corrupt(estimator, box, camera, cache):
+    path = cache_path(box, estimator.params.onboarding, estimator.params.light, str(cache))
+    assert path.exists() and not estimator.templates.from_cache
+    t0 = time.perf_counter()
+    again = PoseEstimator.create(box, camera, PoseEstimator.Params(cache_dir=str(cache), progress=False, top_k=0))
+    assert again.templates.from_cache and time.perf_counter() - t0 < 2.0
+    np.testing.assert_array_equal(again.templates.points, estimator.templates.points)
+    img, bx = scene(box, camera, random_pose(box, camera, np.random.default_rng(2)))
+    np.testing.assert_allclose(again.retrieve(img, bx, 1)[0].pose, estimator.retrieve(img, bx, 1)[0].pose)
+    path.write_bytes(b"not a zip file")
+    with pytest.warns(UserWarning, match="rebuilding"):
+        rebuilt = PoseEstimator.create(box, camera, PoseEstimator.Params(cache_dir=str(cache), progress=False,
+                                                                           top_k=0))
+    assert not rebuilt.templates.from_cache
+    np.testing.assert_allclose(rebuilt.templates.points, estimator.templates.points)
+
+
+@pytest.mark.parametrize("bad", [(10, 10, 0, 20), (10, 10, 20, -5), (float("nan"), 1, 2, 3), (1, 2, 3),
+                                 (5000, 10, 20, 20), (-100, -100, 50, 50), "abc", None])
+def test_bad_boxes_raise_naming_box(estimator, camera, bad):
+    img = np.zeros((camera.height, camera.width, 3), np.uint8)
+    with pytest.raises((InvalidInputError, TypeError), match="box"):
+        estimator.estimate(img, bad)
+
+
+def test_box_on_empty_background_is_not_ok(estimator, camera):
+    img = np.full((camera.height, camera.width, 3), 90, np.uint8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = estimator.estimate(img, (200, 150, 120, 100))
+    assert not res.ok and np.isfinite(res.pose).all()
+
+
+@pytest.mark.skipif(not hasattr(g.TrackerGoTrack, "estimator"),
+                    reason="TrackerGoTrack.init(frame, box) is not wired to PoseEstimator yet")
+def test_tracker_init_from_a_box_tracks(box, camera, cache):
+    from gotrack_cv.data.synthetic import make_sequence
+    frames = list(make_sequence(box, camera, n_frames=12, seed=3))
+    tr = g.TrackerGoTrack.create(box, camera)
+    tr.estimator = PoseEstimator.create(box, camera, PoseEstimator.Params(cache_dir=str(cache), progress=False))
+    bx = cv2.boundingRect(frames[0].mask.astype(np.uint8))
+    tr.init(frames[0].bgr, bx)
+    out = [tr.update(f.bgr) for f in frames[1:]]
+    assert sum(ok for ok, _ in out) >= len(out) - 1
+    assert rotation_error_deg(out[-1][1], frames[-1].pose) < 5.0
