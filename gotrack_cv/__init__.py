@@ -17,3 +17,4 @@ from .pnp import PnPParams, solve_pnp
 from .refine import Refiner, RefineResult
 from . import learned  # registers the "onnx" flow backend
 from .track import TrackerGoTrack, TrackerStats
+from .estimate import EstimateResult, PoseEstimator
