@@ -396,7 +396,8 @@ def cmd_track(args) -> int:
     source = FrameSource(args.video, args.frames)
     camera = load_camera(args.camera)
     model = load_mesh(args.mesh)
-    pose0 = load_pose(args.init_pose)
+    pose0 = load_pose(args.init_pose) if args.init_pose else None
+    box0 = _parse_box(args.init_box, "--init-box") if args.init_box else None
     for p in (args.out, args.overlay):
         if p:
             _mkparent(p)
@@ -412,6 +413,8 @@ def cmd_track(args) -> int:
                 break
             _check_size(img, camera, name, args.camera)
             if i == 0:
+                if box0 is not None:
+                    pose0 = _estimate_from_box(model, camera, img, box0).pose
                 ok = tracker.init(img, pose0)
                 pose, event = tracker.pose.copy(), "init"
             else:
@@ -478,6 +481,63 @@ def cmd_refine(args) -> int:
         ov = viz.draw_pose(img, renderer, camera, pose0, color=(0, 0, 255), axes=False, thickness=1)
         ov = viz.draw_pose(ov, renderer, camera, res.pose, color=(0, 255, 0))
         ov = viz.draw_status(ov, [f"red: input pose, green: refined (q={res.score:.2f})"], res.ok)
+        if not cv2.imwrite(str(args.overlay), ov):
+            raise CliError(f"{args.overlay}: cannot write the image there (extension? use .png or .jpg)")
+        print(f"wrote {args.overlay}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# estimate (pose from a box)
+# ---------------------------------------------------------------------------------------------
+def _parse_box(text, name: str = "--box") -> tuple:
+    try:
+        box = tuple(float(v) for v in str(text).split(","))
+    except ValueError:
+        box = ()
+    if len(box) != 4:
+        raise CliError(f"{name}: expected x,y,w,h (4 comma-separated numbers), got {text!r}")
+    return box
+
+
+def _estimate_from_box(model, camera, img, box):
+    from .estimate import PoseEstimator
+
+    res = PoseEstimator.create(model, camera).estimate(img, box)
+    print(f"estimated the pose from box {box}: ok={res.ok} q={res.score:.3f} ({res.timings['total_ms']:.0f} ms, "
+          f"{len(res.hypotheses)} hypotheses)")
+    return res
+
+
+def cmd_estimate(args) -> int:
+    import cv2
+
+    from . import viz
+    from .render import RaycastRenderer
+
+    _need_file(args.image, "image file")
+    img = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
+    if img is None:
+        raise CliError(f"{args.image}: unreadable image")
+    camera = load_camera(args.camera)
+    _check_size(img, camera, str(args.image), args.camera)
+    model = load_mesh(args.mesh)
+    box = _parse_box(args.box)
+    for p in (args.out, args.overlay):
+        if p:
+            _mkparent(p)
+    res = _estimate_from_box(model, camera, img, box)
+    if args.out:
+        Path(args.out).write_text(json.dumps(dict(
+            pose=pose_to_json(res.pose), score=float(res.score), ok=bool(res.ok), box=list(box),
+            hypotheses=[dict(pose=pose_to_json(P), score=float(q)) for P, q in res.hypotheses],
+            timings_ms={k: round(float(v), 3) for k, v in res.timings.items()}), indent=1))
+        print(f"wrote {args.out}")
+    if args.overlay:
+        x, y, w, h = (int(round(v)) for v in box)
+        ov = cv2.rectangle(img.copy(), (x, y), (x + w, y + h), (255, 128, 0), 1)
+        ov = viz.draw_pose(ov, RaycastRenderer(model), camera, res.pose, color=(0, 255, 0) if res.ok else (0, 0, 255))
+        ov = viz.draw_status(ov, [f"box (blue) -> pose (q={res.score:.2f})"], res.ok)
         if not cv2.imwrite(str(args.overlay), ov):
             raise CliError(f"{args.overlay}: cannot write the image there (extension? use .png or .jpg)")
         print(f"wrote {args.overlay}")
@@ -793,7 +853,9 @@ def build_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--video", help="video file")
     src.add_argument("--frames", help="folder of images, tracked in file-name order")
-    p.add_argument("--init-pose", required=True, help="pose in the first frame (JSON 4x4, R/t or rvec/tvec)")
+    init = p.add_mutually_exclusive_group(required=True)
+    init.add_argument("--init-pose", help="pose in the first frame (JSON 4x4, R/t or rvec/tvec)")
+    init.add_argument("--init-box", help="the object's box x,y,w,h in the first frame: its pose is estimated")
     p.add_argument("--out", help="JSONL output: one line per frame {frame, ok, score, event, pose}")
     p.add_argument("--overlay", help="overlay video (.mp4)")
     p.add_argument("--fps", type=float, help="frame rate of the overlay video (default: the input's)")
@@ -811,6 +873,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, default=5)
     _add_backend_args(p, flow=False)
     p.set_defaults(func=cmd_refine)
+
+    p = sub.add_parser("estimate", help="estimate the pose of an object from its 2D box in one image")
+    p.add_argument("--mesh", required=True, help="object mesh (PLY, OBJ, GLB, STL); templates are cached")
+    p.add_argument("--camera", required=True)
+    p.add_argument("--image", required=True)
+    p.add_argument("--box", required=True, help="the object's box in pixels: x,y,w,h")
+    p.add_argument("--out", help="JSON output {pose, score, ok, hypotheses, ...}")
+    p.add_argument("--overlay", help="overlay image (.png): box and estimated pose")
+    p.set_defaults(func=cmd_estimate)
 
     p = sub.add_parser("eval", help="evaluate on a BOP-format scene or split folder")
     p.add_argument("dataset", help="BOP scene folder (with scene_camera.json, scene_gt.json, rgb/) or a folder of scenes")

@@ -112,3 +112,23 @@ def test_tracker_init_from_a_box_tracks(box, camera, cache):
     out = [tr.update(f.bgr) for f in frames[1:]]
     assert sum(ok for ok, _ in out) >= len(out) - 1
     assert rotation_error_deg(out[-1][1], frames[-1].pose) < 5.0
+
+
+def test_cli_estimate_writes_pose_and_overlay(box, camera, tmp_path, monkeypatch):
+    import json
+
+    from gotrack_cv.cli import main
+    monkeypatch.setenv("GOTRACK_CV_CACHE", str(tmp_path / "cache"))
+    T = random_pose(box, camera, np.random.default_rng(4))
+    img, (x, y, w, h) = scene(box, camera, T, seed=4)
+    cv2.imwrite(str(tmp_path / "img.png"), img)
+    box.save(tmp_path / "box.obj")
+    (tmp_path / "cam.json").write_text(json.dumps(camera.to_dict()))
+    args = ["estimate", "--mesh", str(tmp_path / "box.obj"), "--camera", str(tmp_path / "cam.json"),
+            "--image", str(tmp_path / "img.png"), "--out", str(tmp_path / "pose.json"),
+            "--overlay", str(tmp_path / "o.png")]
+    assert main(args + ["--box", f"{x},{y},{w},{h}"]) == 0
+    out = json.loads((tmp_path / "pose.json").read_text())
+    assert np.asarray(out["pose"]).shape == (4, 4) and len(out["hypotheses"]) >= 1
+    assert (tmp_path / "o.png").exists() and (tmp_path / "cache" / "templates").is_dir()
+    assert main(args + ["--box", "1,2,3"]) == 2

@@ -1,0 +1,190 @@
+"""Pose from a 2D box (issue 11) on real LM-O photos and on synthetic scenes.
+
+Real part: LM-O test scene 000002, development split (im_id < 600), every object with visible
+fraction >= 0.3, given (a) its visible box from the ground truth and (b) that box jittered by up to
+10 % of its size in position and 0.85-1.15 in scale (fixed seed).  ``PoseEstimator`` defaults
+(retrieval over the onboarded templates, top-k refined by the Refiner, best q wins).  Reported:
+ADD(-S) < 0.1 d (ADD-S for eggbox 10 and glue 11), AR_MSPD, AR_MSSD, median errors, ms per
+estimate, score AUROC (success = ADD(-S) < 0.1 d), the retrieval alone (before refinement) and the
+best of the refined hypotheses (an oracle, to show how well q ranks them); onboarding seconds per
+object (built, and loaded from the cache).
+
+Synthetic part: textured and untextured meshes of ``gotrack_cv.data.meshes`` rendered at random
+poses over real photos, GT boxes, ADD < 0.1 d.
+
+    python benchmarks/estimate_real.py --max-targets 120 --doc docs/BENCHMARKS.md
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import real_data  # noqa: E402
+from common import markdown_table, publish  # noqa: E402
+from refine_real import auroc, symmetries, untextured  # noqa: E402
+
+import gotrack_cv as gt  # noqa: E402
+from gotrack_cv.data.images import background  # noqa: E402
+from gotrack_cv.data.meshes import textured_blob, textured_box  # noqa: E402
+from gotrack_cv.data.synthetic import random_pose, rbot_camera  # noqa: E402
+from gotrack_cv.geometry import rotation_error_deg, translation_error  # noqa: E402
+from gotrack_cv.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
+
+HEADING = "Pose from a box (benchmarks/estimate_real.py)"
+TARGETS = dict(gt_ar=0.75, gt_add=50.0, jit_ar=0.70, ms=1000.0, onboard_s=60.0, cache_s=2.0,
+               syn_textured=90.0, syn_untextured=70.0)
+
+
+def jitter(box, rng, shift=0.10, scale=(0.85, 1.15)):
+    """A detector-like box: centre moved by up to ``shift`` of the size, size scaled in ``scale``."""
+    x, y, w, h = box
+    s = rng.uniform(*scale)
+    cx, cy = x + w / 2 + rng.uniform(-shift, shift) * w, y + h / 2 + rng.uniform(-shift, shift) * h
+    return (cx - s * w / 2, cy - s * h / 2, s * w, s * h)
+
+
+def errors(P, t, model, camera, pts):
+    sym = symmetries(t.obj_id, model)
+    e = (adds if t.obj_id in real_data.LMO_SYMMETRIC else add)(P, t.pose_gt, pts)
+    return dict(add=e / model.diameter, mspd=mspd(P, t.pose_gt, pts, camera.K, sym),
+                mssd=mssd(P, t.pose_gt, pts, sym), rot=rotation_error_deg(P, t.pose_gt),
+                tr=translation_error(P, t.pose_gt))
+
+
+def summary(rows, camera, diam) -> dict:
+    def col(k, which="final"):
+        return np.array([r[which][k] for r in rows])
+    ok = col("add") < 0.1
+    return dict(n=len(rows), add=100 * ok.mean(), ar_mspd=mspd_recall(col("mspd"), camera.width),
+                ar_mssd=mssd_recall(col("mssd"), diam), rot=np.median(col("rot")), tr=np.median(col("tr")),
+                ms=np.mean([r["ms"] for r in rows]), auroc=auroc([r["score"] for r in rows], ok),
+                ret_ar=mspd_recall(col("mspd", "retrieval"), camera.width),
+                oracle_ar=mspd_recall(col("mspd", "oracle"), camera.width),
+                q_best=100 * np.mean([r["q_picked_best"] for r in rows]))
+
+
+def run_real(args):
+    targets = real_data.lmo_targets(min_visib=0.3, max_frames=args.frames, split="dev")
+    rng = np.random.default_rng(args.seed)
+    if args.max_targets and len(targets) > args.max_targets:
+        targets = [targets[i] for i in sorted(rng.choice(len(targets), args.max_targets, replace=False))]
+    models, camera = real_data.lmo_models(), real_data.lmo_camera()
+    if args.untextured:
+        models = {k: untextured(m) for k, m in models.items()}
+    params = dict(top_k=args.top_k, progress=False)
+    ests, onboard = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for oid in sorted({t.obj_id for t in targets}):
+            t0 = time.perf_counter()
+            gt.PoseEstimator.create(models[oid], camera, gt.PoseEstimator.Params(cache_dir=tmp, **params))
+            t1 = time.perf_counter()
+            ests[oid] = gt.PoseEstimator.create(models[oid], camera, gt.PoseEstimator.Params(cache_dir=tmp, **params))
+            onboard[oid] = (t1 - t0, time.perf_counter() - t1)
+    jit_rng = np.random.default_rng(args.seed + 1)
+    out = {"GT box": [], "jittered box": []}
+    images = {}
+    for k, t in enumerate(targets):
+        if t.im_id not in images:
+            images = {t.im_id: real_data.lmo_image(t.im_id)}
+        m, est = models[t.obj_id], ests[t.obj_id]
+        pts = m.sample_points(1000)
+        for name, box in (("GT box", t.box), ("jittered box", jitter(t.box, jit_rng))):
+            t0 = time.perf_counter()
+            res = est.estimate(images[t.im_id], box)
+            ms = (time.perf_counter() - t0) * 1e3
+            hyp = [errors(P, t, m, camera, pts) for P, _ in res.hypotheses]
+            best = min(range(len(hyp)), key=lambda i: hyp[i]["mspd"])
+            out[name].append(dict(final=errors(res.pose, t, m, camera, pts), score=res.score, ms=ms,
+                                  retrieval=errors(res.retrieved[0].pose, t, m, camera, pts),
+                                  oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9))
+        if (k + 1) % 20 == 0:
+            print(f"[estimate_real] {k + 1}/{len(targets)}", file=sys.stderr, flush=True)
+    diam = np.array([models[t.obj_id].diameter for t in targets])
+    return {name: summary(rows, camera, diam) for name, rows in out.items()}, onboard, len(targets)
+
+
+def run_synthetic(n, seed):
+    camera = rbot_camera()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        objs = {"textured box": textured_box(seed=0), "textured blob": textured_blob(triangles=8000, seed=1),
+                "untextured blob": textured_blob(triangles=8000, seed=2, textured=False),
+                "untextured box": untextured(textured_box(seed=0))}
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, m in objs.items():
+            est = gt.PoseEstimator.create(m, camera, gt.PoseEstimator.Params(cache_dir=tmp, progress=False))
+            rend = gt.RaycastRenderer(m)
+            rng = np.random.default_rng(seed)
+            pts = m.sample_points(1000)
+            ok, ok_ret, ms = [], [], []
+            for k in range(n):
+                T = random_pose(m, camera, rng)
+                r = rend.render(T, camera)
+                img = np.where(r.mask[..., None], r.bgr, background(camera.width, camera.height, seed=k))
+                ys, xs = np.nonzero(r.mask)
+                box = (xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1)
+                t0 = time.perf_counter()
+                res = est.estimate(np.ascontiguousarray(img), box)
+                ms.append((time.perf_counter() - t0) * 1e3)
+                ok.append(add(res.pose, T, pts) < 0.1 * m.diameter)
+                ok_ret.append(add(res.retrieved[0].pose, T, pts) < 0.1 * m.diameter)
+            rows.append((name, 100 * np.mean(ok), 100 * np.mean(ok_ret), np.mean(ms)))
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=None, help="first N dev frames (default: all)")
+    ap.add_argument("--max-targets", type=int, default=120, help="random subset of the targets (0: all)")
+    ap.add_argument("--top-k", type=int, default=gt.PoseEstimator.Params.top_k, help="hypotheses refined")
+    ap.add_argument("--untextured", action="store_true", help="grey LM-O models (the CAD case)")
+    ap.add_argument("--synthetic", type=int, default=20, help="synthetic scenes per mesh (0: skip)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--doc", default=None, help="write the results section into this markdown file")
+    args = ap.parse_args()
+    warnings.simplefilter("ignore", RuntimeWarning)
+    real, onboard, n = run_real(args)
+    syn = run_synthetic(args.synthetic, args.seed) if args.synthetic else []
+    f = lambda x, s=".3f": "-" if x is None else format(x, s)  # noqa: E731
+    t1 = markdown_table(
+        ["box", "n", "ADD(-S)<0.1d %", "AR_MSPD", "AR_MSSD", "median rot deg", "median trans mm", "ms/estimate",
+         "score AUROC", "AR_MSPD retrieval only", "AR_MSPD best hypothesis (oracle)", "q picks the best hypothesis %"],
+        [[k, r["n"], f(r["add"], ".1f"), f(r["ar_mspd"]), f(r["ar_mssd"]), f(r["rot"], ".1f"), f(r["tr"], ".1f"),
+          f(r["ms"], ".0f"), f(r["auroc"]), f(r["ret_ar"]), f(r["oracle_ar"]), f(r["q_best"], ".0f")]
+         for k, r in real.items()])
+    ob = np.array(list(onboard.values()))
+    g, j = real["GT box"], real["jittered box"]
+    t2 = markdown_table(["target", "measured", "met"], [
+        ["GT boxes AR_MSPD >= 0.75", f(g["ar_mspd"]), g["ar_mspd"] >= TARGETS["gt_ar"]],
+        ["GT boxes ADD(-S)<0.1d >= 50 %", f(g["add"], ".1f"), g["add"] >= TARGETS["gt_add"]],
+        ["jittered boxes AR_MSPD >= 0.70", f(j["ar_mspd"]), j["ar_mspd"] >= TARGETS["jit_ar"]],
+        ["<= 1000 ms per estimate (2 cores, incl. refinement)", f(g["ms"], ".0f"), g["ms"] <= TARGETS["ms"]],
+        ["onboarding <= 60 s per object (max)", f(ob[:, 0].max(), ".1f"), ob[:, 0].max() <= TARGETS["onboard_s"]],
+        ["<= 2 s from the cache (max)", f(ob[:, 1].max(), ".2f"), ob[:, 1].max() <= TARGETS["cache_s"]]]
+        + [[f"synthetic {name} ADD<0.1d >= {TARGETS['syn_untextured' if 'untex' in name else 'syn_textured']:g} %",
+            f(a, ".0f"), a >= TARGETS["syn_untextured" if "untex" in name else "syn_textured"]] for name, a, _, _ in syn])
+    tables = [t1, t2]
+    if syn:
+        tables.append(markdown_table(["synthetic mesh (over photos, GT box)", "ADD<0.1d %", "retrieval only %",
+                                      "ms/estimate"], [[a, f(b, ".0f"), f(c, ".0f"), f(d, ".0f")] for a, b, c, d in syn]))
+    notes = [f"LM-O scene 000002 dev split (im_id < 600), {n} targets with visible fraction >= 0.3"
+             f"{' (random subset, seed %d)' % args.seed if args.max_targets else ''};"
+             f" {'grey (untextured) models' if args.untextured else 'vertex-coloured models'}; top_k {args.top_k}",
+             f"onboarding per object: built {ob[:, 0].mean():.1f} s (max {ob[:, 0].max():.1f}), "
+             f"from the cache {ob[:, 1].mean():.2f} s (max {ob[:, 1].max():.2f})",
+             "success = ADD(-S) < 0.1 d; AUROC of res.score against it; 'q picks the best hypothesis': the "
+             "refined hypothesis with the best q is also the one with the lowest MSPD",
+             f"synthetic: {args.synthetic} random poses per mesh over real photos, rbot camera"]
+    publish(args.doc, HEADING, notes, tables)
+
+
+if __name__ == "__main__":
+    main()
