@@ -17,4 +17,5 @@ from .pnp import PnPParams, solve_pnp
 from .refine import Refiner, RefineResult
 from . import learned  # registers the "onnx" flow backend
 from .track import TrackerGoTrack, TrackerStats
+from .multi import MultiTracker
 from .estimate import EstimateResult, PoseEstimator

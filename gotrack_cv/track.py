@@ -1,16 +1,22 @@
-"""TrackerGoTrack: frame-to-frame correspondence propagation with model-to-frame fallback
-(METHOD.md section 3, which the official GoTrack code does not ship).
+"""TrackerGoTrack: frame-to-frame point tracking started from the user's pose, with model-to-frame
+registration as an occasional correction and a bounded re-acquisition (docs/METHOD.md, section
+Tracking).
 
-Per frame ``j`` (previous frame ``i``):
-1. one virtual crop camera looks at the model in the current estimate; frames ``i`` and ``j``
-   are warped into it and a flow backend (DIS by default) gives the motion between them;
-2. the 2D side of the previous inliers ``C'_i`` moves along the flow -> ``C'_{i->j}``; the pose is
-   re-fitted (robust LM from the previous pose, or EPnP + RANSAC);
-3. inlier ratio >= ``tau_i``: accept.  Otherwise the refiner's model-to-frame registration gives
-   fresh correspondences ``C_j`` and the pose is fitted on ``C'_{i->j}`` plus up to ``r`` times
-   as many random ones of ``C_j``; the accepted inliers propagate to the next frame.
-Tracking failure is a state: ``update`` returns ``(False, last_good_pose)`` and keeps trying to
-re-acquire from the last good pose (with rotated hypotheses) without user action.
+Per frame:
+1. the tracked points (model points seeded from the model at the user's pose: frame corners inside
+   the silhouette, lifted to 3D with the model's depth; :mod:`gotrack_cv.f2f`) move to the new frame
+   by sparse pyramidal Lucas-Kanade with a forward-backward check (``flow="lk"``, default) or by a
+   dense flow backend on a virtual crop;
+2. the pose is fitted to them from the previous pose by a damped Gauss-Newton
+   (:func:`gotrack_cv.optimize.fit` with a Huber :class:`~gotrack_cv.optimize.PointModality`);
+3. enough inliers (``min_points`` and ``tau_i`` of the points still facing the camera): accepted,
+   the inliers move on, new points are seeded when fewer than ``replenish`` remain;
+4. every ``register_every`` frames one model-to-frame registration step runs; it replaces the
+   pose only when trustworthy (q >= ``trust_score``) and consistent with the tracked points
+   (median reprojection <= ``consistency_px``).  A failed registration never declares loss.
+Tracking failure is a state: ``update`` returns ``(False, last_good_pose)``; each lost update tries
+Lucas-Kanade from the last good frame, then registration steps on rotated hypotheses while the
+update stays within ``budget_ms``, so a lost tracker never stalls the caller's loop.
 """
 from __future__ import annotations
 
@@ -21,26 +27,32 @@ import cv2
 import numpy as np
 
 from .camera import Camera, as_bgr, as_gray
-from .crop import make_crop
 from .errors import GoTrackError, InvalidInputError
+from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi, occluded,
+                  pinhole_pixels, seed_tracks)
 from .flow import create_flow
-from .geometry import as_pose, transform_points
-from .imgops import local_ncc, sample_bilinear
+from .geometry import rotation_error_deg, transform_points
 from .model import ObjectModel
-from .pnp import PnPParams, refine_lm, solve_pnp
-from .refine import Correspondences, Refiner
+from .optimize import FitParams, PointModality, fit
+from .pnp import PnPParams, solve_pnp
+from .refine import Refiner
+from .render import RaycastRenderer
+from .silhouette import SilhouetteEdges
 
 
 @dataclass
 class TrackerStats:
-    """Counters and mean timings (ms) since ``init``."""
+    """Counters and timings (ms) since ``init``."""
 
     frames: int = 0
     f2f_accepted: int = 0
-    registrations: int = 0  # model-to-frame registrations (incl. re-acquisition attempts)
+    registrations: int = 0   # model-to-frame registration steps (corrections and re-acquisition)
+    corrections: int = 0     # registrations that replaced the frame-to-frame pose
     reacquisitions: int = 0
     lost_frames: int = 0
     total_ms: float = 0.0
+    max_ms: float = 0.0      # slowest update
+    reacquire_ms: float = 0.0  # time spent re-acquiring while lost (also in stage_ms["reacquire"])
     stage_ms: dict = field(default_factory=dict)
 
     @property
@@ -49,77 +61,85 @@ class TrackerStats:
 
     @property
     def registration_share(self) -> float:
-        """Share of frames that needed a model-to-frame registration."""
+        """Registration steps per update."""
         return self.registrations / max(self.frames, 1)
+
+    def add(self, stage: str, ms: float) -> None:
+        self.stage_ms[stage] = self.stage_ms.get(stage, 0.0) + ms
 
     def as_dict(self) -> dict:
         return dict(frames=self.frames, f2f_accepted=self.f2f_accepted, registrations=self.registrations,
-                    reacquisitions=self.reacquisitions, lost_frames=self.lost_frames,
-                    mean_ms=round(self.mean_ms, 3), registration_share=round(self.registration_share, 4),
+                    corrections=self.corrections, reacquisitions=self.reacquisitions, lost_frames=self.lost_frames,
+                    mean_ms=round(self.mean_ms, 3), max_ms=round(self.max_ms, 3),
+                    reacquire_ms=round(self.reacquire_ms, 3), registration_share=round(self.registration_share, 4),
                     stage_ms={k: round(v / max(self.frames, 1), 3) for k, v in self.stage_ms.items()})
+
+
+def _default_refiner() -> Refiner.Params:
+    # no rotated hypotheses inside a refinement: the tracker spreads its own over lost frames
+    return Refiner.Params(hypotheses_deg=0.0)
 
 
 class TrackerGoTrack:
     """6DoF object tracker in the style of OpenCV's trackers.
 
     >>> tracker = TrackerGoTrack.create(model, camera)
-    >>> tracker.init(frame, pose)          # 4x4 model->camera
+    >>> tracker.init(frame, pose)          # 4x4 model->camera; tracking starts from this pose
     >>> ok, pose = tracker.update(frame)   # every frame; tracker.score, tracker.stats
     """
 
     @dataclass
     class Params:
-        """``tau_i``: inlier ratio to accept a frame-to-frame fit; ``r``: fresh correspondences
-        per propagated one when registering; ``max_correspondences`` propagated per frame;
-        ``flow`` backend name/object for frame-to-frame flow (``flow_kwargs``); ``crop_size`` of the
-        frame-to-frame crop (px); ``f2f_solver``: ``"lm"`` (robust LM from the previous pose) or
-        ``"ransac"``; ``threshold`` reprojection threshold (crop px); ``min_correspondences``:
-        fewer propagated inliers than this share of the last registration's triggers a
-        registration (replenishes points as new surface turns into view); ``min_score``: q of a
-        registration for ``ok``; ``mode``: ``"f2f"`` (GoTrack tracking) or ``"refine"`` (refine
-        every frame from the last pose, no flow); ``refiner``: Refiner.Params used for
-        registrations and (re-)initialisation; ``registration_iterations`` per fallback;
-        ``reacquire_every``: attempt re-acquisition every N frames while lost;
-        ``max_f2f_frames``: a registration is forced after this many frame-to-frame frames in a
-        row (classical flow drifts by ~0.1-0.25 deg per frame where the paper's RAFT does not:
-        see docs/BENCHMARKS.md); ``min_ncc``: a propagated point counts as an inlier only if the
-        7x7 patches around it in both frames correlate at least this much."""
+        """Tracker settings (one line per field)."""
 
-        tau_i: float = 0.8
-        r: float = 2.0
-        max_correspondences: int = 10000
-        f2f_points: int = 1000
-        flow: object = "dis"
-        flow_kwargs: dict = field(default_factory=dict)
-        crop_size: int = 160
-        margin: float = 1.15
-        f2f_solver: str = "lm"
-        threshold: float = 3.0
-        min_correspondences: float = 0.5
-        min_score: float = 0.4
-        mode: str = "f2f"
-        refiner: Refiner.Params = field(default_factory=Refiner.Params)
-        registration_iterations: int = 2
-        init_iterations: int = 5
-        reacquire_every: int = 1
-        max_f2f_frames: int = 10
-        min_ncc: float = 0.5
-        seed: int = 0
+        n_points: int = 200          # tracked points per object (well spread frame corners on the object)
+        tau_i: float = 0.5           # share of the tracked points that must be fit inliers to accept a frame
+        min_points: int = 12         # fewer fit inliers than this: lost
+        replenish: float = 0.7       # seed new points when fewer than this share of n_points remain
+        flow: object = "lk"          # "lk" (sparse pyramidal Lucas-Kanade) or a dense flow backend name/object
+        flow_kwargs: dict = field(default_factory=dict)  # keyword arguments of a dense flow backend
+        lk_window: int = 15          # Lucas-Kanade window (px)
+        lk_levels: int = 3           # Lucas-Kanade pyramid levels above the frame
+        fb_px: float = 1.0           # forward-backward round-trip error (px) above which a point is dropped
+        threshold: float = 3.0       # reprojection error (px) of a fit inlier
+        fit: FitParams = field(default_factory=lambda: FitParams(iterations=4))  # Gauss-Newton settings
+        crop_size: int = 160         # virtual crop (px) of the dense flow backends
+        margin: float = 1.15         # padding of that crop around the bounding sphere
+        register_every: int = 15     # a registration step every N tracked frames as a correction (0: never)
+        register_size: int = 160     # crop (px) of the tracker's registration steps
+        trust_score: float = 0.6     # registration q needed to replace the tracked pose
+        consistency_px: float = 8.0  # ... and the tracked points' median reprojection (px) at its pose
+        edges: bool = True           # silhouette-to-edge cue in the fit and as the per-frame check (score)
+        edge_every: int = 3          # re-render the silhouette contour every N frames (it follows the pose between)
+        edge_weight: float = 3.0     # weight of the edge cue against the points in the joint fit
+        min_score: float = 0.3       # score (edge cue: share of the contour on image edges) for ok
+        mode: str = "f2f"            # "f2f" (point tracking) or "refine" (full refinement every frame)
+        refiner: Refiner.Params = field(default_factory=_default_refiner)  # registration settings
+        init_iterations: int = 5     # registration iterations of init's own refinement
+        registration_iterations: int = 2  # refinement iterations per frame in mode "refine"
+        budget_ms: float = 30.0      # time budget of an update while lost (re-acquisition is spread over frames)
+        hypotheses_deg: float = 20.0  # re-acquisition also tries the last pose rotated by this about each axis
+        seed: int = 0                # random seed (RANSAC)
 
     def __init__(self, model: ObjectModel, camera: Camera, params: "TrackerGoTrack.Params | None" = None,
                  refiner: Refiner | None = None):
         self.params = p = params or TrackerGoTrack.Params()
         if p.mode not in ("f2f", "refine"):
             raise InvalidInputError(f"mode: expected 'f2f' or 'refine', got {p.mode!r}")
-        if p.f2f_solver not in ("lm", "ransac"):
-            raise InvalidInputError(f"f2f_solver: expected 'lm' or 'ransac', got {p.f2f_solver!r}")
         if not 0.0 < p.tau_i <= 1.0:
             raise InvalidInputError(f"tau_i: expected a ratio in (0, 1], got {p.tau_i}")
+        if p.n_points < p.min_points or p.min_points < 6:
+            raise InvalidInputError(f"n_points/min_points: need n_points >= min_points >= 6, got "
+                                    f"{p.n_points}/{p.min_points}")
+        if p.budget_ms <= 0:
+            raise InvalidInputError(f"budget_ms: expected a positive time budget, got {p.budget_ms}")
         self.refiner = refiner or Refiner(model, camera, p.refiner)
         self.model, self.camera = self.refiner.model, self.refiner.camera
-        self.flow = create_flow(p.flow, **p.flow_kwargs)
+        rr = self.refiner.renderer
+        self.caster = rr if isinstance(rr, RaycastRenderer) else RaycastRenderer(self.model)
+        self.flow = None if p.flow == "lk" else create_flow(p.flow, **p.flow_kwargs)
+        self.edges = SilhouetteEdges(self.model, self.camera, self.caster, weight=p.edge_weight) if p.edges else None
         self.rng = np.random.default_rng(p.seed)
-        self.pnp = PnPParams(threshold=p.threshold * 2)
         self._initialized = False
         self.reset_stats()
         self.last_event = ""  # "f2f", "registration", "lost", "reacquired": what the last update did
@@ -134,187 +154,262 @@ class TrackerGoTrack:
 
     # -- public API --------------------------------------------------------------------------------
     def init(self, image, pose) -> bool:
-        """Start tracking at ``pose`` (4x4 model->camera, model units); refines once.
+        """Start tracking at ``pose`` (4x4 model->camera, model units).
 
-        Returns whether that refinement is trustworthy.  Raises for malformed input (image of the
-        wrong size, NaN pose, object behind the camera).
+        The pose is trusted: points are seeded from the model rendered at it, so tracking runs
+        whether or not a registration can succeed on this object.  One refinement runs first; when
+        it is trustworthy (q >= ``trust_score``) tracking starts from its pose instead.  Returns
+        whether that refinement agreed.  Raises for malformed input (image of the wrong size, NaN
+        pose, object behind the camera).
         """
         img, T = self.refiner.validate(image, pose, "pose")
         self.model.check_units(T, self.camera)
-        self.pose = T
-        self.last_good = T
-        self.score = 0.0
-        self.ok = False
-        self.corr = Correspondences.empty()
-        self._f2f_run = 0
         self._initialized = True
+        self._queue = []
+        self._step_ms = 0.0
         res = self.refiner.refine(img, T, self.params.init_iterations)
-        if res.ok:
-            self._accept_registration(res.pose, res.score, res.correspondences)
-        self._prev_gray = as_gray(img)
-        return self.ok
+        agreed = bool(res.score >= self.refiner.params.min_score and self.refiner.in_view(res.pose))
+        frame = self._frame(img)
+        self._restart(frame, res.pose if agreed else T)
+        self.score = float(res.score)
+        if self.edges is not None:
+            roi = object_roi(self.model, self.pose, self.camera, 2 * self.edges.search_px)
+            if roi is not None:
+                self.edges.set_frame(frame.grey, roi)
+                self.score = self.edges.score(self.pose)
+        return agreed
 
     def update(self, image) -> tuple[bool, np.ndarray]:
         """Track into ``image``; returns ``(ok, pose)``.  Never raises for tracking failure."""
         if not self._initialized:
             raise GoTrackError("update() called before init(): call tracker.init(frame, pose) first")
-        img = as_bgr(image, "image", self.camera)
+        return self.step(self._frame(as_bgr(image, "image", self.camera)))
+
+    def step(self, frame: Frame, occluders=(), moves=None) -> tuple[bool, np.ndarray]:
+        """``update`` on a prepared :class:`~gotrack_cv.f2f.Frame`; ``occluders``: (scene, pose) of
+        other objects in front of which this one's points are hidden; ``moves``: this object's
+        point moves already computed (by :class:`~gotrack_cv.multi.MultiTracker`)."""
         t0 = time.perf_counter()
-        gray = as_gray(img)
-        tm = self.stats.stage_ms
+        was_tracking = self._tracking
         self._registered_now = False
-        was_ok = self.ok
-        if not self.ok:
-            self._reacquire(img)
+        if not self._tracking:
+            self._reacquire(frame, t0)
         elif self.params.mode == "refine":
-            self._refine_step(img)
+            self._refine_step(frame)
         else:
-            self._track_step(img, gray, tm)
-        self._prev_gray = gray
-        self.last_event = ("lost" if not self.ok else "reacquired" if not was_ok
+            self._track_step(frame, occluders, moves)
+        self.last_event = ("lost" if not self._tracking else "reacquired" if not was_tracking
                            else "registration" if self._registered_now else "f2f")
-        self.stats.frames += 1
-        self.stats.lost_frames += int(not self.ok)
-        self.stats.total_ms += (time.perf_counter() - t0) * 1e3
+        ms = (time.perf_counter() - t0) * 1e3
+        st = self.stats
+        st.frames += 1
+        st.lost_frames += int(not self._tracking)
+        st.total_ms += ms
+        st.max_ms = max(st.max_ms, ms)
+        if not was_tracking:
+            st.reacquire_ms += ms
+            st.add("reacquire", ms)
         return self.ok, self.pose.copy()
 
-    # -- steps -------------------------------------------------------------------------------------
-    def _accept_registration(self, pose, score, corr: Correspondences):
-        inl = corr.inliers
-        X = corr.points3d[inl]
-        # anchor the 2D side at the accepted pose: the inliers agree with it to within the
-        # threshold, and their projections carry none of the matcher's per-point noise
-        self._set_corr(X, self.camera.project(transform_points(pose, X)), corr.weights[inl])
-        self._registered_now = True
-        self._registered_count = max(min(len(self.corr), self.params.f2f_points), 1)
-        self.pose, self.score = pose, float(score)
-        self.ok = bool(score >= self.params.min_score and self.refiner.in_view(pose))
-        if self.ok:
-            self.last_good = pose
+    # -- state -------------------------------------------------------------------------------------
+    def _frame(self, bgr) -> Frame:
+        return Frame(bgr, as_gray(bgr))
 
-    def _set_corr(self, X, x, w):
-        n = len(X)
-        if n > self.params.max_correspondences:
-            idx = self.rng.choice(n, self.params.max_correspondences, replace=False)
-            X, x, w = X[idx], x[idx], w[idx]
-        self.corr = Correspondences(X, x, w, np.ones(len(X), bool))
+    def _restart(self, frame: Frame, pose, tracks: PointTracks | None = None):
+        """Track from ``pose`` in ``frame``: ``tracks`` (or freshly seeded ones) at its pixels."""
+        self.pose = self.last_good = pose
+        self.tracks = tracks if tracks is not None else self._seed(frame, pose, PointTracks.empty(), ())
+        self._grey = frame.grey
+        self._since_reg = self._since_edge = 0
+        self._reg_interval = self.params.register_every
+        self._queue = []
+        self.ok = self._tracking = True
+        if self.edges is not None:
+            self.edges.prepare(pose)
 
-    @staticmethod
-    def _subset(c: Correspondences, idx) -> Correspondences:
-        return Correspondences(c.points3d[idx], c.points2d[idx], c.weights[idx], c.inliers[idx])
+    def _seed(self, frame: Frame, pose, tracks: PointTracks, occluders) -> PointTracks:
+        t0 = time.perf_counter()
+        new = seed_tracks(self.caster.scene, self.caster, pose, self.camera, frame.grey,
+                          self.params.n_points - len(tracks), tracks.x, occluders)
+        self.stats.add("seed", (time.perf_counter() - t0) * 1e3)
+        out = tracks.concat(new) if len(tracks) else new
+        self._seeded = max(len(out), 1)  # replenish relative to what the object offers, not n_points
+        return out
 
     def _lose(self, score: float):
-        self.ok, self.score = False, float(score)
+        self.ok = self._tracking = False
+        self.score = float(score)
         self.pose = self.last_good
-        self.corr = Correspondences.empty()
+        self._queue = []
 
-    def _reacquire(self, img):
-        if self.stats.lost_frames % max(self.params.reacquire_every, 1):
+    # -- frame-to-frame ----------------------------------------------------------------------------
+    def moves(self, frame: Frame):
+        """(moved (N, 2), good (N,)) of this object's tracked points from its last frame to ``frame``."""
+        p, tr = self.params, self.tracks
+        if self.flow is None:
+            roi = object_roi(self.model, self.pose, self.camera, 2 * p.lk_window)
+            return lk_moves(self._grey, frame.grey, tr.x, roi, p.lk_window, p.lk_levels, p.fb_px)
+        return dense_moves(self.flow, self.model, self.pose, self.camera, self._grey, frame.grey, tr.x,
+                           p.crop_size, p.margin)
+
+    def _track_step(self, frame: Frame, occluders, moves):
+        p, st, tr = self.params, self.stats, self.tracks
+        t0 = time.perf_counter()
+        moved, good = moves if moves is not None else self.moves(frame)
+        t1 = time.perf_counter()
+        visible = facing_camera(tr, self.pose)
+        if occluders and len(tr):
+            dist = np.linalg.norm(transform_points(self.pose, tr.X), axis=1)
+            visible &= ~occluded(moved, dist, occluders, self.camera)
+        use = good & visible
+        n_vis = int(visible.sum())
+        if use.sum() < p.min_points:
+            return self._lose(use.sum() / max(n_vis, 1))
+        mod = PointModality(self.camera.K, tr.X[use], pinhole_pixels(self.camera, moved[use]),
+                            huber_px=p.threshold / 2)
+        res = fit([mod], self.pose, self.model.center, self.model.diameter, p.fit)
+        inl = mod.errors(res.pose) < p.threshold
+        t2 = time.perf_counter()
+        st.add("f2f_flow", (t1 - t0) * 1e3)
+        st.add("f2f_fit", (t2 - t1) * 1e3)
+        ratio = float(inl.sum() / max(n_vis, 1))
+        if inl.sum() < p.min_points or ratio < p.tau_i or not self.refiner.in_view(res.pose):
+            return self._lose(ratio)
+        keep = np.flatnonzero(use)[inl]
+        self.tracks = PointTracks(tr.X[keep], moved[keep], tr.normals[keep])
+        self.pose, self.score = res.pose, ratio
+        if self.edges is not None:
+            self._edge_step(frame, PointModality(mod.K, mod.X[inl], mod.x[inl], huber_px=p.threshold / 2))
+        self._grey = frame.grey
+        st.f2f_accepted += 1
+        self._since_reg += 1
+        if self._reg_interval and self._since_reg >= self._reg_interval:
+            self._correct(frame)
+        if len(self.tracks) < p.replenish * self._seeded:
+            self.tracks = self._seed(frame, self.pose, self.tracks, occluders)
+        self.ok = self.score >= p.min_score
+        if self.ok:
+            self.last_good = self.pose
+
+    def _edge_step(self, frame: Frame, points: PointModality):
+        """Joint fit of the tracked points and the silhouette edges from the point fit's pose; the
+        score is the share of the contour on image edges at the result."""
+        p, e = self.params, self.edges
+        t0 = time.perf_counter()
+        roi = object_roi(self.model, self.pose, self.camera, 2 * e.search_px)
+        if roi is None:
+            self.score = 0.0
             return
-        res = self._full_refine(img, self.last_good, self.params.init_iterations, "reacquire")
-        if res.ok:
-            self.stats.reacquisitions += 1
-            self._accept_registration(res.pose, res.score, res.correspondences)
-        else:
-            self.score = res.score
+        e.set_frame(frame.grey, roi)
+        self._since_edge += 1
+        if self._since_edge >= p.edge_every or not len(e.X):
+            e.prepare(self.pose)
+            self._since_edge = 0
+        res = fit([points, e], self.pose, self.model.center, self.model.diameter, FitParams(iterations=2))
+        self.pose = res.pose
+        self.score = e.score(self.pose)
+        self.stats.add("edges", (time.perf_counter() - t0) * 1e3)
 
-    def _full_refine(self, img, pose, iterations, stage):
-        """A complete refinement (counted as a registration, timed as ``stage``)."""
+    def _register(self, frame: Frame, pose):
+        """One registration step at ``pose``: (new pose or None, q, inlier count)."""
+        t0 = time.perf_counter()
         self.stats.registrations += 1
-        res = self.refiner.refine(img, pose, iterations)
-        self.stats.stage_ms[stage] = self.stats.stage_ms.get(stage, 0.0) + res.timings.get("total", 0.0)
-        return res
+        try:
+            reg = self.refiner.register(frame.bgr, pose, size=self.params.register_size)
+        except InvalidInputError:  # the pose went behind the camera
+            reg = None
+        self.stats.add("m2f", (time.perf_counter() - t0) * 1e3)
+        if reg is None or reg.pose is None:
+            return None, 0.0, 0
+        return reg.pose, float(reg.q), int(reg.correspondences.inliers.sum())
 
-    def _refine_step(self, img):
-        res = self._full_refine(img, self.pose, self.params.registration_iterations, "refine")
-        if res.ok:
-            self._accept_registration(res.pose, res.score, res.correspondences)
+    def _trusted(self, q, n_inliers) -> bool:
+        return q >= self.params.trust_score and n_inliers >= self.refiner.params.min_inliers
+
+    def _correct(self, frame: Frame):
+        """A registration replaces the tracked pose only when trustworthy and consistent with the
+        tracked points; the points are then re-anchored on the model at the corrected pose."""
+        p = self.params
+        self._since_reg = 0
+        self._registered_now = True
+        new, q, n_in = self._register(frame, self.pose)
+        tr = self.tracks
+        err = PointModality(self.camera.K, tr.X, pinhole_pixels(self.camera, tr.x)).errors(new) \
+            if new is not None and len(tr) else np.zeros(0)
+        if (new is None or not self._trusted(q, n_in) or not self.refiner.in_view(new) or not len(err)
+                or np.median(err) > p.consistency_px):
+            # an object the registration cannot see (e.g. a grey model of a textured object) is
+            # asked less and less often: the interval doubles, up to 8 x register_every
+            self._reg_interval = min(2 * self._reg_interval, 8 * p.register_every)
+            return
+        self._reg_interval = p.register_every
+        hit, _, X, n = cast(self.caster.scene, new, self.camera, tr.x)
+        self.tracks = PointTracks(X[hit], tr.x[hit], n[hit])
+        self.pose = new
+        self.stats.corrections += 1
+
+    def _refine_step(self, frame: Frame):
+        t0 = time.perf_counter()
+        res = self.refiner.refine(frame.bgr, self.pose, self.params.registration_iterations)
+        self.stats.registrations += 1
+        self.stats.add("refine", (time.perf_counter() - t0) * 1e3)
+        self._registered_now = True
+        if res.score >= self.refiner.params.min_score and self.refiner.in_view(res.pose):
+            self.pose = self.last_good = res.pose
+            self.score = float(res.score)
         else:
             self._lose(res.score)
 
-    def _track_step(self, img, gray, tm):
-        p = self.params
-        t0 = time.perf_counter()
-        f2f_pose, moved, X = None, None, None
-        ratio = 0.0
-        try:
-            V = make_crop(self.model, self.pose, self.camera, p.crop_size, p.margin)
-        except InvalidInputError:
-            return self._lose(0.0)
-        due = self._f2f_run >= p.max_f2f_frames
-        if len(self.corr) >= self.pnp.min_points and not due:
-            prev = V.warp(self._prev_gray)
-            cur = V.warp(gray)
-            t1 = time.perf_counter()
-            flow = self.flow.calc(prev, cur)
-            t2 = time.perf_counter()
-            if len(self.corr) > p.f2f_points:  # a random subset keeps the fit fast
-                self.corr = self._subset(self.corr, self.rng.choice(len(self.corr), p.f2f_points, replace=False))
-            uv = V.image_to_crop(self.corr.points2d).astype(np.float32)
-            moved = uv + sample_bilinear(flow, uv[:, 0], uv[:, 1])
-            X = self.corr.points3d
-            T_c = V.pose_to_crop(self.pose)
-            if p.f2f_solver == "lm":
-                fit = refine_lm(X, moved, V.camera.K, T_c, p.threshold)
-            else:
-                fit = solve_pnp(X, moved, V.camera.K, PnPParams(threshold=p.threshold), self.rng)
-            t3 = time.perf_counter()
-            for k, dt in (("f2f_crop", t1 - t0), ("f2f_flow", t2 - t1), ("f2f_pnp", t3 - t2)):
-                tm[k] = tm.get(k, 0.0) + dt * 1e3
-            if fit.ok:
-                # the moved points must also look the same in both frames (rejects flow over a
-                # blank, covered or unrelated frame, which PnP alone would happily fit)
-                fit.inliers &= _appearance_consistent(prev, cur, flow, uv, p.min_ncc)
-                ratio = float(fit.inliers.mean())
-                f2f_pose = V.pose_from_crop(fit.pose)
-                enough = fit.inliers.sum() >= p.min_correspondences * self._registered_count
-                if ratio >= p.tau_i and enough and self.refiner.in_view(f2f_pose):
-                    self.stats.f2f_accepted += 1
-                    self._f2f_run += 1
-                    inl = fit.inliers  # the inliers move on to this frame
-                    self.corr = Correspondences(X[inl], V.crop_to_image(moved[inl]), self.corr.weights[inl],
-                                                np.ones(int(inl.sum()), bool))
-                    self.pose, self.score, self.last_good = f2f_pose, ratio, f2f_pose
+    # -- re-acquisition ----------------------------------------------------------------------------
+    def _reacquire(self, frame: Frame, t0: float):
+        """Lucas-Kanade from the last good frame, then registration steps on the hypothesis queue
+        while the update stays within ``budget_ms``."""
+        p, tr = self.params, self.tracks
+        need = max(p.min_points, int(0.3 * len(tr)))
+        if len(tr) >= need:
+            roi = (0, 0, self.camera.width, self.camera.height)
+            moved, good = lk_moves(self._grey, frame.grey, tr.x, roi, p.lk_window, p.lk_levels + 1, 2 * p.fb_px)
+            if good.sum() >= need:
+                fit_ = solve_pnp(tr.X[good], pinhole_pixels(self.camera, moved[good]), self.camera.K,
+                                 PnPParams(threshold=p.threshold), self.rng)
+                if fit_.ok and fit_.inliers.sum() >= need and self.refiner.in_view(fit_.pose):
+                    keep = np.flatnonzero(good)[fit_.inliers]
+                    self.stats.reacquisitions += 1
+                    self._restart(frame, fit_.pose, PointTracks(tr.X[keep], moved[keep], tr.normals[keep]))
+                    self.tracks = self._seed(frame, self.pose, self.tracks, ())
+                    self.score = float(fit_.inliers.mean())
                     return
-        # model-to-frame registration, fused with the propagated correspondences
-        t4 = time.perf_counter()
-        self._f2f_run = 0
-        self.stats.registrations += 1
-        start = f2f_pose if f2f_pose is not None else self.pose
-        try:
-            reg_pose, q, fresh, dbg = self.refiner.register(img, start)
-            if reg_pose is not None and p.registration_iterations > 1 and q >= p.min_score:
-                for _ in range(p.registration_iterations - 1):
-                    nxt, q2, fresh2, dbg2 = self.refiner.register(img, reg_pose)
-                    if nxt is None or q2 < q:
-                        break
-                    reg_pose, q, fresh, dbg = nxt, q2, fresh2, dbg2
-        except InvalidInputError:
-            reg_pose, q = None, 0.0
-        tm["m2f"] = tm.get("m2f", 0.0) + (time.perf_counter() - t4) * 1e3
-        if reg_pose is None or q < p.min_score:
-            return self._lose(q)
-        crop = dbg["crop"]
-        Xs, xs, ws = [fresh.points3d], [crop.image_to_crop(fresh.points2d)], [fresh.weights]
-        if moved is not None and len(X):
-            k = min(len(fresh), int(p.r * len(X)))
-            pick = self.rng.choice(len(fresh), k, replace=False)
-            Xs = [X, fresh.points3d[pick]]
-            xs = [crop.image_to_crop(V.crop_to_image(moved)), crop.image_to_crop(fresh.points2d[pick])]
-            ws = [self.corr.weights, fresh.weights[pick]]
-        Xa, xa, wa = np.concatenate(Xs), np.concatenate(xs), np.concatenate(ws)
-        fit = solve_pnp(Xa, xa, crop.camera.K, self.pnp, self.rng)
-        if not fit.ok:
-            return self._accept_registration(reg_pose, q, fresh)
-        pose = crop.pose_from_crop(fit.pose)
-        inl = fit.inliers
-        self._accept_registration(pose, q, Correspondences(Xa, crop.crop_to_image(xa), wa, inl))
+        while (time.perf_counter() - t0) * 1e3 + self._step_ms <= p.budget_ms:
+            if not self._queue:
+                self._queue = [(self.last_good, 0)] + [(H, 0) for H in self._hypotheses(self.last_good)]
+            hyp, depth = self._queue.pop(0)
+            ts = time.perf_counter()
+            new, q, n_in = self._register(frame, hyp)
+            ms = (time.perf_counter() - ts) * 1e3
+            self._step_ms = ms if not self._step_ms else 0.5 * (self._step_ms + ms)
+            self.score = max(self.score, q) if new is not None else self.score
+            if new is None or not self.refiner.in_view(new):
+                continue
+            if self._trusted(q, n_in) and rotation_error_deg(new, hyp) < 2.0:
+                self.stats.reacquisitions += 1
+                self._restart(frame, new)
+                self.score = q
+                return
+            if q >= 0.5 * p.trust_score and depth < 3:
+                self._queue.insert(0, (new, depth + 1))  # promising: refine it on the next step
 
-
-def _appearance_consistent(prev, cur, flow, uv, min_ncc: float) -> np.ndarray:
-    """(N,) bool: local NCC between ``prev`` and ``cur`` pulled back along ``flow`` at ``uv``."""
-    H, W = prev.shape[:2]
-    gy, gx = np.mgrid[0:H, 0:W].astype(np.float32)
-    back = cv2.remap(cur, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    ncc, _ = local_ncc(prev.astype(np.float32), back.astype(np.float32), 7)
-    return sample_bilinear(ncc, uv[:, 0], uv[:, 1])[:, 0] >= min_ncc
+    def _hypotheses(self, T):
+        """``T`` rotated by +-``hypotheses_deg`` about the camera axes through the object centre."""
+        deg = self.params.hypotheses_deg
+        if deg <= 0:
+            return []
+        c = transform_points(T, self.model.center)[0]
+        out = []
+        for axis in np.eye(3):
+            for sign in (1.0, -1.0):
+                dR = cv2.Rodrigues(axis * sign * np.radians(deg))[0]
+                H = T.copy()
+                H[:3, :3] = dR @ T[:3, :3]
+                H[:3, 3] = dR @ (T[:3, 3] - c) + c
+                out.append(H)
+        return out

@@ -40,7 +40,7 @@ def test_tracks_accurately_and_uses_frame_to_frame(box, camera, sequence):
     assert st.f2f_accepted >= 0.75 * st.frames  # most frames need no registration
     assert st.registrations <= 0.25 * st.frames
     assert 0.8 <= tr.score <= 1.0
-    assert set(st.stage_ms) >= {"f2f_flow", "f2f_pnp"}
+    assert set(st.stage_ms) >= {"f2f_flow", "f2f_fit", "edges"}
 
 
 def test_refine_every_frame_mode(box, camera, sequence):
@@ -80,7 +80,7 @@ def test_object_leaving_view_is_a_state(box, camera, sequence):
     assert ok and rotation_error_deg(pose, sequence[1].pose) < 3.0
 
 
-@pytest.mark.parametrize("flow", [f for f in g.available_flows() if f != "onnx"])
+@pytest.mark.parametrize("flow", ["lk"] + [f for f in g.available_flows() if f != "onnx"])
 def test_every_flow_backend_tracks(box, camera, sequence, flow):
     tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(flow=flow, flow_kwargs={}))
     out, rot, _ = run(tr, sequence[:4])

@@ -1,0 +1,184 @@
+"""Frame-to-frame point tracks for the tracker (docs/METHOD.md, section Tracking).
+
+A :class:`PointTracks` holds model points ``X`` (3D, model units), the image pixel ``x`` where each
+was seen in the last frame and its surface normal.  They are seeded from the model at a pose
+(:func:`seed_tracks`: corners of the *frame* inside the model's silhouette, lifted to 3D by casting
+one ray per corner into the mesh, so a grey CAD model of a textured object works), moved to the next
+frame by sparse pyramidal Lucas-Kanade with a forward-backward check (:func:`lk_moves`) or by a
+dense flow backend on a virtual crop (:func:`dense_moves`), and fitted with
+:func:`gotrack_cv.optimize.fit`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .imgops import sample_bilinear
+from .crop import make_crop
+from .geometry import invert
+
+# a corner's surface must face the camera by at least this cosine (grazing points are unstable)
+MIN_FACING = 0.15
+# silhouette erosion before picking corners (px): keeps background corners off the object's points
+EDGE_MARGIN_PX = 8
+
+
+@dataclass
+class Frame:
+    """One validated camera frame, shared by every object tracked in it: ``bgr`` (H, W, 3) and
+    ``grey`` (H, W) uint8."""
+
+    bgr: np.ndarray
+    grey: np.ndarray
+
+
+@dataclass
+class PointTracks:
+    """``X`` (N, 3) model points, ``x`` (N, 2) their pixels in the last frame, ``normals`` (N, 3)
+    model-frame surface normals."""
+
+    X: np.ndarray
+    x: np.ndarray
+    normals: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.X)
+
+    @staticmethod
+    def empty() -> "PointTracks":
+        return PointTracks(np.zeros((0, 3)), np.zeros((0, 2), np.float32), np.zeros((0, 3)))
+
+    def subset(self, keep) -> "PointTracks":
+        return PointTracks(self.X[keep], self.x[keep], self.normals[keep])
+
+    def concat(self, other: "PointTracks") -> "PointTracks":
+        return PointTracks(np.vstack([self.X, other.X]), np.vstack([self.x, other.x]).astype(np.float32),
+                           np.vstack([self.normals, other.normals]))
+
+
+def cast(scene, pose, camera: Camera, uv):
+    """Rays through pixels ``uv`` (N, 2) into an ``open3d`` RaycastingScene of a model at ``pose``:
+    (hit (N,) bool, distance along the unit camera ray (N,), model points (N, 3), model normals (N, 3))."""
+    import open3d as o3d
+
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    d_cam = np.hstack([camera.normalized(uv), np.ones((len(uv), 1))])
+    d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
+    Tinv = invert(pose)
+    d = d_cam @ Tinv[:3, :3].T
+    rays = np.hstack([np.broadcast_to(Tinv[:3, 3], d.shape), d]).astype(np.float32)
+    ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
+    t = ans["t_hit"].numpy().astype(np.float64)
+    hit = np.isfinite(t)
+    t = np.where(hit, t, np.inf)
+    n = ans["primitive_normals"].numpy().astype(np.float64)
+    facing = -(n * d).sum(1)
+    n[facing < 0] *= -1  # open3d's face normal follows the winding: turn it towards the camera
+    hit &= np.abs(facing) >= MIN_FACING
+    X = Tinv[:3, 3] + d * np.where(hit, t, 0.0)[:, None]
+    return hit, t, X, n
+
+
+def occluded(uv, t, occluders, camera: Camera) -> np.ndarray:
+    """(N,) bool: pixels ``uv`` at ray distance ``t`` hidden behind one of ``occluders`` ((scene, pose)
+    pairs of the other objects)."""
+    hidden = np.zeros(len(uv), bool)
+    for scene, pose in occluders:
+        _, t_o, _, _ = cast(scene, pose, camera, uv)
+        hidden |= t_o < t
+    return hidden
+
+
+def facing_camera(tracks: PointTracks, pose) -> np.ndarray:
+    """(N,) bool: the tracks' surface still faces the camera at ``pose`` (self-occlusion proxy)."""
+    P = tracks.X @ pose[:3, :3].T + pose[:3, 3]
+    n = tracks.normals @ pose[:3, :3].T
+    return -(n * P).sum(1) >= MIN_FACING * np.linalg.norm(P, axis=1)
+
+
+def seed_tracks(scene, renderer, pose, camera: Camera, grey, n: int, existing: np.ndarray | None = None,
+                occluders=(), scale: float = 0.25) -> PointTracks:
+    """Up to ``n`` new tracks at ``pose``: ``cv2.goodFeaturesToTrack`` corners of the frame ``grey``
+    inside the model's silhouette (rendered at ``scale`` of the frame size, eroded by
+    :data:`EDGE_MARGIN_PX`), spread out (and away from ``existing`` pixels), lifted to 3D by ray casting."""
+    if n <= 0:
+        return PointTracks.empty()
+    small = camera.scaled(scale)
+    mask = renderer.render(pose, small, roi=True).mask.astype(np.uint8)
+    if not mask.any():
+        return PointTracks.empty()
+    mask = cv2.resize(mask, camera.size, interpolation=cv2.INTER_NEAREST)
+    mask = cv2.erode(mask, np.ones((2 * EDGE_MARGIN_PX + 1,) * 2, np.uint8))
+    area = int(mask.sum())
+    if area == 0:
+        return PointTracks.empty()
+    spacing = max(3.0, 0.6 * np.sqrt(area / n))
+    if existing is not None and len(existing):
+        r = max(int(spacing), 2)
+        for u, v in np.round(existing).astype(int):
+            cv2.circle(mask, (int(u), int(v)), r, 0, -1)
+    corners = cv2.goodFeaturesToTrack(grey, int(n), 0.01, spacing, mask=mask, blockSize=5)
+    if corners is None:
+        return PointTracks.empty()
+    uv = corners.reshape(-1, 2)
+    hit, t, X, nrm = cast(scene, pose, camera, uv)
+    if occluders:
+        hit &= ~occluded(uv, t, occluders, camera)
+    return PointTracks(X[hit], uv[hit].astype(np.float32), nrm[hit])
+
+
+def object_roi(model, pose, camera: Camera, pad: float) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1) image box of the model's bounding sphere at ``pose`` grown by ``pad`` px,
+    clipped to the image; None when it is off the image or behind the camera."""
+    c = pose[:3, :3] @ model.center + pose[:3, 3]
+    if c[2] <= model.radius * 1.0001:
+        return (0, 0, camera.width, camera.height) if c[2] > 0 else None
+    uv = camera.project(c[None])[0]
+    r = model.radius * max(camera.K[0, 0], camera.K[1, 1]) / (c[2] - model.radius) + pad
+    x0, y0 = int(max(np.floor(uv[0] - r), 0)), int(max(np.floor(uv[1] - r), 0))
+    x1, y1 = int(min(np.ceil(uv[0] + r), camera.width)), int(min(np.ceil(uv[1] + r), camera.height))
+    return (x0, y0, x1, y1) if x1 - x0 >= 8 and y1 - y0 >= 8 else None
+
+
+def lk_moves(prev, cur, x, roi, window: int, levels: int, fb_px: float):
+    """Pyramidal Lucas-Kanade of pixels ``x`` (N, 2) from ``prev`` to ``cur`` (grey) inside ``roi``
+    (x0, y0, x1, y1), forward then backward: (moved (N, 2) float32, good (N,) bool where both
+    directions converged and the round trip returns within ``fb_px``)."""
+    x = np.asarray(x, np.float32).reshape(-1, 2)
+    if not len(x) or roi is None:
+        return x.copy(), np.zeros(len(x), bool)
+    x0, y0, x1, y1 = roi
+    a, b = prev[y0:y1, x0:x1], cur[y0:y1, x0:x1]
+    o = np.float32([x0, y0])
+    p0 = np.ascontiguousarray(x - o)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, winSize=(window, window), maxLevel=levels, criteria=crit)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, p1, None, winSize=(window, window), maxLevel=levels, criteria=crit)
+    good = (st1[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(back - p0, axis=1) < fb_px)
+    moved = p1 + o
+    inside = (moved[:, 0] >= 0) & (moved[:, 1] >= 0) & (moved[:, 0] <= cur.shape[1] - 1) & (moved[:, 1] <= cur.shape[0] - 1)
+    return moved, good & inside
+
+
+def dense_moves(flow, model, pose, camera: Camera, prev, cur, x, size: int, margin: float):
+    """Pixels ``x`` moved by a dense flow backend run on a ``size`` px virtual crop at ``pose``
+    (both frames warped into it): (moved (N, 2), good (N,) bool: inside the crop)."""
+    V = make_crop(model, pose, camera, size, margin)
+    a, b = V.warp(prev), V.warp(cur)
+    uv = V.image_to_crop(x).astype(np.float32)
+    f = flow.calc(a, b)
+    moved = V.crop_to_image(uv + sample_bilinear(f, uv[:, 0], uv[:, 1])).astype(np.float32)
+    good = (uv >= 0).all(1) & (uv[:, 0] <= size - 1) & (uv[:, 1] <= size - 1) & np.isfinite(moved).all(1)
+    return moved, good
+
+
+def pinhole_pixels(camera: Camera, x) -> np.ndarray:
+    """Pixels of a distorted camera mapped to its distortion-free pinhole ``K`` (identity without
+    distortion), for the pinhole point fit."""
+    x = np.asarray(x, np.float64).reshape(-1, 2)
+    if camera.dist is None:
+        return x
+    return camera.normalized(x) * np.diag(camera.K)[:2] + camera.K[:2, 2]

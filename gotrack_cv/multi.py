@@ -1,0 +1,118 @@
+"""MultiTracker: several objects in one video, in the shape of OpenCV's legacy ``cv2.MultiTracker``
+(docs/METHOD.md, section Tracking).
+
+Per frame the image is validated and converted to grey once; the tracked points of every object
+that was tracked in the previous frame move in one forward-backward Lucas-Kanade call over the
+union of their boxes (one image pyramid for all); each object's fit then drops its points hidden
+behind the others (their meshes ray-cast at their current poses), so a tracked object is not
+mistaken for another's background.  A lost object re-acquires on its own; it never stops the others.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+from .camera import Camera, as_bgr, as_gray
+from .errors import GoTrackError, InvalidInputError, InvalidTypeError
+from .f2f import Frame, lk_moves, object_roi, occluded
+from .model import ObjectModel
+from .track import TrackerGoTrack
+
+
+class MultiTracker:
+    """Tracks several objects seen by one camera.
+
+    >>> mt = MultiTracker.create(camera)            # optional TrackerGoTrack.Params for all objects
+    >>> i = mt.add(model, frame, pose)              # one call per object; returns its index
+    >>> results = mt.update(frame)                  # [(ok, pose), ...] one per added object
+    """
+
+    def __init__(self, camera: Camera, params: "TrackerGoTrack.Params | None" = None):
+        if not isinstance(camera, Camera):
+            raise InvalidTypeError(f"camera: expected gotrack_cv.Camera, got {type(camera).__name__}")
+        self.camera = camera
+        self.params = params or TrackerGoTrack.Params()
+        self.trackers: list[TrackerGoTrack] = []
+        self._grey = None       # grey of the last frame, shared by the objects tracked in it
+        self.total_ms = 0.0
+        self.frames = 0
+
+    @classmethod
+    def create(cls, camera: Camera, params: "TrackerGoTrack.Params | None" = None) -> "MultiTracker":
+        """cv2-style factory."""
+        return cls(camera, params)
+
+    def __len__(self) -> int:
+        return len(self.trackers)
+
+    def add(self, model: ObjectModel, frame, pose, params: "TrackerGoTrack.Params | None" = None) -> int:
+        """Start tracking ``model`` at ``pose`` (4x4 model->camera, model units) in ``frame``;
+        returns the object's index in :meth:`update`'s results.  Raises for a pose behind the
+        camera, a mesh whose units do not match the pose's (e.g. metres vs millimetres: the
+        object would span a few pixels or fill the view), or a frame of the wrong size."""
+        if not isinstance(model, ObjectModel):
+            raise InvalidTypeError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
+        tracker = TrackerGoTrack(model, self.camera, params or self.params)
+        img, T = tracker.refiner.validate(frame, pose, "pose")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            model.check_units(T, self.camera)
+        if caught:
+            raise InvalidInputError(f"pose: object {model.name!r}: {caught[0].message}")
+        others = [(t.caster.scene, t.pose) for t in self.trackers if t._tracking]
+        tracker.init(img, T)
+        if others:  # points seeded on this object where another one covers it are dropped
+            dist = np.linalg.norm(tracker.tracks.X @ T[:3, :3].T + T[:3, 3], axis=1)
+            tracker.tracks = tracker.tracks.subset(~occluded(tracker.tracks.x, dist, others, self.camera))
+        if self._grey is not None and np.array_equal(self._grey, tracker._grey):
+            tracker._grey = self._grey  # same frame: the objects share its Lucas-Kanade call
+        else:
+            self._grey = tracker._grey
+        self.trackers.append(tracker)
+        return len(self.trackers) - 1
+
+    def update(self, frame) -> list[tuple[bool, np.ndarray]]:
+        """Track every object into ``frame``; returns ``[(ok, pose), ...]`` in the order of
+        :meth:`add`.  Never raises for tracking failure."""
+        if not self.trackers:
+            raise GoTrackError("update() called before add(): add at least one object first")
+        t0 = time.perf_counter()
+        bgr = as_bgr(frame, "frame", self.camera)
+        fr = Frame(bgr, as_gray(bgr))
+        moves = self._shared_moves(fr)
+        out = []
+        for i, t in enumerate(self.trackers):
+            others = [(o.caster.scene, o.pose) for j, o in enumerate(self.trackers) if j != i and o._tracking]
+            out.append(t.step(fr, others, moves.get(i)))
+        self._grey = fr.grey
+        self.total_ms += (time.perf_counter() - t0) * 1e3
+        self.frames += 1
+        return out
+
+    def _shared_moves(self, fr: Frame) -> dict:
+        """index -> (moved, good) for the Lucas-Kanade objects tracked in the previous frame: one
+        forward-backward call over the union of their boxes."""
+        p = self.params
+        group = [i for i, t in enumerate(self.trackers)
+                 if t._tracking and t.flow is None and t._grey is self._grey and t.params.mode == "f2f"
+                 and (t.params.lk_window, t.params.lk_levels, t.params.fb_px) == (p.lk_window, p.lk_levels, p.fb_px)]
+        rois = [object_roi(self.trackers[i].model, self.trackers[i].pose, self.camera, 2 * p.lk_window) for i in group]
+        group = [i for i, r in zip(group, rois) if r is not None]
+        rois = [r for r in rois if r is not None]
+        if not group:
+            return {}
+        box = (min(r[0] for r in rois), min(r[1] for r in rois), max(r[2] for r in rois), max(r[3] for r in rois))
+        xs = [self.trackers[i].tracks.x for i in group]
+        moved, good = lk_moves(self._grey, fr.grey, np.vstack(xs), box, p.lk_window, p.lk_levels, p.fb_px)
+        out, k = {}, 0
+        for i, x in zip(group, xs):
+            out[i] = (moved[k:k + len(x)], good[k:k + len(x)])
+            k += len(x)
+        return out
+
+    @property
+    def mean_ms(self) -> float:
+        """Mean ms per :meth:`update`."""
+        return self.total_ms / max(self.frames, 1)

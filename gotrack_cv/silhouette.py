@@ -1,0 +1,118 @@
+"""Silhouette-to-edge cue of the tracker (docs/METHOD.md, section Tracking).
+
+Drift correction and a per-frame check that need no appearance match between the model and the
+frame: the outer contour of the model's silhouette must lie on an image edge whose gradient runs
+along the contour normal.  Tracking-specific and cheap: the contour is sampled from a render only
+every few frames (:meth:`SilhouetteEdges.prepare`; each sample keeps its 3D point and a 3D probe
+one pixel along its normal, so the samples follow the pose between renders), and the image
+gradients are taken on the grey frame inside the object's box only (:meth:`SilhouetteEdges.set_frame`).
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .geometry import invert, transform_points
+from .imgops import sample_bilinear
+from .optimize import Modality, Residuals, projection_jacobian
+
+
+class SilhouetteEdges(Modality):
+    """Point-to-edge residuals along the silhouette normals, Tukey-weighted.
+
+    ``search``: px searched on each side of the projected contour; ``min_contrast``: grey-level
+    step of a qualifying edge; ``orient_deg``: its gradient within this angle of the normal;
+    ``sigma_px``: residual unit; ``tukey``: Tukey threshold (sigmas); ``score_px``: a contour sample
+    counts as explained by an edge within this distance; ``max_points``: contour samples.
+    """
+
+    def __init__(self, model, camera: Camera, renderer, search: int = 6, min_contrast: float = 12.0,
+                 orient_deg: float = 40.0, sigma_px: float = 1.0, tukey: float = 4.0, score_px: float = 2.0,
+                 max_points: int = 160, weight: float = 1.0):
+        self.model, self.camera, self.renderer = model, camera, renderer
+        self.search_px, self.min_contrast, self.cos = int(search), float(min_contrast), np.cos(np.radians(orient_deg))
+        self.sigma, self.tukey, self.score_px = float(sigma_px), float(tukey), float(score_px)
+        self.max_points, self.weight = int(max_points), float(weight)
+        self.X = self.Xn = np.zeros((0, 3))
+        self._g, self._origin = None, np.zeros(2)
+
+    def prepare(self, pose) -> int:
+        """Contour samples of the silhouette rendered at ``pose``; returns their count."""
+        r = self.renderer.render(pose, self.camera, roi=True)
+        self.X = self.Xn = np.zeros((0, 3))
+        m8 = r.mask.astype(np.uint8)
+        if m8.sum() < 20:
+            return 0
+        cs, _ = cv2.findContours(m8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        pts = np.concatenate([c[:, 0] for c in cs]).astype(np.float64)
+        pts = pts[np.linspace(0, len(pts), min(self.max_points, len(pts)), endpoint=False).astype(int)]
+        x0, y0, w, h = cv2.boundingRect(m8)
+        sub = cv2.GaussianBlur(m8[y0:y0 + h, x0:x0 + w].astype(np.float32), (0, 0), 2.0, borderType=cv2.BORDER_CONSTANT)
+        g = np.dstack([cv2.Sobel(sub, cv2.CV_32F, 1, 0), cv2.Sobel(sub, cv2.CV_32F, 0, 1)])
+        g = sample_bilinear(g, pts[:, 0] - x0, pts[:, 1] - y0)
+        norm = np.linalg.norm(g, axis=1)
+        z = r.depth[pts[:, 1].astype(int), pts[:, 0].astype(int)].astype(np.float64)
+        keep = (norm > 1e-6) & (z > 0)
+        pts, n, z = pts[keep], -g[keep] / norm[keep, None], z[keep]
+        pts = pts + 0.5 * n  # the silhouette runs half a pixel outside the boundary pixels
+        Tinv = invert(pose)
+        self.X = transform_points(Tinv, self.camera.backproject(pts, z))
+        self.Xn = transform_points(Tinv, self.camera.backproject(pts + n, z))
+        return len(self.X)
+
+    def set_frame(self, grey, roi) -> None:
+        """Gradients of the grey frame inside ``roi`` (x0, y0, x1, y1), blurred by 0.8 px and scaled
+        so that a step edge of height h peaks at about h."""
+        x0, y0, x1, y1 = roi
+        sub = cv2.GaussianBlur(grey[y0:y1, x0:x1].astype(np.float32), (0, 0), 0.8)
+        k = np.sqrt(2 * np.pi * (0.8 ** 2 + 0.5)) / 8.0
+        self._g = np.dstack([cv2.Sobel(sub, cv2.CV_32F, 1, 0), cv2.Sobel(sub, cv2.CV_32F, 0, 1)]) * k
+        self._origin = np.array([x0, y0], np.float64)
+
+    def _project(self, pose):
+        P = transform_points(pose, self.X)
+        uv, un = self.camera.project(P), self.camera.project(transform_points(pose, self.Xn))
+        n = un - uv
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+        return P, np.nan_to_num(uv), np.nan_to_num(n)
+
+    def search(self, uv, n):
+        """Signed distance (px along ``n``) from each of ``uv`` to the nearest qualifying edge, and
+        whether one was found."""
+        offs = np.arange(-self.search_px, self.search_px + 1, dtype=np.float64)
+        q = uv[:, None, :] + offs[None, :, None] * n[:, None, :] - self._origin
+        s = sample_bilinear(self._g, q[..., 0].ravel(), q[..., 1].ravel(), cv2.BORDER_CONSTANT).reshape(len(uv), -1, 2)
+        along = np.abs((s * n[:, None, :]).sum(2))
+        cand = (along >= self.cos * np.linalg.norm(s, axis=2)) & (
+            along >= np.maximum(self.min_contrast, 0.3 * along.max(1, keepdims=True)))
+        cand[:, 1:] &= along[:, 1:] >= along[:, :-1]
+        cand[:, :-1] &= along[:, :-1] >= along[:, 1:]
+        found = cand.any(1)
+        k = np.argmin(np.where(cand, np.abs(offs)[None], np.inf), axis=1)
+        kk = np.clip(k, 1, len(offs) - 2)
+        i = np.arange(len(uv))
+        a, b, c = along[i, kk - 1], along[i, kk], along[i, kk + 1]
+        den = a - 2 * b + c
+        sub = np.where((k == kk) & (np.abs(den) > 1e-9), 0.5 * (a - c) / np.where(den == 0, 1, den), 0.0)
+        return offs[k] + np.clip(sub, -0.5, 0.5), found
+
+    def residuals(self, pose) -> Residuals:
+        if not len(self.X) or self._g is None:
+            return Residuals.empty()
+        P, uv, n = self._project(pose)
+        d, found = self.search(uv, n)
+        r = np.where(found, -d, 0.0) / self.sigma
+        c = pose[:3, :3] @ self.model.center + pose[:3, 3]
+        J = np.einsum("nk,nkj->nj", n, projection_jacobian(P, c, self.camera.K)) / self.sigma
+        u = np.clip(np.abs(r) / self.tukey, 0, 1)
+        w = np.where(found & (P[:, 2] > 0), (1 - u * u) ** 2, 0.0)
+        return Residuals(r, J, w)
+
+    def score(self, pose) -> float:
+        """Share in [0, 1] of the contour samples with a qualifying edge within ``score_px`` at ``pose``."""
+        if not len(self.X) or self._g is None:
+            return 0.0
+        _, uv, n = self._project(pose)
+        d, found = self.search(uv, n)
+        return float((found & (np.abs(d) <= self.score_px)).mean())

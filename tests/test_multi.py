@@ -1,0 +1,85 @@
+"""MultiTracker on rendered multi-object sequences with known ground truth."""
+import warnings
+
+import numpy as np
+import pytest
+
+import gotrack_cv as g
+from gotrack_cv.data.images import background
+from gotrack_cv.data.synthetic import smooth_trajectory
+from gotrack_cv.errors import GoTrackError, InvalidInputError
+from gotrack_cv.geometry import rotation_error_deg
+
+
+def _scene(models, camera, n, offsets, seed=5):
+    """Frames of several objects side by side over one photo (z-buffered), and their poses."""
+    bg = background(camera.width, camera.height, seed)
+    poses = []
+    for k, (m, off) in enumerate(zip(models, offsets)):
+        P = smooth_trajectory(m, camera, n, seed + k, rot_speed_deg=1.0)
+        P[:, :3, 3] += off
+        poses.append(P)
+    renderers = [g.RaycastRenderer(m) for m in models]
+    frames = []
+    for i in range(n):
+        img, depth = bg.copy(), np.full(bg.shape[:2], np.inf)
+        for r, P in zip(renderers, poses):
+            out = r.render(P[i], camera, roi=True)
+            front = out.mask & (out.depth < depth)
+            img[front], depth[front] = out.bgr[front], out.depth[front]
+        frames.append(img)
+    return frames, poses
+
+
+@pytest.fixture(scope="module")
+def two(box, blob, camera):
+    # the box on the left, the blob on the right, 600 mm away
+    return _scene([box, blob], camera, 12, [np.array([-130.0, 0, 100]), np.array([130.0, 0, 100])])
+
+
+def test_tracks_several_objects(box, blob, camera, two):
+    frames, poses = two
+    mt = g.MultiTracker.create(camera)
+    assert mt.add(box, frames[0], poses[0][0]) == 0
+    assert mt.add(blob, frames[0], poses[1][0]) == 1
+    for i in range(1, len(frames)):
+        res = mt.update(frames[i])
+        assert len(res) == 2
+        for (ok, pose), P in zip(res, poses):
+            assert ok and rotation_error_deg(pose, P[i]) < 3.0
+            assert np.linalg.norm(pose[:3, 3] - P[i][:3, 3]) < 15.0
+
+
+def test_a_lost_object_never_stops_the_others(box, blob, camera, two):
+    frames, poses = two
+    mt = g.MultiTracker.create(camera)
+    mt.add(box, frames[0], poses[0][0])
+    mt.add(blob, frames[0], poses[1][0])
+    for i in range(1, len(frames)):
+        img = frames[i].copy()
+        if 3 <= i < 7:
+            img[:, : camera.width // 2] = 0  # the box's half of the view is covered
+        (ok_a, _), (ok_b, pose_b) = mt.update(img)
+        if 3 <= i < 7:
+            assert not ok_a
+        assert ok_b and rotation_error_deg(pose_b, poses[1][i]) < 3.0
+    assert ok_a  # the box came back on its own
+
+
+def test_bad_input(box, camera, two):
+    frames, poses = two
+    mt = g.MultiTracker.create(camera)
+    with pytest.raises(GoTrackError, match="before add"):
+        mt.update(frames[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        metres = g.ObjectModel(box.vertices / 1000.0, box.faces, name="box_in_metres")
+    with pytest.raises(InvalidInputError, match="units"):
+        mt.add(metres, frames[0], poses[0][0])  # mesh in m, pose in mm
+    behind = poses[0][0].copy()
+    behind[2, 3] = -behind[2, 3]
+    with pytest.raises(InvalidInputError, match="behind the camera"):
+        mt.add(box, frames[0], behind)
+    with pytest.raises(g.InvalidTypeError, match="camera"):
+        g.MultiTracker.create("camera")
+    assert len(mt) == 0
