@@ -6,17 +6,21 @@ after RBOT (Tjaden et al., TPAMI 2019), SRT3D (Stoiber et al., IJCV 2022) and IC
 CVPR 2022): no template has to look like the photo; only the object's colours have to differ from
 its surroundings.
 
-At a pose, the model is rendered (mask + depth) in a virtual crop camera whose resolution follows
-the object's size; ``n_lines`` points are sampled on the silhouette's outer contour, each with its
-3D model point and its 2D outward normal.  Along each normal (a *correspondence line*), pixels are
-classified with foreground/background colour histograms; segments of ``scale`` pixels give a
-discrete posterior of where the contour lies on the line (smoothed-step likelihood, as in SRT3D).
-Its mean and variance become one Gaussian residual per line: ``(n . (u(theta) - c) - mean) / sigma``,
-which :func:`gotrack_cv.optimize.fit` combines with any other cue.  Coarse scales give a wide
-basin, fine scales precision.
+Contours come from a sparse viewpoint model, as in ICG: once per object, the silhouette is rendered
+from ``viewpoints`` directions on a Fibonacci sphere and ``n_lines`` contour points are stored per
+view with their 3D model point, 3D outward normal and how far the object (and the background) extends
+along that normal.  At run time the view closest to the current viewing direction gives the lines; no
+rendering happens per frame.  Lines live in a virtual crop camera whose resolution follows the
+object's size.  Along each normal (a *correspondence line*), pixels are classified with
+foreground/background colour histograms; segments of ``scale`` pixels give a discrete posterior of
+where the contour lies on the line (smoothed-step likelihood, as in SRT3D).  Its mean and variance
+become one Gaussian residual per line: ``(n . (u(theta) - c) - mean) / sigma``, which
+:func:`gotrack_cv.optimize.fit` combines with any other cue.  Coarse scales give a wide basin, fine
+scales precision.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import cv2
@@ -25,12 +29,15 @@ import numpy as np
 from .camera import Camera, as_bgr
 from .crop import VirtualCrop, make_crop
 from .errors import InvalidInputError
-from .geometry import invert, transform_points
+from .geometry import invert, look_at_pose, transform_points
 from .model import ObjectModel
 from .optimize import FitParams, Modality, Residuals, fit, huber_weights, projection_jacobian
 from .render import RaycastRenderer
 
-BINS_BITS = 4  # 16 bins per colour channel (ICG's default): 4096-bin joint BGR histograms
+BINS_BITS = 4          # 16 bins per colour channel (ICG's default): 4096-bin joint BGR histograms
+VIEW_SIZE = 128        # px of the sparse-viewpoint renders; the object's bounding sphere spans 80 % of it
+VIEW_DISTANCE = 4.0    # sparse-viewpoint camera distance, in object radii (mild perspective)
+MAX_EXTENT_PX = 64     # how far the in/out extents along a normal are searched in a view render (px)
 
 
 @dataclass
@@ -38,7 +45,8 @@ class RegionParams:
     """Settings of :class:`RegionModality`."""
 
     n_lines: int = 200                  # correspondence lines sampled along the contour
-    crop_size: int = 192                # px of the virtual crop the contour and lines live in
+    viewpoints: int = 1000              # directions of the sparse viewpoint model (~6 deg apart)
+    crop_size: int = 192                # px of the virtual crop the lines live in
     margin: float = 1.4                 # crop padding around the bounding sphere (room for the lines)
     function_length: int = 8            # segments in the smoothed-step likelihood window (SRT3D)
     distribution_length: int = 11       # candidate contour positions per line (odd: one at the centre)
@@ -57,15 +65,124 @@ class RegionParams:
 
 
 @dataclass
+class SparseViews:
+    """Contour points of the silhouette seen from ``dirs`` (V, 3) (unit vectors from the object's
+    centre towards the camera, model frame): per view ``X`` (V, M, 3) model points, ``N`` (V, M, 3)
+    outward normals (model frame), ``fg`` / ``bg`` (V, M) how far object / background extend along the
+    normal (model units; 0 marks a padded, unused point)."""
+
+    dirs: np.ndarray
+    X: np.ndarray
+    N: np.ndarray
+    fg: np.ndarray
+    bg: np.ndarray
+
+    def nearest(self, pose, center) -> int:
+        """Index of the view closest to the viewing direction of ``pose``."""
+        cam_in_model = -pose[:3, :3].T @ pose[:3, 3]
+        d = cam_in_model - center
+        return int(np.argmax(self.dirs @ (d / max(np.linalg.norm(d), 1e-12))))
+
+
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """(n, 3) nearly uniform unit vectors."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (1.0 + 5 ** 0.5) * i
+    r = np.sqrt(1.0 - z ** 2)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+
+
+def contour_points(mask: np.ndarray, n_points: int):
+    """Up to ``n_points`` evenly spaced pixels of the outer contour of ``mask`` and their outward unit
+    normals (from the smoothed mask's gradient): (K, 2) int, (K, 2) float; ``None`` when empty."""
+    cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not cs:
+        return None
+    pts = np.concatenate([c[:, 0] for c in cs])
+    if len(pts) < 8:
+        return None
+    pick = pts[np.linspace(0, len(pts) - 1, min(n_points, len(pts))).astype(int)]
+    soft = cv2.GaussianBlur(mask.astype(np.float32), (7, 7), 1.5)
+    g = -np.stack([cv2.Sobel(soft, cv2.CV_32F, 1, 0, ksize=3)[pick[:, 1], pick[:, 0]],
+                   cv2.Sobel(soft, cv2.CV_32F, 0, 1, ksize=3)[pick[:, 1], pick[:, 0]]], 1)
+    norm = np.linalg.norm(g, axis=1)
+    ok = norm > 1e-6
+    return pick[ok], g[ok] / norm[ok, None]
+
+
+def _extent(mask, start, n, inside: bool) -> np.ndarray:
+    """Px from ``start`` along ``n`` until ``mask`` changes (object extent inwards when ``inside``,
+    background extent outwards), capped at MAX_EXTENT_PX."""
+    H, W = mask.shape
+    steps = np.arange(1, MAX_EXTENT_PX + 1)
+    sign = -1.0 if inside else 1.0
+    x = np.rint(start[:, :1] + sign * steps * n[:, :1]).astype(int)
+    y = np.rint(start[:, 1:] + sign * steps * n[:, 1:]).astype(int)
+    off = (x < 0) | (x >= W) | (y < 0) | (y >= H)
+    m = mask[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)] & ~off
+    change = ~m if inside else m
+    first = np.where(change.any(1), change.argmax(1), MAX_EXTENT_PX)
+    return first.astype(np.float64)
+
+
+def build_sparse_views(model: ObjectModel, n_views: int, n_lines: int, renderer=None) -> SparseViews:
+    """Render the silhouette from ``n_views`` directions and keep ``n_lines`` contour points each."""
+    rend = renderer or RaycastRenderer(model)
+    dist = VIEW_DISTANCE * model.radius
+    f = 0.4 * VIEW_SIZE * dist / model.radius
+    c0 = (VIEW_SIZE - 1) / 2.0
+    cam = Camera([[f, 0, c0], [0, f, c0], [0, 0, 1]], VIEW_SIZE, VIEW_SIZE)
+    dirs = fibonacci_sphere(n_views)
+    X = np.zeros((n_views, n_lines, 3))
+    N = np.zeros((n_views, n_lines, 3))
+    fg = np.zeros((n_views, n_lines))
+    bg = np.zeros((n_views, n_lines))
+    for k, d in enumerate(dirs):
+        T = look_at_pose(model.center + d * dist, model.center)
+        r = rend.render(T, cam)
+        cont = contour_points(r.mask, n_lines)
+        if cont is None:
+            continue
+        pick, n2 = cont
+        z = r.depth[pick[:, 1], pick[:, 0]].astype(np.float64)
+        ok = z > 0
+        pick, n2, z = pick[ok], n2[ok], z[ok]
+        c = pick + 0.5 * n2  # the contour lies half a pixel outside the last object pixel
+        m = len(c)
+        X[k, :m] = transform_points(invert(T), cam.backproject(c, z))
+        N[k, :m] = np.c_[n2, np.zeros(m)] @ T[:3, :3]       # camera-plane normal -> model frame
+        fg[k, :m] = _extent(r.mask, c, n2, True) * z / f
+        bg[k, :m] = _extent(r.mask, c, n2, False) * z / f
+    return SparseViews(dirs, X, N, fg, bg)
+
+
+_VIEWS: dict = {}  # id(model) -> (weakref to the model, params key, SparseViews): one build per mesh
+
+
+def sparse_views(model: ObjectModel, n_views: int, n_lines: int) -> SparseViews:
+    """The sparse viewpoint model of ``model``, built once and shared by every modality of it."""
+    key = (n_views, n_lines)
+    hit = _VIEWS.get(id(model))
+    if hit is not None and hit[0]() is model and hit[1] == key:
+        return hit[2]
+    views = build_sparse_views(model, n_views, n_lines)
+    _VIEWS[id(model)] = (weakref.ref(model), key, views)
+    return views
+
+
+@dataclass
 class _Lines:
-    """Correspondence lines prepared at one pose, in the crop camera."""
+    """Correspondence lines at one pose, in the crop camera."""
 
     crop: VirtualCrop
     X: np.ndarray        # (N, 3) model points on the contour
     c: np.ndarray        # (N, 2) line centres (crop px)
     n: np.ndarray        # (N, 2) outward unit normals (crop px)
-    mean: np.ndarray     # (N,) posterior mean of the contour offset along n (crop px)
-    sigma: np.ndarray    # (N,) posterior standard deviation (crop px)
+    fg: np.ndarray       # (N,) object extent inwards (crop px)
+    bg: np.ndarray       # (N,) background extent outwards (crop px)
+    mean: np.ndarray | None = None   # (N,) posterior mean of the contour offset along n (crop px)
+    sigma: np.ndarray | None = None  # (N,) posterior standard deviation (crop px)
 
 
 class RegionModality(Modality):
@@ -79,7 +196,9 @@ class RegionModality(Modality):
 
     Params = RegionParams
 
-    def __init__(self, model: ObjectModel, camera: Camera, params: RegionParams | None = None, renderer=None):
+    def __init__(self, model: ObjectModel, camera: Camera, params: RegionParams | None = None):
+        if not isinstance(model, ObjectModel):
+            raise InvalidInputError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
         self.model, self.camera = model, camera
         self.params = p = params or RegionParams()
         if p.n_lines < 8:
@@ -87,12 +206,48 @@ class RegionModality(Modality):
         if p.distribution_length % 2 == 0 or p.function_length % 2:
             raise InvalidInputError("distribution_length must be odd and function_length even (so that one "
                                     f"candidate sits on the contour), got {p.distribution_length}, {p.function_length}")
+        if p.viewpoints < 20:
+            raise InvalidInputError(f"viewpoints: expected >= 20, got {p.viewpoints}")
         self.weight = p.weight
-        self.renderer = renderer or RaycastRenderer(model)
+        self.views = sparse_views(model, p.viewpoints, p.n_lines)
         self.hist_f = self.hist_b = None
         self.lines: _Lines | None = None
         self._step = 0.5 - p.function_amplitude * np.tanh(
             (np.arange(p.function_length) + 0.5 - p.function_length / 2) / (2 * p.function_slope))
+
+    # -- geometry -------------------------------------------------------------------------------------
+    def _lines_at(self, pose) -> _Lines | None:
+        """Lines of the nearest sparse view, placed at ``pose`` in a crop; None when out of view."""
+        try:
+            crop = make_crop(self.model, pose, self.camera, self.params.crop_size, self.params.margin)
+        except InvalidInputError:
+            return None
+        v = self.views.nearest(pose, self.model.center)
+        used = self.views.fg[v] > 0
+        if used.sum() < 8:
+            return None
+        T_c = crop.pose_to_crop(pose)
+        X = self.views.X[v][used]
+        P = transform_points(T_c, X)
+        if (P[:, 2] <= 0).any():
+            return None
+        K = crop.camera.K
+        c = P[:, :2] / P[:, 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
+        n3 = self.views.N[v][used] @ T_c[:3, :3].T
+        norm = np.linalg.norm(n3[:, :2], axis=1)
+        ok = norm > 0.3  # normals nearly along the viewing ray give no usable 2D direction
+        px = K[0, 0] / P[ok, 2]
+        return _Lines(crop, X[ok], c[ok], n3[ok, :2] / norm[ok, None],
+                      self.views.fg[v][used][ok] * px, self.views.bg[v][used][ok] * px)
+
+    @staticmethod
+    def _sample(img, c, n, offsets):
+        """``img`` at ``c + offsets * n`` (nearest pixel), (N, len(offsets)) and an in-crop mask."""
+        H, W = img.shape[:2]
+        x = np.rint(c[:, :1] + offsets[None] * n[:, :1]).astype(np.int32)
+        y = np.rint(c[:, 1:] + offsets[None] * n[:, 1:]).astype(np.int32)
+        inside = (x >= 0) & (x < W) & (y >= 0) & (y < H)
+        return img[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)], inside
 
     # -- colour statistics --------------------------------------------------------------------------
     @staticmethod
@@ -100,106 +255,74 @@ class RegionModality(Modality):
         q = (bgr >> (8 - BINS_BITS)).astype(np.int32)
         return (q[..., 0] << (2 * BINS_BITS)) | (q[..., 1] << BINS_BITS) | q[..., 2]
 
-    def _geometry(self, image, pose):
-        """Crop, its BGR warp, the render's mask and depth there."""
-        crop = make_crop(self.model, pose, self.camera, self.params.crop_size, self.params.margin)
-        T_c = crop.pose_to_crop(pose)
-        r = self.renderer.render(T_c, crop.camera)
-        return crop, T_c, crop.warp(image), r.mask, r.depth
-
-    def _band_histograms(self, crop_bgr, mask):
+    def _histograms(self, bins, ln: _Lines):
+        """Normalised foreground / background histograms from the pixels along the lines: up to
+        ``band_px`` inwards (object side, no farther than the object extends) and outwards."""
         band = self.params.band_px
-        m8 = mask.astype(np.uint8)
-        d_in = cv2.distanceTransform(m8, cv2.DIST_L2, 3)
-        d_out = cv2.distanceTransform(1 - m8, cv2.DIST_L2, 3)
-        bins = self._bins(crop_bgr)
+        offs = np.arange(band) + 0.5
         n = 1 << (3 * BINS_BITS)
-        hf = np.bincount(bins[mask & (d_in <= band)], minlength=n).astype(np.float64)
-        hb = np.bincount(bins[~mask & (d_out <= band)], minlength=n).astype(np.float64)
-        return hf / max(hf.sum(), 1.0), hb / max(hb.sum(), 1.0)
+        out = []
+        for sign, extent in ((-1.0, ln.fg), (1.0, ln.bg)):
+            v, inside = self._sample(bins, ln.c, ln.n, sign * offs)
+            keep = inside & (offs[None] < np.maximum(extent[:, None], 1.0))
+            h = np.bincount(v[keep], minlength=n).astype(np.float64)
+            out.append(h / max(h.sum(), 1.0))
+        return out
 
-    def start(self, image, pose) -> None:
-        """Learn the foreground/background histograms at ``pose`` (replaces any previous ones)."""
+    def _statistics(self, image, pose):
         img = as_bgr(image, "image", self.camera)
-        crop, _, crop_bgr, mask, _ = self._geometry(img, pose)
-        self.hist_f, self.hist_b = self._band_histograms(crop_bgr, mask)
+        ln = self._lines_at(pose)
+        if ln is None:
+            return None
+        return self._histograms(self._bins(ln.crop.warp(img)), ln)
+
+    def start(self, image, pose) -> bool:
+        """Learn the foreground/background histograms at ``pose`` (replaces any previous ones);
+        False when the object is out of view there."""
+        h = self._statistics(image, pose)
+        if h is not None:
+            self.hist_f, self.hist_b = h
+        return h is not None
 
     def update_histograms(self, image, pose) -> None:
         """Blend the statistics at ``pose`` in with ``learning_rate`` (or start them)."""
         if self.hist_f is None:
-            return self.start(image, pose)
-        img = as_bgr(image, "image", self.camera)
-        _, _, crop_bgr, mask, _ = self._geometry(img, pose)
-        hf, hb = self._band_histograms(crop_bgr, mask)
-        a = self.params.learning_rate
-        self.hist_f = (1 - a) * self.hist_f + a * hf
-        self.hist_b = (1 - a) * self.hist_b + a * hb
+            self.start(image, pose)
+            return
+        h = self._statistics(image, pose)
+        if h is not None:
+            a = self.params.learning_rate
+            self.hist_f = (1 - a) * self.hist_f + a * h[0]
+            self.hist_b = (1 - a) * self.hist_b + a * h[1]
 
-    def _pf(self, crop_bgr, hists=None) -> np.ndarray:
-        """Per-pixel foreground probability of the crop (H, W) float32 (learned or given histograms)."""
-        hf, hb = hists or (self.hist_f, self.hist_b)
-        lut = (hf + 1e-6) / (hf + hb + 2e-6)
-        return lut[self._bins(crop_bgr)].astype(np.float32)
+    @staticmethod
+    def _pf_lut(hf, hb) -> np.ndarray:
+        """Foreground probability of every colour bin."""
+        return ((hf + 1e-6) / (hf + hb + 2e-6)).astype(np.float32)
 
     # -- correspondence lines -------------------------------------------------------------------------
-    def _contour(self, mask, depth, crop, T_c):
-        """Evenly spaced outer-contour points: model points (N, 3), crop px (N, 2), normals (N, 2)."""
-        cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        if not cs:
-            return None
-        pts = np.concatenate([c[:, 0] for c in cs])
-        if len(pts) < 8:
-            return None
-        pick = pts[np.linspace(0, len(pts) - 1, min(self.params.n_lines, len(pts))).astype(int)]
-        soft = cv2.GaussianBlur(mask.astype(np.float32), (7, 7), 1.5)
-        gx = cv2.Sobel(soft, cv2.CV_32F, 1, 0, ksize=3)[pick[:, 1], pick[:, 0]]
-        gy = cv2.Sobel(soft, cv2.CV_32F, 0, 1, ksize=3)[pick[:, 1], pick[:, 0]]
-        g = np.stack([-gx, -gy], 1)  # outward: down the mask's gradient
-        norm = np.linalg.norm(g, axis=1)
-        ok = norm > 1e-6
-        pick, n = pick[ok], g[ok] / norm[ok, None]
-        z = depth[pick[:, 1], pick[:, 0]].astype(np.float64)
-        ok = z > 0
-        pick, n, z = pick[ok], n[ok], z[ok]
-        c = pick + 0.5 * n  # the contour lies half a pixel outside the last object pixel
-        X = transform_points(invert(T_c), crop.camera.backproject(c, z))
-        return X, c, n
-
-    def _line_samples(self, pf, c, n, offsets):
-        """pf at ``c + offsets * n`` (nearest pixel), (N, len(offsets)); NaN outside the crop."""
-        H, W = pf.shape
-        x = np.rint(c[:, :1] + offsets[None] * n[:, :1]).astype(np.int32)
-        y = np.rint(c[:, 1:] + offsets[None] * n[:, 1:]).astype(np.int32)
-        inside = (x >= 0) & (x < W) & (y >= 0) & (y < H)
-        out = pf[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)]
-        return np.where(inside, out, np.nan)
-
     def prepare(self, image, pose, scale: int = 1) -> int:
         """Correspondence lines at ``pose`` with segments of ``scale`` crop px; returns the number
-        of usable lines (0 when the object is out of view).  ``start`` must have run (or it runs
-        now, at ``pose``)."""
+        of usable lines (0 when the object is out of view).  Without learned statistics (``start``),
+        they are learned at ``pose`` first."""
         p = self.params
         img = as_bgr(image, "image", self.camera)
-        self.lines = None
-        try:
-            crop, T_c, crop_bgr, mask, depth = self._geometry(img, pose)
-        except InvalidInputError:
+        self.lines = ln = self._lines_at(pose)
+        if ln is None:
             return 0
+        bins = self._bins(ln.crop.warp(img))
         if self.hist_f is None:
-            self.hist_f, self.hist_b = self._band_histograms(crop_bgr, mask)
-        cont = self._contour(mask, depth, crop, T_c)
-        if cont is None:
-            return 0
-        X, c, n = cont
+            self.hist_f, self.hist_b = self._histograms(bins, ln)
         F, D = p.function_length, p.distribution_length
         L = F + D - 1
         s = max(int(scale), 1)
         offsets = np.arange(L * s) + 0.5 - L * s / 2
-        pf = self._line_samples(self._pf(crop_bgr), c, n, offsets)
+        v, inside = self._sample(bins, ln.c, ln.n, offsets)
+        pf = self._pf_lut(self.hist_f, self.hist_b)[v]
         # a line needs its central window in the crop; samples beyond the crop carry no information
         mid = slice((L * s) // 2 - (F * s) // 2, (L * s) // 2 + (F * s) // 2)
-        valid = np.isfinite(pf[:, mid]).all(1)
-        pf = np.clip(np.nan_to_num(pf[valid], nan=0.5), 1e-4, 1 - 1e-4).reshape(-1, L, s)
+        valid = inside[:, mid].all(1)
+        pf = np.clip(np.where(inside, pf, 0.5)[valid], 1e-4, 1 - 1e-4).reshape(-1, L, s)
         # segment probability from the pixels' log odds (product of independent pixels)
         logit = np.log(pf / (1 - pf)).sum(2)
         seg_f = 1.0 / (1.0 + np.exp(-np.clip(logit, -30, 30)))
@@ -215,13 +338,13 @@ class RegionModality(Modality):
         pos = (np.arange(D) - (D - 1) / 2) * s
         mean = post @ pos
         var = post @ (pos ** 2) - mean ** 2
-        sigma = np.sqrt(np.maximum(var, 0) + (p.min_sigma_px * s) ** 2)
-        self.lines = _Lines(crop, X[valid], c[valid], n[valid], mean, sigma)
+        self.lines = ln = _Lines(ln.crop, ln.X[valid], ln.c[valid], ln.n[valid], ln.fg[valid], ln.bg[valid],
+                                 mean, np.sqrt(np.maximum(var, 0) + (p.min_sigma_px * s) ** 2))
         return len(mean)
 
     def residuals(self, pose) -> Residuals:
         ln = self.lines
-        if ln is None or not len(ln.mean):
+        if ln is None or ln.mean is None or not len(ln.mean):
             return Residuals.empty()
         T_c = ln.crop.pose_to_crop(pose)
         P = transform_points(T_c, ln.X)
@@ -253,22 +376,19 @@ class RegionModality(Modality):
         """Mean over contour lines of (foreground probability inside - outside), ``score_px``
         crop px on each side, clipped to [0, 1]: 1 when the silhouette at ``pose`` separates two
         distinct colour populations exactly, ~0 when it cuts through one.  Uses the learned
-        histograms, or the statistics at ``pose`` itself when ``start`` has not run."""
+        histograms, or the statistics at ``pose`` itself (not kept) when ``start`` has not run."""
         img = as_bgr(image, "image", self.camera)
-        try:
-            crop, T_c, crop_bgr, mask, depth = self._geometry(img, pose)
-        except InvalidInputError:
+        ln = self._lines_at(pose)
+        if ln is None:
             return 0.0
-        cont = self._contour(mask, depth, crop, T_c)
-        if cont is None:
-            return 0.0
-        hists = None if self.hist_f is not None else self._band_histograms(crop_bgr, mask)
+        bins = self._bins(ln.crop.warp(img))
+        hf, hb = (self.hist_f, self.hist_b) if self.hist_f is not None else self._histograms(bins, ln)
         k = self.params.score_px
         offsets = np.r_[-np.arange(k, 0, -1) + 0.5, np.arange(k) + 0.5]
-        pf = self._line_samples(self._pf(crop_bgr, hists), cont[1], cont[2], offsets)
-        valid = np.isfinite(pf).all(1)
+        v, inside = self._sample(bins, ln.c, ln.n, offsets)
+        valid = inside.all(1)
         if not valid.any():
             return 0.0
-        pf = pf[valid]
+        pf = self._pf_lut(hf, hb)[v[valid]]
         contrast = pf[:, :k].mean(1) - pf[:, k:].mean(1)
         return float(np.clip(contrast, 0.0, 1.0).mean() * valid.mean())

@@ -1,5 +1,6 @@
 """Region modality: colour statistics along contour normals pull a perturbed pose back (no
 appearance match needed: the mesh is grey, the rendered object is coloured)."""
+import cv2
 import numpy as np
 import pytest
 
@@ -13,12 +14,14 @@ from gotrack_cv.region import RegionModality, RegionParams
 from gotrack_cv.render import RaycastRenderer
 
 CAM = Camera([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], 640, 480)
+FAST = RegionParams(viewpoints=300)  # a coarser sparse viewpoint model keeps the tests quick
 
 
 @pytest.fixture(scope="module")
 def scene():
     box = meshes.textured_box(size=(100.0, 60.0, 40.0), texture_size=64)
-    grey = ObjectModel(box.vertices, box.faces)  # the CAD model: no colour
+    with pytest.warns(UserWarning, match="no vertex colours"):
+        grey = ObjectModel(box.vertices, box.faces)  # the CAD model: no colour
     orange = ObjectModel(box.vertices, box.faces, np.tile([[0.95, 0.55, 0.1]], (len(box.vertices), 1)))
     pose = look_at_pose([160.0, -220.0, 300.0])
     pose[:3, 3] += [15.0, 10.0, 60.0]
@@ -32,7 +35,7 @@ def test_region_refine_pulls_a_perturbed_pose_back(scene):
     grey, img, pose = scene
     rng = np.random.default_rng(0)
     pts = grey.sample_points(300)
-    region = RegionModality(grey, CAM)
+    region = RegionModality(grey, CAM, FAST)
     before, after = [], []
     for _ in range(4):
         T0 = perturb_pose(pose, rng, 8.0, 8.0)
@@ -45,7 +48,7 @@ def test_region_refine_pulls_a_perturbed_pose_back(scene):
 
 def test_score_prefers_the_true_pose(scene):
     grey, img, pose = scene
-    region = RegionModality(grey, CAM)
+    region = RegionModality(grey, CAM, FAST)
     off = perturb_pose(pose, np.random.default_rng(1), 10.0, 10.0)
     assert region.score(img, pose) > region.score(img, off) + 0.1
     assert region.hist_f is None  # score() without start() does not keep the statistics it used
@@ -53,12 +56,25 @@ def test_score_prefers_the_true_pose(scene):
 
 def test_out_of_view_pose_gives_no_lines_and_zero_score(scene):
     grey, img, pose = scene
-    region = RegionModality(grey, CAM)
+    region = RegionModality(grey, CAM, FAST)
     behind = pose.copy()
     behind[2, 3] = -500.0
     assert region.prepare(img, behind) == 0
     assert len(region.residuals(behind)) == 0
     assert region.score(img, behind) == 0.0
+
+
+def test_sparse_views_lie_on_the_rendered_contour(scene):
+    grey, img, pose = scene
+    region = RegionModality(grey, CAM, FAST)
+    ln = region._lines_at(pose)
+    mask = RaycastRenderer(grey).render(ln.crop.pose_to_crop(pose), ln.crop.camera).mask
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3)
+    inner = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 3)
+    xi = np.clip(np.rint(ln.c).astype(int), 0, mask.shape[0] - 1)
+    # every line centre is within ~1.5 crop px of the silhouette boundary at the true pose
+    assert np.percentile(np.maximum(dist, inner)[xi[:, 1], xi[:, 0]], 90) < 1.5
+    assert len(ln.c) > 0.8 * FAST.n_lines
 
 
 def test_bad_params_raise():
