@@ -4,13 +4,13 @@ Pixel convention: OpenCV's, the centre of the top-left pixel is (0, 0).
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from .errors import InvalidInputError, InvalidTypeError
+from .errors import InputFileError, InvalidInputError, InvalidTypeError
+from .files import read_json
 
 
 @dataclass
@@ -62,10 +62,16 @@ class Camera:
     @classmethod
     def from_json(cls, path) -> "Camera":
         """Read ``{"K": 3x3 or 9, "width", "height", "dist"?}`` or a BOP ``camera.json``
-        (``fx, fy, cx, cy, width, height``)."""
-        with open(path) as f:
-            d = json.load(f)
-        return cls.from_dict(d)
+        (``fx, fy, cx, cy, width, height``); a missing or invalid file raises
+        :class:`~gotrack_cv.errors.InputFileError` naming it."""
+        d = read_json(path, "camera file")
+        if not isinstance(d, dict):
+            raise InputFileError(f"{path}: expected a JSON object with K/width/height (or BOP fx/fy/cx/cy), "
+                                 f"got {type(d).__name__}")
+        try:
+            return cls.from_dict(d)
+        except (ValueError, TypeError) as exc:
+            raise InputFileError(f"{path}: not a valid camera ({exc})") from None
 
     @classmethod
     def from_dict(cls, d: dict) -> "Camera":

@@ -27,13 +27,17 @@ import json
 import os
 import sys
 import time
+import traceback
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from .files import need_file
+from .io import FrameSource, load_camera, load_mesh, load_pose, pose_to_json
+
 EXIT_BAD_INPUT = 2
-IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
+EXIT_INCOMPLETE = 1  # results incomplete: eval tasks failed every try, or a video ended early (corrupt)
 
 
 class CliError(Exception):
@@ -41,153 +45,13 @@ class CliError(Exception):
 
 
 # ---------------------------------------------------------------------------------------------
-# input helpers (each error names the file)
+# helpers shared by the commands
 # ---------------------------------------------------------------------------------------------
-def _need_file(path, what: str) -> Path:
-    p = Path(path)
-    if not p.exists():
-        raise CliError(f"{path}: {what} not found")
-    if not p.is_file():
-        raise CliError(f"{path}: {what} is not a file")
-    return p
-
-
-def read_json(path, what: str = "JSON file"):
-    p = _need_file(path, what)
-    try:
-        return json.loads(p.read_text())
-    except UnicodeDecodeError:
-        raise CliError(f"{path}: {what} is not a text file") from None
-    except json.JSONDecodeError as exc:
-        raise CliError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
-
-
-def load_camera(path):
-    from .camera import Camera
-
-    d = read_json(path, "camera file")
-    if not isinstance(d, dict):
-        raise CliError(f"{path}: expected a JSON object with K/width/height (or BOP fx/fy/cx/cy), "
-                       f"got {type(d).__name__}")
-    try:
-        return Camera.from_dict(d)
-    except (ValueError, TypeError) as exc:
-        raise CliError(f"{path}: not a valid camera ({exc})") from None
-
-
-def load_mesh(path):
-    from .model import ObjectModel
-
-    _need_file(path, "mesh file")
-    try:
-        return ObjectModel.load(path)
-    except (ValueError, TypeError) as exc:
-        msg = str(exc)
-        raise CliError(msg if str(path) in msg else f"{path}: {msg}") from None
-
-
-def parse_pose(d, where: str = "pose") -> np.ndarray:
-    """A 4x4 model->camera pose from the JSON forms listed in the module docstring."""
-    from .geometry import as_pose, pose_from_rt, pose_from_rvec_tvec
-
-    def nums(v, n, key):
-        try:
-            a = np.asarray(v, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise CliError(f"{where}: '{key}' must be {n} numbers") from None
-        if a.size != n:
-            raise CliError(f"{where}: '{key}' must be {n} numbers, got {a.size}")
-        return a
-
-    if isinstance(d, dict):
-        if "pose" in d:
-            return parse_pose(d["pose"], where)
-        if "R" in d and "t" in d:
-            T = pose_from_rt(nums(d["R"], 9, "R").reshape(3, 3), nums(d["t"], 3, "t"))
-        elif "cam_R_m2c" in d and "cam_t_m2c" in d:
-            T = pose_from_rt(nums(d["cam_R_m2c"], 9, "cam_R_m2c").reshape(3, 3), nums(d["cam_t_m2c"], 3, "cam_t_m2c"))
-        elif "rvec" in d and "tvec" in d:
-            T = pose_from_rvec_tvec(nums(d["rvec"], 3, "rvec"), nums(d["tvec"], 3, "tvec"))
-        else:
-            raise CliError(f"{where}: expected keys 'pose', 'R'+'t', 'rvec'+'tvec' or 'cam_R_m2c'+'cam_t_m2c', "
-                           f"got {sorted(d)}")
-    else:
-        try:
-            T = np.asarray(d, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise CliError(f"{where}: expected a 4x4 list of numbers or an object with R/t or rvec/tvec") from None
-    try:
-        return as_pose(T, "pose")
-    except (ValueError, TypeError) as exc:
-        raise CliError(f"{where}: {exc}") from None
-
-
-def load_pose(path) -> np.ndarray:
-    return parse_pose(read_json(path, "pose file"), str(path))
-
-
-def pose_to_json(T) -> list:
-    return [[float(v) for v in row] for row in np.asarray(T)]
-
-
 def _check_size(img, camera, source: str, camera_path) -> None:
     h, w = img.shape[:2]
     if (w, h) != (camera.width, camera.height):
         raise CliError(f"{source}: frame size {w}x{h} does not match the camera's {camera.width}x{camera.height} "
                        f"({camera_path})")
-
-
-class FrameSource:
-    """Frames of a video file or of a folder of images, in order, as BGR uint8."""
-
-    def __init__(self, video=None, frames_dir=None):
-        import cv2
-
-        self.cap, self.files, self.fps = None, None, 30.0
-        if (video is None) == (frames_dir is None):
-            raise CliError("give exactly one of --video or --frames")
-        if video is not None:
-            _need_file(video, "video file")
-            self.name = str(video)
-            cap = cv2.VideoCapture(str(video))
-            if not cap.isOpened():
-                raise CliError(f"{video}: cannot open the video (unreadable or unsupported format)")
-            self.cap = cap
-            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-            self.total = n if n > 0 else None
-            fps = cap.get(cv2.CAP_PROP_FPS)
-            self.fps = float(fps) if fps and np.isfinite(fps) and 0 < fps < 1000 else 30.0
-        else:
-            d = Path(frames_dir)
-            if not d.is_dir():
-                raise CliError(f"{frames_dir}: frames folder not found" if not d.exists()
-                               else f"{frames_dir}: not a folder")
-            self.name = str(frames_dir)
-            self.files = sorted(p for p in d.iterdir() if p.suffix.lower() in IMAGE_EXTS)
-            if not self.files:
-                raise CliError(f"{frames_dir}: no images ({', '.join(IMAGE_EXTS)}) in the folder")
-            self.total = len(self.files)
-
-    def __iter__(self):
-        import cv2
-
-        if self.cap is not None:
-            i = 0
-            while True:
-                ok, img = self.cap.read()
-                if not ok or img is None:
-                    break
-                yield i, self.name, img
-                i += 1
-            self.cap.release()
-            if i == 0:
-                raise CliError(f"{self.name}: no frame could be decoded (corrupt or unsupported video)")
-        else:
-            for i, p in enumerate(self.files):
-                img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-                if img is None:
-                    raise CliError(f"{p}: unreadable image")
-                yield i, str(p), img
 
 
 def _backend_spec(kind: str, name: str, model=None):
@@ -200,7 +64,7 @@ def _backend_spec(kind: str, name: str, model=None):
     if name not in available:
         raise CliError(f"--{kind}: unknown {kind} {name!r}; available: {', '.join(available)}")
     if model is not None:
-        _need_file(model, f"{kind} model")
+        need_file(model, f"{kind} model")
         return name, dict(model=str(model))
     if name == "onnx":
         raise CliError(f"--{kind} onnx needs --{kind}-model PATH.onnx (see models/README.md)")
@@ -238,152 +102,39 @@ def _mkparent(path):
         raise CliError(f"{path}: output folder {parent} does not exist")
 
 
-class _VideoOut:
-    """Lazily opened cv2.VideoWriter (size from the first frame)."""
-
-    def __init__(self, path, fps):
-        self.path, self.fps, self.writer = str(path), float(fps), None
-
-    def write(self, img):
-        import cv2
-
-        if self.writer is None:
-            self.writer = cv2.VideoWriter(self.path, cv2.VideoWriter_fourcc(*"mp4v"), self.fps,
-                                          (img.shape[1], img.shape[0]))
-            if not self.writer.isOpened():
-                raise CliError(f"{self.path}: cannot write a video there (folder? extension: use .mp4 or .avi)")
-        self.writer.write(img)
-
-    def close(self):
-        if self.writer is not None:
-            self.writer.release()
-
-
-def _status_lines(i, ok, score, event=""):
-    return [f"frame {i}  {'ok' if ok else 'LOST'}  q={score:.2f}" + (f"  {event}" if event else "")]
-
-
 # ---------------------------------------------------------------------------------------------
 # demo
 # ---------------------------------------------------------------------------------------------
 def cmd_demo(args) -> int:
-    import cv2
-
-    from . import viz
-    from .data import meshes, synthetic
-    from .geometry import perturb_pose, rotation_error_deg, translation_error
-    from .metrics import add, auc, cm_deg_success
-    from .render import RaycastRenderer
+    from .demo import DemoParams, describe, run_demo
 
     if args.frames < 2:
         raise CliError(f"--frames: need at least 2 frames, got {args.frames}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
-    model = meshes.textured_box(seed=args.seed)
-    camera = synthetic.rbot_camera()
-    photo = args.background or synthetic.PHOTOS[args.seed % 9]
-    print(f"gotrack-cv demo: textured box {model.bbox[1][0] - model.bbox[0][0]:.0f} x "
-          f"{model.bbox[1][1] - model.bbox[0][1]:.0f} x {model.bbox[1][2] - model.bbox[0][2]:.0f} mm over the "
-          f"scikit-image photo '{photo}', {args.frames} frames {camera.width}x{camera.height}, "
-          f"flow {args.flow}, matcher {args.matcher}")
-    frames = list(_progress(synthetic.make_sequence(model, camera, args.frames, args.seed, background_name=photo),
-                            args.frames, "generating"))
-    t_gen = time.perf_counter() - t_start
-
-    tracker = _tracker(model, camera, args)
-    rng = np.random.default_rng(args.seed)
-    pose0 = perturb_pose(frames[0].pose, rng, args.init_rot_deg, args.init_trans)
-    t0 = time.perf_counter()
-    tracker.init(frames[0].bgr, pose0)
-    t_init = time.perf_counter() - t0
-    rows = [dict(frame=0, ok=bool(tracker.ok), score=float(tracker.score), event="init", pose=tracker.pose.copy())]
-    t0 = time.perf_counter()
-    for f in _progress(frames[1:], len(frames) - 1, "tracking"):
-        ok, pose = tracker.update(f.bgr)
-        rows.append(dict(frame=f.index, ok=bool(ok), score=float(tracker.score), event=tracker.last_event, pose=pose))
-    t_track = time.perf_counter() - t0
-    st = tracker.stats
-
-    pts = model.sample_points(1000)
-    rot = np.array([rotation_error_deg(r["pose"], f.pose) for r, f in zip(rows, frames)])
-    tra = np.array([translation_error(r["pose"], f.pose) for r, f in zip(rows, frames)])
-    e_add = np.array([add(r["pose"], f.pose, pts) for r, f in zip(rows, frames)])
-    succ = np.array([cm_deg_success(r["pose"], f.pose) for r, f in zip(rows, frames)])
-    summary = dict(
-        frames=len(frames), success_5cm5deg=100 * float(succ[1:].mean()), rot_err_mean_deg=float(rot[1:].mean()),
-        trans_err_mean_mm=float(tra[1:].mean()), add_auc_10cm=auc(e_add[1:], 100.0),
-        add_01d=100 * float((e_add[1:] < 0.1 * model.diameter).mean()), ok_share=100 * float(np.mean([r["ok"] for r in rows[1:]])),
-        ms_per_frame=st.mean_ms, fps=1000.0 / max(st.mean_ms, 1e-9), registration_share=100 * st.registration_share,
-        init_ms=1e3 * t_init, tracker=st.as_dict(), init_error=dict(rot_deg=args.init_rot_deg, trans_mm=args.init_trans))
-
-    # --- outputs: poses.json, overlay video, contact sheet, template panel, error plot, inputs
-    renderer = RaycastRenderer(model)
-    overlays = []
-    video = _VideoOut(out / "demo.mp4", 30.0)
-    for r, f in _progress(list(zip(rows, frames)), len(rows), "drawing"):
-        img = viz.draw_pose(f.bgr, renderer, camera, f.pose, color=(255, 160, 0), axes=False, thickness=1)
-        img = viz.draw_pose(img, renderer, camera, r["pose"], color=(0, 255, 0) if r["ok"] else (0, 0, 255))
-        img = viz.draw_status(img, _status_lines(r["frame"], r["ok"], r["score"], r["event"]) +
-                              [f"rot err {rot[r['frame']]:.1f} deg  trans err {tra[r['frame']]:.1f} mm",
-                               "green: estimate  orange: ground truth"], r["ok"])
-        video.write(img)
-        overlays.append(img)
-    video.close()
-    pick = np.unique(np.linspace(0, len(overlays) - 1, 12).round().astype(int))
-    sheet = viz.contact_sheet([overlays[i] for i in pick], cols=4, width=320)  # frame numbers are in the status box
-    cv2.imwrite(str(out / "contact_sheet.png"), sheet)
-    _template_panel(model, camera, frames, rng, args, out / "template_panel.png")
-    viz.plot_errors({"rotation error (deg)": rot, "translation error (mm)": tra}, out / "errors.png",
-                    ylabel="error", title="demo: tracking error per frame")
-    doc = dict(camera=camera.to_dict(), mesh="box.obj", units="mm", pose_convention="4x4 model->camera, OpenCV axes",
-               summary=summary,
-               frames=[dict(frame=r["frame"], ok=r["ok"], score=r["score"], event=r["event"],
-                            pose=pose_to_json(r["pose"]), gt_pose=pose_to_json(f.pose)) for r, f in zip(rows, frames)])
-    (out / "poses.json").write_text(json.dumps(doc, indent=1))
-    # inputs, so that `gotrack-cv track` can be tried on the same data
-    (out / "camera.json").write_text(json.dumps(camera.to_dict(), indent=1))
-    (out / "init_pose.json").write_text(json.dumps({"pose": pose_to_json(pose0)}, indent=1))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model.save(out / "box.obj")
-    viz.write_video(out / "input.mp4", (f.bgr for f in frames), fps=30.0)
-    t_total = time.perf_counter() - t_start
-
-    s = summary
+    flow, fkw = _backend_spec("flow", args.flow, getattr(args, "flow_model", None))
+    matcher, mkw = _backend_spec("matcher", args.matcher, getattr(args, "matcher_model", None))
+    params = DemoParams(frames=args.frames, seed=args.seed, background=args.background, init_rot_deg=args.init_rot_deg,
+                        init_trans=args.init_trans, flow=flow, flow_kwargs=fkw, matcher=matcher, matcher_kwargs=mkw,
+                        browser_video=args.browser_video)
+    print(describe(params))
+    res = run_demo(args.out, params, progress=_progress)
+    s, st = res.summary, res.stats
     print(f"accuracy: 5cm-5deg success {s['success_5cm5deg']:.1f} %, mean rotation error {s['rot_err_mean_deg']:.2f} deg, "
           f"mean translation error {s['trans_err_mean_mm']:.2f} mm, ADD AUC (0-10 cm) {s['add_auc_10cm']:.1f}, "
           f"ADD < 0.1d {s['add_01d']:.1f} %, ok on {s['ok_share']:.1f} % of frames")
     print(f"speed: {s['ms_per_frame']:.1f} ms/frame ({s['fps']:.0f} fps) tracking on {os.cpu_count()} cores, "
           f"model-to-frame registration on {s['registration_share']:.1f} % of frames "
           f"({st.f2f_accepted} of {st.frames} frames frame-to-frame), init {s['init_ms']:.0f} ms")
-    print(f"wrote {out}/: demo.mp4, contact_sheet.png, template_panel.png, errors.png, poses.json "
-          f"(+ input.mp4, camera.json, init_pose.json, box.obj for `gotrack-cv track`)")
-    print(f"time: {t_total:.1f} s in all (generating {t_gen:.1f} s, tracking {t_track:.1f} s)")
+    if res.video_codec != "mp4v":
+        playable = "browser-playable"
+    elif args.browser_video:
+        playable = "MPEG-4 Part 2: this OpenCV build writes neither H.264 nor VP9; play it with VLC or ffplay"
+    else:
+        playable = "MPEG-4 Part 2: play it with VLC or ffplay, or add --browser-video"
+    print(f"wrote {res.out}/: demo.mp4 ({res.video_codec}, {playable}), contact_sheet.png, template_panel.png, "
+          f"errors.png, poses.json (+ input.mp4, camera.json, init_pose.json, box.obj for `gotrack-cv track`)")
+    t = res.seconds
+    print(f"time: {t['total']:.1f} s in all (generating {t['generate']:.1f} s, tracking {t['track']:.1f} s)")
     return 0
-
-
-def _template_panel(model, camera, frames, rng, args, path):
-    """Template | crop | visibility | flow of one refinement from a perturbed pose (paper-style figure)."""
-    import cv2
-
-    from . import viz
-    from .geometry import perturb_pose
-
-    f = frames[len(frames) // 2]
-    refiner = _refiner(model, camera, args, hypotheses_deg=0.0)
-    res = refiner.refine(f.bgr, perturb_pose(f.pose, rng, 8.0, 8.0), iterations=1)
-    dbg = res.debug
-    if not dbg:
-        return
-    tpl, crop_bgr, matches = dbg["template"], dbg["crop_bgr"], dbg["matches"]
-    vis, flow = matches.visibility, matches.flow
-    if vis is not None:
-        vis = cv2.dilate(vis, np.ones((3, 3), np.uint8))
-    if flow is not None:
-        flow = np.where(tpl.mask[..., None], flow, 0.0)
-    panel = viz.template_panel(tpl.bgr, crop_bgr, vis, flow, matches, max_lines=40)
-    cv2.imwrite(str(path), panel)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -403,7 +154,7 @@ def cmd_track(args) -> int:
             _mkparent(p)
     tracker = _tracker(model, camera, args)
     renderer = RaycastRenderer(model) if args.overlay else None
-    video = _VideoOut(args.overlay, args.fps or source.fps) if args.overlay else None
+    video = viz.VideoOut(args.overlay, args.fps or source.fps) if args.overlay else None
     fout = open(args.out, "w") if args.out else None
     n, n_ok, t0 = 0, 0, time.perf_counter()
     total = source.total if args.max_frames is None else min(source.total or args.max_frames, args.max_frames)
@@ -426,7 +177,7 @@ def cmd_track(args) -> int:
                                            pose=pose_to_json(pose))) + "\n")
             if video:
                 ov = viz.draw_pose(img, renderer, camera, pose, color=(0, 255, 0) if ok else (0, 0, 255))
-                video.write(viz.draw_status(ov, _status_lines(i, ok, tracker.score, event), ok))
+                video.write(viz.draw_status(ov, [viz.frame_status(i, ok, tracker.score, event)], ok))
     finally:
         if fout:
             fout.close()
@@ -440,6 +191,12 @@ def cmd_track(args) -> int:
     for p, what in ((args.out, "poses"), (args.overlay, "overlay")):
         if p:
             print(f"wrote {what}: {p}")
+    if not (args.out or args.overlay):
+        warnings.warn("track: nothing was saved: add --out poses.jsonl (poses) and/or --overlay video.mp4")
+    if source.truncated:  # FrameSource warned; the exit status says so too
+        print(f"gotrack-cv: error: {source.name}: only {source.n_read} of {source.total} frames could be decoded",
+              file=sys.stderr)
+        return EXIT_INCOMPLETE
     return 0
 
 
@@ -453,7 +210,7 @@ def cmd_refine(args) -> int:
     from .geometry import rotation_error_deg, translation_error
     from .render import RaycastRenderer
 
-    _need_file(args.image, "image file")
+    need_file(args.image, "image file")
     img = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
     if img is None:
         raise CliError(f"{args.image}: unreadable image")
@@ -515,7 +272,7 @@ def cmd_estimate(args) -> int:
     from . import viz
     from .render import RaycastRenderer
 
-    _need_file(args.image, "image file")
+    need_file(args.image, "image file")
     img = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
     if img is None:
         raise CliError(f"{args.image}: unreadable image")
@@ -844,6 +601,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--background", help="scikit-image sample photo name (default by seed)")
     p.add_argument("--init-rot-deg", type=float, default=5.0, help="error of the initial pose, degrees")
     p.add_argument("--init-trans", type=float, default=5.0, help="error of the initial pose, mm")
+    p.add_argument("--browser-video", action="store_true",
+                   help="write demo.mp4 as VP9 (or H.264 where OpenCV has it), which web browsers play; slower "
+                        "(the pip OpenCV encodes VP9 at ~0.2-0.4 s per frame)")
     _add_backend_args(p)
     p.set_defaults(func=cmd_demo)
 
@@ -857,20 +617,20 @@ def build_parser() -> argparse.ArgumentParser:
     init.add_argument("--init-pose", help="pose in the first frame (JSON 4x4, R/t or rvec/tvec)")
     init.add_argument("--init-box", help="the object's box x,y,w,h in the first frame: its pose is estimated")
     p.add_argument("--out", help="JSONL output: one line per frame {frame, ok, score, event, pose}")
-    p.add_argument("--overlay", help="overlay video (.mp4)")
+    p.add_argument("--overlay", help="overlay video (.mp4, MPEG-4 Part 2: fast to write; plays in VLC/ffplay)")
     p.add_argument("--fps", type=float, help="frame rate of the overlay video (default: the input's)")
     p.add_argument("--max-frames", type=int, help="stop after this many frames")
     _add_backend_args(p)
     p.set_defaults(func=cmd_track)
 
     p = sub.add_parser("refine", help="refine a coarse pose in one image")
-    p.add_argument("--mesh", required=True)
-    p.add_argument("--camera", required=True)
-    p.add_argument("--image", required=True)
+    p.add_argument("--mesh", required=True, help="object mesh (PLY, OBJ, GLB, STL); its units are the poses' units")
+    p.add_argument("--camera", required=True, help="camera JSON: {K, width, height, dist?} or BOP camera.json")
+    p.add_argument("--image", required=True, help="the image (PNG, JPEG, ...) of the camera's size")
     p.add_argument("--pose", required=True, help="coarse pose (JSON 4x4, R/t or rvec/tvec)")
     p.add_argument("--out", help="JSON output {pose, score, ok, ...}")
     p.add_argument("--overlay", help="overlay image (.png): input pose red, refined pose green")
-    p.add_argument("--iterations", type=int, default=5)
+    p.add_argument("--iterations", type=int, default=5, help="registration iterations (default 5)")
     _add_backend_args(p, flow=False)
     p.set_defaults(func=cmd_refine)
 
@@ -952,7 +712,7 @@ def main(argv=None) -> int:
         return 130
     except _bad_input_types() as exc:
         if debug:
-            raise
+            traceback.print_exc()
         print(f"gotrack-cv: error: {_format_error(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

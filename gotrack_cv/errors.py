@@ -20,3 +20,8 @@ class InvalidTypeError(GoTrackError, TypeError):
 
 class ModelFileError(GoTrackError, ValueError):
     """A mesh or ONNX file is missing, unreadable or does not follow the expected contract."""
+
+
+class InputFileError(GoTrackError, ValueError):
+    """An input file (camera, pose, video, images) is missing, unreadable or malformed; the
+    message starts with the file's path."""

@@ -14,6 +14,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
 from .errors import InvalidInputError, ModelFileError
+from .native import captured_native_output
 
 GREY = 0.5
 
@@ -89,14 +90,16 @@ class ObjectModel:
         ext = os.path.splitext(path)[1].lower()
         if ext not in (".ply", ".obj", ".glb", ".gltf", ".stl", ".off"):
             raise ModelFileError(f"{path}: unsupported mesh format {ext!r} (use PLY, OBJ, GLB/GLTF, STL or OFF)")
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), \
+                captured_native_output() as native:
             mesh = o3d.io.read_triangle_mesh(path, enable_post_processing=ext in (".obj", ".glb", ".gltf"))
         V = np.asarray(mesh.vertices)
         F = np.asarray(mesh.triangles)
+        why = f" (reader: {'; '.join(native)})" if native else ""
         if len(V) == 0:
-            raise ModelFileError(f"{path}: could not read any vertices (corrupt or empty file)")
+            raise ModelFileError(f"{path}: could not read any vertices (corrupt or empty file){why}")
         if len(F) == 0:
-            raise ModelFileError(f"{path}: mesh has no faces (a point cloud?); a triangle mesh is required")
+            raise ModelFileError(f"{path}: mesh has no faces (a point cloud?); a triangle mesh is required{why}")
         kw = dict(name=name or os.path.splitext(os.path.basename(path))[0])
         if mesh.has_triangle_uvs() and len(mesh.textures) > 0 and np.asarray(mesh.textures[0]).size:
             tex = np.asarray(mesh.textures[0])

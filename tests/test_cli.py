@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from gotrack_cv import cli
+from gotrack_cv import cli, io
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.bop import BopSceneWriter, read_results_csv
 from gotrack_cv.geometry import perturb_pose, rotation_error_deg, rvec_tvec_from_pose, translation_error
@@ -71,10 +71,10 @@ def pose_errors(poses, frames):
 # --- pose file forms ----------------------------------------------------------------------------
 def test_pose_forms_agree(data):
     d = data["dir"]
-    Ts = [cli.load_pose(d / n) for n in ("pose_4x4.json", "pose_rt.json", "pose_rvec.json")]
+    Ts = [io.load_pose(d / n) for n in ("pose_4x4.json", "pose_rt.json", "pose_rvec.json")]
     for T in Ts:
         np.testing.assert_allclose(T, data["frames"][0].pose, atol=1e-9)
-    np.testing.assert_allclose(cli.parse_pose({"cam_R_m2c": Ts[0][:3, :3].ravel().tolist(),
+    np.testing.assert_allclose(io.parse_pose({"cam_R_m2c": Ts[0][:3, :3].ravel().tolist(),
                                                "cam_t_m2c": Ts[0][:3, 3].tolist()}), Ts[0], atol=1e-9)
 
 

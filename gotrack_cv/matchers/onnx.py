@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..errors import InvalidInputError
 from ..learned import FitToModel, OnnxSession
 from .base import Matcher, Matches, Template, checked_arrays, make_params
 
