@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, as_bgr, as_gray
 from .imgops import sample_bilinear
 from .crop import make_crop
 from .geometry import invert
@@ -26,13 +26,23 @@ MIN_FACING = 0.15
 EDGE_MARGIN_PX = 8
 
 
-@dataclass
 class Frame:
-    """One validated camera frame, shared by every object tracked in it: ``bgr`` (H, W, 3) and
-    ``grey`` (H, W) uint8."""
+    """One validated camera frame, shared by every object tracked in it: ``grey`` (H, W) uint8,
+    and ``bgr`` (H, W, 3) uint8, converted on first use when the frame came in grey."""
 
-    bgr: np.ndarray
-    grey: np.ndarray
+    def __init__(self, image, camera: Camera, name: str = "image"):
+        if (isinstance(image, np.ndarray) and image.ndim == 2 and image.dtype == np.uint8
+                and image.shape == (camera.height, camera.width)):
+            self.grey, self._bgr = image, None
+        else:
+            self._bgr = as_bgr(image, name, camera)
+            self.grey = as_gray(self._bgr)
+
+    @property
+    def bgr(self) -> np.ndarray:
+        if self._bgr is None:
+            self._bgr = cv2.cvtColor(self.grey, cv2.COLOR_GRAY2BGR)
+        return self._bgr
 
 
 @dataclass
@@ -59,9 +69,10 @@ class PointTracks:
                            np.vstack([self.normals, other.normals]))
 
 
-def cast(scene, pose, camera: Camera, uv):
+def cast(scene, pose, camera: Camera, uv, min_facing: float = MIN_FACING):
     """Rays through pixels ``uv`` (N, 2) into an ``open3d`` RaycastingScene of a model at ``pose``:
-    (hit (N,) bool, distance along the unit camera ray (N,), model points (N, 3), model normals (N, 3))."""
+    (hit (N,) bool, distance along the unit camera ray (N,), model points (N, 3), model normals (N, 3));
+    hits on surfaces seen at a cosine below ``min_facing`` do not count."""
     import open3d as o3d
 
     uv = np.asarray(uv, np.float64).reshape(-1, 2)
@@ -77,7 +88,7 @@ def cast(scene, pose, camera: Camera, uv):
     n = ans["primitive_normals"].numpy().astype(np.float64)
     facing = -(n * d).sum(1)
     n[facing < 0] *= -1  # open3d's face normal follows the winding: turn it towards the camera
-    hit &= np.abs(facing) >= MIN_FACING
+    hit &= np.abs(facing) >= min_facing
     X = Tinv[:3, 3] + d * np.where(hit, t, 0.0)[:, None]
     return hit, t, X, n
 
@@ -99,18 +110,31 @@ def facing_camera(tracks: PointTracks, pose) -> np.ndarray:
     return -(n * P).sum(1) >= MIN_FACING * np.linalg.norm(P, axis=1)
 
 
-def seed_tracks(scene, renderer, pose, camera: Camera, grey, n: int, existing: np.ndarray | None = None,
-                occluders=(), scale: float = 0.25) -> PointTracks:
+def silhouette_grid(scene, model, pose, camera: Camera, step: int, pad: float = 0.0):
+    """The model's silhouette at ``pose`` sampled by one ray every ``step`` px over its image box:
+    (mask (h, w) bool on that grid, (x0, y0) of the grid's first sample), or None out of view."""
+    roi = object_roi(model, pose, camera, pad + step)
+    if roi is None:
+        return None
+    x0, y0, x1, y1 = roi
+    us, vs = np.arange(x0, x1, step, dtype=np.float64), np.arange(y0, y1, step, dtype=np.float64)
+    uv = np.stack(np.meshgrid(us, vs), -1).reshape(-1, 2)
+    hit = cast(scene, pose, camera, uv, 0.0)[0]
+    return hit.reshape(len(vs), len(us)), (x0, y0)
+
+
+def seed_tracks(scene, model, pose, camera: Camera, grey, n: int, existing: np.ndarray | None = None,
+                occluders=(), step: int = 4) -> PointTracks:
     """Up to ``n`` new tracks at ``pose``: ``cv2.goodFeaturesToTrack`` corners of the frame ``grey``
-    inside the model's silhouette (rendered at ``scale`` of the frame size, eroded by
-    :data:`EDGE_MARGIN_PX`), spread out (and away from ``existing`` pixels), lifted to 3D by ray casting."""
-    if n <= 0:
+    inside the model's silhouette (ray-cast every ``step`` px, eroded by :data:`EDGE_MARGIN_PX`),
+    spread out (and away from ``existing`` pixels), lifted to 3D by casting one ray per corner."""
+    g = silhouette_grid(scene, model, pose, camera, step) if n > 0 else None
+    if g is None or not g[0].any():
         return PointTracks.empty()
-    small = camera.scaled(scale)
-    mask = renderer.render(pose, small, roi=True).mask.astype(np.uint8)
-    if not mask.any():
-        return PointTracks.empty()
-    mask = cv2.resize(mask, camera.size, interpolation=cv2.INTER_NEAREST)
+    grid, (x0, y0) = g
+    h, w = grid.shape
+    mask = cv2.resize(grid.astype(np.uint8), (w * step, h * step), interpolation=cv2.INTER_NEAREST)
+    mask = mask[: camera.height - y0, : camera.width - x0]
     mask = cv2.erode(mask, np.ones((2 * EDGE_MARGIN_PX + 1,) * 2, np.uint8))
     area = int(mask.sum())
     if area == 0:
@@ -119,11 +143,12 @@ def seed_tracks(scene, renderer, pose, camera: Camera, grey, n: int, existing: n
     if existing is not None and len(existing):
         r = max(int(spacing), 2)
         for u, v in np.round(existing).astype(int):
-            cv2.circle(mask, (int(u), int(v)), r, 0, -1)
-    corners = cv2.goodFeaturesToTrack(grey, int(n), 0.01, spacing, mask=mask, blockSize=5)
+            cv2.circle(mask, (int(u) - x0, int(v) - y0), r, 0, -1)
+    sub = grey[y0:y0 + mask.shape[0], x0:x0 + mask.shape[1]]
+    corners = cv2.goodFeaturesToTrack(sub, int(n), 0.01, spacing, mask=mask, blockSize=5)
     if corners is None:
         return PointTracks.empty()
-    uv = corners.reshape(-1, 2)
+    uv = corners.reshape(-1, 2).astype(np.float64) + [x0, y0]
     hit, t, X, nrm = cast(scene, pose, camera, uv)
     if occluders:
         hit &= ~occluded(uv, t, occluders, camera)

@@ -14,7 +14,7 @@ import warnings
 
 import numpy as np
 
-from .camera import Camera, as_bgr, as_gray
+from .camera import Camera
 from .errors import GoTrackError, InvalidInputError, InvalidTypeError
 from .f2f import Frame, lk_moves, object_roi, occluded
 from .model import ObjectModel
@@ -79,8 +79,7 @@ class MultiTracker:
         if not self.trackers:
             raise GoTrackError("update() called before add(): add at least one object first")
         t0 = time.perf_counter()
-        bgr = as_bgr(frame, "frame", self.camera)
-        fr = Frame(bgr, as_gray(bgr))
+        fr = Frame(frame, self.camera, "frame")
         moves = self._shared_moves(fr)
         out = []
         for i, t in enumerate(self.trackers):

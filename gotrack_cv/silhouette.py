@@ -3,7 +3,7 @@
 Drift correction and a per-frame check that need no appearance match between the model and the
 frame: the outer contour of the model's silhouette must lie on an image edge whose gradient runs
 along the contour normal.  Tracking-specific and cheap: the contour is sampled from a render only
-every few frames (:meth:`SilhouetteEdges.prepare`; each sample keeps its 3D point and a 3D probe
+every few frames (:meth:`SilhouetteEdges.prepare`, by ray casting; each sample keeps its 3D point and a 3D probe
 one pixel along its normal, so the samples follow the pose between renders), and the image
 gradients are taken on the grey frame inside the object's box only (:meth:`SilhouetteEdges.set_frame`).
 """
@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from .camera import Camera
+from .f2f import cast, silhouette_grid
 from .geometry import invert, transform_points
 from .imgops import sample_bilinear
 from .optimize import Modality, Residuals, projection_jacobian
@@ -24,13 +25,14 @@ class SilhouetteEdges(Modality):
     ``search``: px searched on each side of the projected contour; ``min_contrast``: grey-level
     step of a qualifying edge; ``orient_deg``: its gradient within this angle of the normal;
     ``sigma_px``: residual unit; ``tukey``: Tukey threshold (sigmas); ``score_px``: a contour sample
-    counts as explained by an edge within this distance; ``max_points``: contour samples.
+    counts as explained by an edge within this distance; ``max_points``: contour samples;
+    ``grid_px``: ray spacing of the silhouette grid; ``scene``: the model's open3d RaycastingScene.
     """
 
-    def __init__(self, model, camera: Camera, renderer, search: int = 6, min_contrast: float = 12.0,
+    def __init__(self, model, camera: Camera, scene, search: int = 6, min_contrast: float = 12.0,
                  orient_deg: float = 40.0, sigma_px: float = 1.0, tukey: float = 4.0, score_px: float = 2.0,
-                 max_points: int = 160, weight: float = 1.0):
-        self.model, self.camera, self.renderer = model, camera, renderer
+                 max_points: int = 160, grid_px: int = 3, weight: float = 1.0):
+        self.model, self.camera, self.scene, self.grid_px = model, camera, scene, int(grid_px)
         self.search_px, self.min_contrast, self.cos = int(search), float(min_contrast), np.cos(np.radians(orient_deg))
         self.sigma, self.tukey, self.score_px = float(sigma_px), float(tukey), float(score_px)
         self.max_points, self.weight = int(max_points), float(weight)
@@ -38,27 +40,39 @@ class SilhouetteEdges(Modality):
         self._g, self._origin = None, np.zeros(2)
 
     def prepare(self, pose) -> int:
-        """Contour samples of the silhouette rendered at ``pose``; returns their count."""
-        r = self.renderer.render(pose, self.camera, roi=True)
+        """Contour samples of the silhouette at ``pose``; returns their count.  The silhouette is
+        ray-cast on a grid every ``grid_px``; each contour sample is then located to half a pixel
+        by a few rays along its normal."""
         self.X = self.Xn = np.zeros((0, 3))
-        m8 = r.mask.astype(np.uint8)
-        if m8.sum() < 20:
+        s = self.grid_px
+        g = silhouette_grid(self.scene, self.model, pose, self.camera, s, 2 * s)
+        if g is None or g[0].sum() < 4:
             return 0
+        grid, origin = g
+        m8 = np.pad(grid.astype(np.uint8), 1)
         cs, _ = cv2.findContours(m8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         pts = np.concatenate([c[:, 0] for c in cs]).astype(np.float64)
         pts = pts[np.linspace(0, len(pts), min(self.max_points, len(pts)), endpoint=False).astype(int)]
-        x0, y0, w, h = cv2.boundingRect(m8)
-        sub = cv2.GaussianBlur(m8[y0:y0 + h, x0:x0 + w].astype(np.float32), (0, 0), 2.0, borderType=cv2.BORDER_CONSTANT)
-        g = np.dstack([cv2.Sobel(sub, cv2.CV_32F, 1, 0), cv2.Sobel(sub, cv2.CV_32F, 0, 1)])
-        g = sample_bilinear(g, pts[:, 0] - x0, pts[:, 1] - y0)
-        norm = np.linalg.norm(g, axis=1)
-        z = r.depth[pts[:, 1].astype(int), pts[:, 0].astype(int)].astype(np.float64)
-        keep = (norm > 1e-6) & (z > 0)
-        pts, n, z = pts[keep], -g[keep] / norm[keep, None], z[keep]
-        pts = pts + 0.5 * n  # the silhouette runs half a pixel outside the boundary pixels
+        blur = cv2.GaussianBlur(m8.astype(np.float32), (0, 0), 1.0)
+        gr = sample_bilinear(np.dstack([cv2.Sobel(blur, cv2.CV_32F, 1, 0), cv2.Sobel(blur, cv2.CV_32F, 0, 1)]),
+                             pts[:, 0], pts[:, 1])
+        norm = np.linalg.norm(gr, axis=1)
+        keep = norm > 1e-6
+        uv, n = (pts[keep] - 1) * s + origin, -gr[keep] / norm[keep, None]
+        # rays every half pixel along the normal, from 1.5 grid steps inside to 1.5 outside
+        offs = np.arange(-1.5 * s, 1.5 * s + 1e-9, 0.5)
+        q = (uv[:, None, :] + offs[None, :, None] * n[:, None, :]).reshape(-1, 2)
+        hit, _, X, _ = cast(self.scene, pose, self.camera, q, 0.0)
+        hit, X = hit.reshape(len(uv), len(offs)), X.reshape(len(uv), len(offs), 3)
+        last = len(offs) - 1 - np.argmax(hit[:, ::-1], axis=1)       # outermost hit on each line
+        ok = hit.any(1) & (last < len(offs) - 1)
+        i = np.flatnonzero(ok)
+        X, n = X[i, last[i]], n[i]
+        z = transform_points(pose, X)[:, 2]
+        c = self.camera.project(transform_points(pose, X)) + 0.25 * n  # halfway to the first miss
         Tinv = invert(pose)
-        self.X = transform_points(Tinv, self.camera.backproject(pts, z))
-        self.Xn = transform_points(Tinv, self.camera.backproject(pts + n, z))
+        self.X = transform_points(Tinv, self.camera.backproject(c, z))
+        self.Xn = transform_points(Tinv, self.camera.backproject(c + n, z))
         return len(self.X)
 
     def set_frame(self, grey, roi) -> None:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .camera import Camera, as_bgr, as_gray
+from .camera import Camera
 from .errors import GoTrackError, InvalidInputError
 from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi, occluded,
                   pinhole_pixels, seed_tracks)
@@ -138,7 +138,7 @@ class TrackerGoTrack:
         rr = self.refiner.renderer
         self.caster = rr if isinstance(rr, RaycastRenderer) else RaycastRenderer(self.model)
         self.flow = None if p.flow == "lk" else create_flow(p.flow, **p.flow_kwargs)
-        self.edges = SilhouetteEdges(self.model, self.camera, self.caster, weight=p.edge_weight) if p.edges else None
+        self.edges = SilhouetteEdges(self.model, self.camera, self.caster.scene, weight=p.edge_weight) if p.edges else None
         self.rng = np.random.default_rng(p.seed)
         self._initialized = False
         self.reset_stats()
@@ -183,7 +183,7 @@ class TrackerGoTrack:
         """Track into ``image``; returns ``(ok, pose)``.  Never raises for tracking failure."""
         if not self._initialized:
             raise GoTrackError("update() called before init(): call tracker.init(frame, pose) first")
-        return self.step(self._frame(as_bgr(image, "image", self.camera)))
+        return self.step(self._frame(image))
 
     def step(self, frame: Frame, occluders=(), moves=None) -> tuple[bool, np.ndarray]:
         """``update`` on a prepared :class:`~gotrack_cv.f2f.Frame`; ``occluders``: (scene, pose) of
@@ -213,7 +213,7 @@ class TrackerGoTrack:
 
     # -- state -------------------------------------------------------------------------------------
     def _frame(self, bgr) -> Frame:
-        return Frame(bgr, as_gray(bgr))
+        return Frame(bgr, self.camera)
 
     def _restart(self, frame: Frame, pose, tracks: PointTracks | None = None):
         """Track from ``pose`` in ``frame``: ``tracks`` (or freshly seeded ones) at its pixels."""
@@ -229,7 +229,7 @@ class TrackerGoTrack:
 
     def _seed(self, frame: Frame, pose, tracks: PointTracks, occluders) -> PointTracks:
         t0 = time.perf_counter()
-        new = seed_tracks(self.caster.scene, self.caster, pose, self.camera, frame.grey,
+        new = seed_tracks(self.caster.scene, self.model, pose, self.camera, frame.grey,
                           self.params.n_points - len(tracks), tracks.x, occluders)
         self.stats.add("seed", (time.perf_counter() - t0) * 1e3)
         out = tracks.concat(new) if len(tracks) else new
@@ -267,19 +267,21 @@ class TrackerGoTrack:
             return self._lose(use.sum() / max(n_vis, 1))
         mod = PointModality(self.camera.K, tr.X[use], pinhole_pixels(self.camera, moved[use]),
                             huber_px=p.threshold / 2)
-        res = fit([mod], self.pose, self.model.center, self.model.diameter, p.fit)
-        inl = mod.errors(res.pose) < p.threshold
+        edges = self._edges_at(frame)
         t2 = time.perf_counter()
+        res = fit([mod] + edges, self.pose, self.model.center, self.model.diameter, p.fit)
+        inl = mod.errors(res.pose) < p.threshold
+        t3 = time.perf_counter()
         st.add("f2f_flow", (t1 - t0) * 1e3)
-        st.add("f2f_fit", (t2 - t1) * 1e3)
+        st.add("edges", (t2 - t1) * 1e3)
+        st.add("f2f_fit", (t3 - t2) * 1e3)
         ratio = float(inl.sum() / max(n_vis, 1))
         if inl.sum() < p.min_points or ratio < p.tau_i or not self.refiner.in_view(res.pose):
             return self._lose(ratio)
         keep = np.flatnonzero(use)[inl]
         self.tracks = PointTracks(tr.X[keep], moved[keep], tr.normals[keep])
-        self.pose, self.score = res.pose, ratio
-        if self.edges is not None:
-            self._edge_step(frame, PointModality(mod.K, mod.X[inl], mod.x[inl], huber_px=p.threshold / 2))
+        self.pose = res.pose
+        self.score = self.edges.score(res.pose) if edges else ratio
         self._grey = frame.grey
         st.f2f_accepted += 1
         self._since_reg += 1
@@ -291,24 +293,21 @@ class TrackerGoTrack:
         if self.ok:
             self.last_good = self.pose
 
-    def _edge_step(self, frame: Frame, points: PointModality):
-        """Joint fit of the tracked points and the silhouette edges from the point fit's pose; the
-        score is the share of the contour on image edges at the result."""
-        p, e = self.params, self.edges
-        t0 = time.perf_counter()
-        roi = object_roi(self.model, self.pose, self.camera, 2 * e.search_px)
+    def _edges_at(self, frame: Frame) -> list:
+        """[the silhouette-edge cue on ``frame``] (contour re-sampled every ``edge_every`` frames),
+        or [] without it or out of view."""
+        e = self.edges
+        if e is None:
+            return []
+        roi = object_roi(self.model, self.pose, self.camera, 2 * (e.search_px + self.params.lk_window))
         if roi is None:
-            self.score = 0.0
-            return
+            return []
         e.set_frame(frame.grey, roi)
         self._since_edge += 1
-        if self._since_edge >= p.edge_every or not len(e.X):
+        if self._since_edge >= self.params.edge_every or not len(e.X):
             e.prepare(self.pose)
             self._since_edge = 0
-        res = fit([points, e], self.pose, self.model.center, self.model.diameter, FitParams(iterations=2))
-        self.pose = res.pose
-        self.score = e.score(self.pose)
-        self.stats.add("edges", (time.perf_counter() - t0) * 1e3)
+        return [e] if len(e.X) else []
 
     def _register(self, frame: Frame, pose):
         """One registration step at ``pose``: (new pose or None, q, inlier count)."""
