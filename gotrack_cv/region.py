@@ -20,24 +20,19 @@ scales precision.
 """
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from .camera import Camera, as_bgr
 from .crop import VirtualCrop, make_crop
 from .errors import InvalidInputError
-from .geometry import invert, look_at_pose, transform_points
+from .geometry import transform_points
 from .model import ObjectModel
 from .optimize import FitParams, Modality, Residuals, fit, huber_weights, projection_jacobian
-from .render import RaycastRenderer
+from .viewpoints import sparse_views
 
 BINS_BITS = 4          # 16 bins per colour channel (ICG's default): 4096-bin joint BGR histograms
-VIEW_SIZE = 128        # px of the sparse-viewpoint renders; the object's bounding sphere spans 80 % of it
-VIEW_DISTANCE = 4.0    # sparse-viewpoint camera distance, in object radii (mild perspective)
-MAX_EXTENT_PX = 64     # how far the in/out extents along a normal are searched in a view render (px)
 
 
 @dataclass
@@ -62,113 +57,6 @@ class RegionParams:
     step_trans: float = 2e4             # ... and translation (1 / diameter^2); ICG's regularisation
     score_px: int = 6                   # crop px on each side of the contour that score() compares
     weight: float = 1.0                 # weight of this cue in a joint fit
-
-
-@dataclass
-class SparseViews:
-    """Contour points of the silhouette seen from ``dirs`` (V, 3) (unit vectors from the object's
-    centre towards the camera, model frame): per view ``X`` (V, M, 3) model points, ``N`` (V, M, 3)
-    outward normals (model frame), ``fg`` / ``bg`` (V, M) how far object / background extend along the
-    normal (model units; 0 marks a padded, unused point)."""
-
-    dirs: np.ndarray
-    X: np.ndarray
-    N: np.ndarray
-    fg: np.ndarray
-    bg: np.ndarray
-
-    def nearest(self, pose, center) -> int:
-        """Index of the view closest to the viewing direction of ``pose``."""
-        cam_in_model = -pose[:3, :3].T @ pose[:3, 3]
-        d = cam_in_model - center
-        return int(np.argmax(self.dirs @ (d / max(np.linalg.norm(d), 1e-12))))
-
-
-def fibonacci_sphere(n: int) -> np.ndarray:
-    """(n, 3) nearly uniform unit vectors."""
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = np.pi * (1.0 + 5 ** 0.5) * i
-    r = np.sqrt(1.0 - z ** 2)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
-
-
-def contour_points(mask: np.ndarray, n_points: int):
-    """Up to ``n_points`` evenly spaced pixels of the outer contour of ``mask`` and their outward unit
-    normals (from the smoothed mask's gradient): (K, 2) int, (K, 2) float; ``None`` when empty."""
-    cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not cs:
-        return None
-    pts = np.concatenate([c[:, 0] for c in cs])
-    if len(pts) < 8:
-        return None
-    pick = pts[np.linspace(0, len(pts) - 1, min(n_points, len(pts))).astype(int)]
-    soft = cv2.GaussianBlur(mask.astype(np.float32), (7, 7), 1.5)
-    g = -np.stack([cv2.Sobel(soft, cv2.CV_32F, 1, 0, ksize=3)[pick[:, 1], pick[:, 0]],
-                   cv2.Sobel(soft, cv2.CV_32F, 0, 1, ksize=3)[pick[:, 1], pick[:, 0]]], 1)
-    norm = np.linalg.norm(g, axis=1)
-    ok = norm > 1e-6
-    return pick[ok], g[ok] / norm[ok, None]
-
-
-def _extent(mask, start, n, inside: bool) -> np.ndarray:
-    """Px from ``start`` along ``n`` until ``mask`` changes (object extent inwards when ``inside``,
-    background extent outwards), capped at MAX_EXTENT_PX."""
-    H, W = mask.shape
-    steps = np.arange(1, MAX_EXTENT_PX + 1)
-    sign = -1.0 if inside else 1.0
-    x = np.rint(start[:, :1] + sign * steps * n[:, :1]).astype(int)
-    y = np.rint(start[:, 1:] + sign * steps * n[:, 1:]).astype(int)
-    off = (x < 0) | (x >= W) | (y < 0) | (y >= H)
-    m = mask[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)] & ~off
-    change = ~m if inside else m
-    first = np.where(change.any(1), change.argmax(1), MAX_EXTENT_PX)
-    return first.astype(np.float64)
-
-
-def build_sparse_views(model: ObjectModel, n_views: int, n_lines: int, renderer=None) -> SparseViews:
-    """Render the silhouette from ``n_views`` directions and keep ``n_lines`` contour points each."""
-    rend = renderer or RaycastRenderer(model)
-    dist = VIEW_DISTANCE * model.radius
-    f = 0.4 * VIEW_SIZE * dist / model.radius
-    c0 = (VIEW_SIZE - 1) / 2.0
-    cam = Camera([[f, 0, c0], [0, f, c0], [0, 0, 1]], VIEW_SIZE, VIEW_SIZE)
-    dirs = fibonacci_sphere(n_views)
-    X = np.zeros((n_views, n_lines, 3))
-    N = np.zeros((n_views, n_lines, 3))
-    fg = np.zeros((n_views, n_lines))
-    bg = np.zeros((n_views, n_lines))
-    for k, d in enumerate(dirs):
-        T = look_at_pose(model.center + d * dist, model.center)
-        r = rend.render(T, cam)
-        cont = contour_points(r.mask, n_lines)
-        if cont is None:
-            continue
-        pick, n2 = cont
-        z = r.depth[pick[:, 1], pick[:, 0]].astype(np.float64)
-        ok = z > 0
-        pick, n2, z = pick[ok], n2[ok], z[ok]
-        c = pick + 0.5 * n2  # the contour lies half a pixel outside the last object pixel
-        m = len(c)
-        X[k, :m] = transform_points(invert(T), cam.backproject(c, z))
-        N[k, :m] = np.c_[n2, np.zeros(m)] @ T[:3, :3]       # camera-plane normal -> model frame
-        fg[k, :m] = _extent(r.mask, c, n2, True) * z / f
-        bg[k, :m] = _extent(r.mask, c, n2, False) * z / f
-    return SparseViews(dirs, X, N, fg, bg)
-
-
-_VIEWS: dict = {}  # id(model) -> (weakref to the model, params key, SparseViews): one build per mesh
-
-
-def sparse_views(model: ObjectModel, n_views: int, n_lines: int) -> SparseViews:
-    """The sparse viewpoint model of ``model``, built once and shared by every modality of it."""
-    key = (n_views, n_lines)
-    hit = _VIEWS.get(id(model))
-    if hit is not None and hit[0]() is model and hit[1] == key:
-        return hit[2]
-    views = build_sparse_views(model, n_views, n_lines)
-    _VIEWS[id(model)] = (weakref.ref(model), key, views)
-    return views
 
 
 @dataclass

@@ -8,6 +8,15 @@ from gotrack_cv.data.meshes import textured_blob, textured_box
 from gotrack_cv.data.synthetic import rbot_camera
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory):
+    """Tests never read or fill the user's cache folder (onboarding templates, viewpoint models)."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("GOTRACK_CV_CACHE", str(tmp_path_factory.mktemp("gotrack_cv_cache")))
+    yield
+    mp.undo()
+
+
 @pytest.fixture(scope="session")
 def box():
     return textured_box(seed=0)

@@ -1,0 +1,151 @@
+"""Sparse viewpoint model of an object's silhouette, as in ICG (Stoiber et al., CVPR 2022)
+(docs/METHOD.md, section Region modality).
+
+Once per mesh, the silhouette is rendered from ``n_views`` directions on a Fibonacci sphere and
+``n_lines`` contour points are kept per view: their 3D model point, 3D outward normal and how far
+the object (and the background) extends along that normal.  At run time the view nearest to the
+current viewing direction gives contour samples at any pose without rendering.  The contour
+generator changes slowly with the viewing direction (for a smooth surface a point ``a`` rad off the
+limb lies ``r a^2 / 2`` inside the silhouette), so views ~6 deg apart are enough.
+"""
+from __future__ import annotations
+
+import warnings
+import weakref
+from dataclasses import asdict, dataclass
+
+import cv2
+import numpy as np
+
+from .cache import cache_path, load_arrays, save_arrays
+from .camera import Camera
+from .geometry import fibonacci_sphere, invert, look_at_pose, transform_points
+from .model import ObjectModel
+from .render import RaycastRenderer
+
+VIEW_SIZE = 128        # px of the view renders; the object's bounding sphere spans 80 % of them
+VIEW_DISTANCE = 4.0    # view camera distance, in object radii (mild perspective)
+MAX_EXTENT_PX = 64     # how far the in/out extents along a normal are searched in a view render (px)
+
+
+@dataclass
+class SparseViews:
+    """Contour points of the silhouette seen from ``dirs`` (V, 3) (unit vectors from the object's
+    centre towards the camera, model frame): per view ``X`` (V, M, 3) model points, ``N`` (V, M, 3)
+    outward normals (model frame), ``fg`` / ``bg`` (V, M) how far object / background extend along the
+    normal (model units; 0 marks a padded, unused point)."""
+
+    dirs: np.ndarray
+    X: np.ndarray
+    N: np.ndarray
+    fg: np.ndarray
+    bg: np.ndarray
+
+    def check(self, n_views: int, n_lines: int) -> None:
+        """Raise ValueError unless the arrays have the expected shapes and are finite."""
+        shapes = (self.dirs.shape, self.X.shape, self.N.shape, self.fg.shape, self.bg.shape)
+        want = ((n_views, 3), (n_views, n_lines, 3), (n_views, n_lines, 3), (n_views, n_lines), (n_views, n_lines))
+        if shapes != want:
+            raise ValueError(f"array shapes {shapes}, expected {want}")
+        if not all(np.isfinite(a).all() for a in (self.dirs, self.X, self.N, self.fg, self.bg)):
+            raise ValueError("non-finite values")
+
+    def nearest(self, pose, center) -> int:
+        """Index of the view closest to the viewing direction of ``pose``."""
+        cam_in_model = -pose[:3, :3].T @ pose[:3, 3]
+        d = cam_in_model - center
+        return int(np.argmax(self.dirs @ (d / max(np.linalg.norm(d), 1e-12))))
+
+
+def contour_points(mask: np.ndarray, n_points: int):
+    """Up to ``n_points`` evenly spaced pixels of the outer contour of ``mask`` and their outward unit
+    normals (from the smoothed mask's gradient): (K, 2) int, (K, 2) float; ``None`` when empty."""
+    cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not cs:
+        return None
+    pts = np.concatenate([c[:, 0] for c in cs])
+    if len(pts) < 8:
+        return None
+    pick = pts[np.linspace(0, len(pts) - 1, min(n_points, len(pts))).astype(int)]
+    soft = cv2.GaussianBlur(mask.astype(np.float32), (7, 7), 1.5)
+    g = -np.stack([cv2.Sobel(soft, cv2.CV_32F, 1, 0, ksize=3)[pick[:, 1], pick[:, 0]],
+                   cv2.Sobel(soft, cv2.CV_32F, 0, 1, ksize=3)[pick[:, 1], pick[:, 0]]], 1)
+    norm = np.linalg.norm(g, axis=1)
+    ok = norm > 1e-6
+    return pick[ok], g[ok] / norm[ok, None]
+
+
+def _extent(mask, start, n, inside: bool) -> np.ndarray:
+    """Px from ``start`` along ``n`` until ``mask`` changes (object extent inwards when ``inside``,
+    background extent outwards), capped at MAX_EXTENT_PX."""
+    H, W = mask.shape
+    steps = np.arange(1, MAX_EXTENT_PX + 1)
+    sign = -1.0 if inside else 1.0
+    x = np.rint(start[:, :1] + sign * steps * n[:, :1]).astype(int)
+    y = np.rint(start[:, 1:] + sign * steps * n[:, 1:]).astype(int)
+    off = (x < 0) | (x >= W) | (y < 0) | (y >= H)
+    m = mask[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)] & ~off
+    change = ~m if inside else m
+    first = np.where(change.any(1), change.argmax(1), MAX_EXTENT_PX)
+    return first.astype(np.float64)
+
+
+def build_sparse_views(model: ObjectModel, n_views: int, n_lines: int, renderer=None) -> SparseViews:
+    """Render the silhouette from ``n_views`` directions and keep ``n_lines`` contour points each."""
+    rend = renderer or RaycastRenderer(model)
+    dist = VIEW_DISTANCE * model.radius
+    f = 0.4 * VIEW_SIZE * dist / model.radius
+    c0 = (VIEW_SIZE - 1) / 2.0
+    cam = Camera([[f, 0, c0], [0, f, c0], [0, 0, 1]], VIEW_SIZE, VIEW_SIZE)
+    dirs = fibonacci_sphere(n_views)
+    X = np.zeros((n_views, n_lines, 3))
+    N = np.zeros((n_views, n_lines, 3))
+    fg = np.zeros((n_views, n_lines))
+    bg = np.zeros((n_views, n_lines))
+    for k, d in enumerate(dirs):
+        T = look_at_pose(model.center + d * dist, model.center)
+        r = rend.render(T, cam)
+        cont = contour_points(r.mask, n_lines)
+        if cont is None:
+            continue
+        pick, n2 = cont
+        z = r.depth[pick[:, 1], pick[:, 0]].astype(np.float64)
+        ok = z > 0
+        pick, n2, z = pick[ok], n2[ok], z[ok]
+        c = pick + 0.5 * n2  # the contour lies half a pixel outside the last object pixel
+        m = len(c)
+        X[k, :m] = transform_points(invert(T), cam.backproject(c, z))
+        N[k, :m] = np.c_[n2, np.zeros(m)] @ T[:3, :3]       # camera-plane normal -> model frame
+        fg[k, :m] = _extent(r.mask, c, n2, True) * z / f
+        bg[k, :m] = _extent(r.mask, c, n2, False) * z / f
+    return SparseViews(dirs, X, N, fg, bg)
+
+
+_VIEWS: dict = {}  # id(model) -> (weakref to the model, key, SparseViews): one build per mesh and process
+FORMAT_VERSION = 1
+
+
+def sparse_views(model: ObjectModel, n_views: int, n_lines: int, use_cache: bool = True) -> SparseViews:
+    """The sparse viewpoint model of ``model``: built once per process and model, and kept on disk
+    (gotrack_cv.cache, kind ``viewpoints``) across processes unless ``use_cache`` is False."""
+    key = dict(n_views=n_views, n_lines=n_lines, size=VIEW_SIZE, distance=VIEW_DISTANCE,
+               extent=MAX_EXTENT_PX, version=FORMAT_VERSION)
+    hit = _VIEWS.get(id(model))
+    if hit is not None and hit[0]() is model and hit[1] == key:
+        return hit[2]
+    path = cache_path("viewpoints", model, key)
+    arrays = load_arrays(path) if use_cache else None
+    views = None
+    if arrays is not None:
+        try:
+            views = SparseViews(**arrays)
+            views.check(n_views, n_lines)
+        except (TypeError, ValueError) as exc:
+            warnings.warn(f"cache file {path} is stale ({exc}); rebuilding it", stacklevel=2)
+            views = None
+    if views is None:
+        views = build_sparse_views(model, n_views, n_lines)
+        if use_cache:
+            save_arrays(path, **asdict(views))
+    _VIEWS[id(model)] = (weakref.ref(model), key, views)
+    return views

@@ -1,0 +1,50 @@
+import numpy as np
+import pytest
+
+from gotrack_cv.cache import cache_path
+from gotrack_cv.data import meshes
+from gotrack_cv.geometry import fibonacci_sphere
+from gotrack_cv.model import ObjectModel
+from gotrack_cv.viewpoints import sparse_views
+
+
+def test_fibonacci_sphere_is_unit_and_spread():
+    d = fibonacci_sphere(500)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    # no direction is farther than ~6 deg from its nearest neighbour, none closer than ~3 deg
+    dots = d @ d.T
+    np.fill_diagonal(dots, -1)
+    nn = np.degrees(np.arccos(np.clip(dots.max(1), -1, 1)))
+    assert 3.0 < nn.min() and nn.max() < 12.0
+
+
+def test_views_are_cached_on_disk_and_a_corrupt_file_is_rebuilt():
+    box = meshes.textured_box(size=(60.0, 40.0, 30.0), texture_size=64)
+    a = sparse_views(box, 40, 32)
+    same_mesh = ObjectModel(box.vertices.copy(), box.faces.copy(), triangle_uvs=box.triangle_uvs,
+                            texture=box.texture)
+    b = sparse_views(same_mesh, 40, 32)           # another object, same content: from the disk
+    np.testing.assert_array_equal(a.X, b.X)
+    path = cache_path("viewpoints", box, dict(n_views=40, n_lines=32, size=128, distance=4.0, extent=64,
+                                             version=1))
+    assert path.exists()
+    path.write_bytes(b"not a cache file")
+    with pytest.warns(UserWarning, match="unreadable"):
+        c = sparse_views(ObjectModel(box.vertices.copy(), box.faces.copy(), triangle_uvs=box.triangle_uvs,
+                                     texture=box.texture), 40, 32)
+    np.testing.assert_allclose(c.X, a.X)
+
+
+def test_contour_points_project_onto_the_box_outline():
+    box = meshes.textured_box(size=(60.0, 40.0, 30.0), texture_size=64)
+    v = sparse_views(box, 40, 32)
+    used = v.fg > 0
+    assert used.mean() > 0.9
+    # every contour point lies on the box surface (|coordinate| = half size on at least one axis)
+    half = np.array([30.0, 20.0, 15.0])
+    on_face = (np.abs(np.abs(v.X[used]) - half) < 1.0).any(1)
+    assert on_face.mean() > 0.98
+    # normals are unit, perpendicular to the view direction
+    n = v.N[used]
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
+    assert np.abs((v.N * v.dirs[:, None]).sum(2)[used]).max() < 0.05
