@@ -269,7 +269,11 @@ class TrackerGoTrack:
                             huber_px=p.threshold / 2)
         edges = self._edges_at(frame)
         t2 = time.perf_counter()
-        res = fit([mod] + edges, self.pose, self.model.center, self.model.diameter, p.fit)
+        # points first (they carry the motion), then the edges join from there: an edge search
+        # started at the previous pose would latch on to whatever edge lies nearest
+        res = fit([mod], self.pose, self.model.center, self.model.diameter, p.fit)
+        if edges:
+            res = fit([mod] + edges, res.pose, self.model.center, self.model.diameter, FitParams(iterations=2))
         inl = mod.errors(res.pose) < p.threshold
         t3 = time.perf_counter()
         st.add("f2f_flow", (t1 - t0) * 1e3)
