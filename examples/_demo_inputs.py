@@ -1,9 +1,15 @@
 """Generated inputs for the examples when none are given: a textured box (100 x 70 x 50 mm)
-moving over a real photo, written as the files a user would have (video, mesh, camera, pose)."""
+moving over a real photo, written as the files a user would have (video, mesh, camera, pose).
+
+Where the examples write: the folder named by the environment variable GOTRACK_CV_EXAMPLES_OUT
+(created, kept), else a temporary folder that is deleted when the example ends.
+"""
 from __future__ import annotations
 
+import atexit
 import json
 import os
+import shutil
 import tempfile
 
 import cv2
@@ -12,11 +18,31 @@ from gotrack_cv.data.synthetic import make_sequence
 from gotrack_cv.data import meshes, synthetic
 
 
+OUT_ENV = "GOTRACK_CV_EXAMPLES_OUT"
+
+
+def output_folder() -> str:
+    """$GOTRACK_CV_EXAMPLES_OUT (created if needed, kept), else a new temporary folder that is
+    removed when the interpreter exits (the example says so)."""
+    chosen = os.environ.get(OUT_ENV)
+    if chosen:
+        os.makedirs(chosen, exist_ok=True)
+        return chosen
+    folder = tempfile.mkdtemp(prefix="gotrack_example_")
+
+    def remove():
+        shutil.rmtree(folder, ignore_errors=True)
+        print(f"(removed the temporary folder {folder}; set {OUT_ENV}=FOLDER to keep the outputs)")
+
+    atexit.register(remove)
+    return folder
+
+
 def make_demo_inputs(folder: str | None = None, n_frames: int = 30, seed: int = 0, scale: float = 0.5) -> dict:
     """Write video.mp4, box.obj (+ texture), camera.json, init_pose.json (+ gt_poses.json) into
-    ``folder`` (default: a new temp dir); returns their paths.  ``scale`` shrinks the RBOT camera
+    ``folder`` (default: :func:`output_folder`); returns their paths.  ``scale`` shrinks the RBOT camera
     (640 x 512) to keep the examples fast."""
-    folder = folder or tempfile.mkdtemp(prefix="gotrack_example_")
+    folder = folder or output_folder()
     model = meshes.textured_box(seed=seed)
     camera = synthetic.rbot_camera().scaled(scale)
     frames = list(make_sequence(model, camera, n_frames, seed=seed))

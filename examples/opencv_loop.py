@@ -6,7 +6,8 @@ An OpenCV app that already runs a 2D tracker (here cv2.TrackerMIL, in every open
 cv2.TrackerKCF_create from contrib works the same) adds 6DoF tracking with three calls:
 TrackerGoTrack.create once, init(frame, pose) once, update(frame) per frame.  Both results are
 drawn on the same frame: the 2D box (KCF from contrib, else MIL) in yellow, the 6DoF contour and axes in green (red when lost),
-plus the 2D box implied by the 6DoF pose (thin green).  Without arguments it runs on a generated clip.
+plus the 2D box implied by the 6DoF pose (thin green).  Without arguments it runs on a generated clip
+and writes into $GOTRACK_CV_EXAMPLES_OUT (else a temporary folder, deleted at the end).
 """
 import json
 import sys

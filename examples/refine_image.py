@@ -3,11 +3,11 @@
     python examples/refine_image.py [IMAGE MESH CAMERA.json POSE.json [OUT.png]]
 
 POSE.json: {"pose": 4x4 model->camera} in the mesh's units.  Without arguments it renders the
-textured box over a real photo, perturbs the true pose by 10 deg / 10 mm and refines that.
+textured box over a real photo, perturbs the true pose by 10 deg / 10 mm and refines that, writing into $GOTRACK_CV_EXAMPLES_OUT
+(else a temporary folder, deleted at the end).
 """
 import json
 import sys
-import tempfile
 
 import cv2
 import numpy as np
@@ -27,7 +27,8 @@ else:
     sample = next(synthetic.make_refinement_samples(model, camera, n=1, seed=3))
     image, gt_pose = sample.bgr, sample.pose
     pose0 = perturb_pose(gt_pose, np.random.default_rng(0), rot_deg=10.0, trans=10.0)
-    out = tempfile.mkdtemp(prefix="gotrack_example_") + "/refined.png"
+    from _demo_inputs import output_folder
+    out = output_folder() + "/refined.png"
 
 refiner = gt.Refiner.create(model, camera, gt.Refiner.Params(matcher="flow", iterations=5))
 res = refiner.refine(image, pose0)            # -> RefineResult(pose, score, ok, timings, ...)

@@ -2,7 +2,8 @@
 
     python examples/track_video.py [VIDEO MESH CAMERA.json INIT_POSE.json [OUT.mp4]]
 
-Without arguments it tracks a generated clip (see _demo_inputs.py).  INIT_POSE.json holds
+Without arguments it tracks a generated clip (see _demo_inputs.py) and writes into
+$GOTRACK_CV_EXAMPLES_OUT (else a temporary folder, deleted at the end).  INIT_POSE.json holds
 {"pose": 4x4 model->camera} in the mesh's units (the CLI also accepts R/t and rvec/tvec).
 """
 import json
