@@ -272,6 +272,7 @@ def cmd_estimate(args) -> int:
     from . import viz
     from .render import RaycastRenderer
 
+    box = _parse_box(args.box)
     need_file(args.image, "image file")
     img = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
     if img is None:
@@ -279,7 +280,6 @@ def cmd_estimate(args) -> int:
     camera = load_camera(args.camera)
     _check_size(img, camera, str(args.image), args.camera)
     model = load_mesh(args.mesh)
-    box = _parse_box(args.box)
     for p in (args.out, args.overlay):
         if p:
             _mkparent(p)

@@ -129,8 +129,9 @@ class PoseEstimator:
         interior_weight: float = 0.5      # weight of interior features vs contour features (0..1)
         grid: int = 24                    # side of the box-normalised colour grid, px
         grid_fill: float = 0.9            # the box's larger side spans this share of the grid
-        colour_weight: float = 0.1        # weight of the colour NCC (in [-1, 1]) added to the orientation score
-        aspect_weight: float = 0.05       # weight of |log aspect ratio difference| of template and box, subtracted
+        separation_weight: float = 1.0    # weight of the mask/background colour separation cue (z-scored)
+        colour_weight: float = 0.5        # weight of the template colour NCC cue (z-scored)
+        aspect_weight: float = 0.5        # weight of the box aspect-ratio agreement cue (z-scored)
         n_rerank: int = 60                # templates re-searched over scale and shift
         scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
         shift: float = 0.06               # shift step in re-ranking, fraction of box_px (-1, 0, +1 steps)
@@ -183,17 +184,29 @@ class PoseEstimator:
         self._desc = np.ascontiguousarray((d / np.sqrt(np.maximum(var, 25.0 * sw[..., None]))).transpose(2, 0, 1))
         self._desc_w, self._desc_sw = w, sw[:, 0]
 
-    def _colour_scores(self, crop_img: np.ndarray) -> np.ndarray:
-        """Masked NCC (mean over channels) of every template with the query's box grid, (V*P,)."""
+    def _box_cues(self, crop_img: np.ndarray) -> dict:
+        """Cues of every template (V*P,) from the query's box grid (docs/METHOD.md, section "Pose from
+        a box"): ``ncc`` masked colour NCC (mean over channels), ``separation`` how well the
+        template's mask splits the grid's pixels into two colour populations (1 - within-class /
+        total variance, mean over the HSV and Lab channels; needs no appearance model)."""
         p, G = self.params, self.params.grid
         S = crop_img.shape[0]
         k = G * p.grid_fill / p.box_px
         A = np.array([[k, 0, (G - 1) / 2.0 - k * (S - 1) / 2.0], [0, k, (G - 1) / 2.0 - k * (S - 1) / 2.0]])
-        q = cv2.warpAffine(crop_img, A, (G, G), flags=cv2.INTER_AREA).reshape(G * G, 3).astype(np.float32)
-        s1, s2 = self._desc_w @ q, self._desc_w @ (q * q)
-        qvar = np.maximum(s2 - s1 * s1 / self._desc_sw[:, None], 1e-3)
-        num = np.stack([self._desc[c] @ q[:, c] for c in range(3)], 1)
-        return (num / np.sqrt(qvar)).mean(1)
+        small = cv2.warpAffine(crop_img, A, (G, G), flags=cv2.INTER_AREA)
+        W, sw, D = self._desc_w, self._desc_sw[:, None], G * G
+        q = small.reshape(D, 3).astype(np.float32)
+        s1, s2 = W @ q, W @ (q * q)
+        qvar = np.maximum(s2 - s1 * s1 / sw, 1e-3)
+        ncc = (np.stack([self._desc[c] @ q[:, c] for c in range(3)], 1) / np.sqrt(qvar)).mean(1)
+        sep = []
+        for code in (cv2.COLOR_BGR2HSV, cv2.COLOR_BGR2Lab):
+            q = cv2.cvtColor(small, code).reshape(D, 3).astype(np.float32)
+            s1, s2, t1, t2 = W @ q, W @ (q * q), q.sum(0)[None], (q * q).sum(0)[None]
+            m_in, m_out = s1 / sw, (t1 - s1) / np.maximum(D - sw, 1e-6)
+            within = (s2 - sw * m_in ** 2) + (t2 - s2) - (D - sw) * m_out ** 2
+            sep.append(1.0 - within / np.maximum(t2 - t1 * t1 / D, 1e-6))
+        return dict(ncc=ncc, separation=np.concatenate(sep, 1).mean(1))
 
     # -- retrieval ---------------------------------------------------------------------------------
     def box_crop(self, box) -> VirtualCrop:
@@ -239,11 +252,15 @@ class PoseEstimator:
         wt, ht = self._box_wh[views, inpl, 0], self._box_wh[views, inpl, 1]
         scale = np.sqrt(bw * bh / np.maximum(wt * ht, 1e-6))
         center = np.array([c, c]) - self._box_c[views, inpl] * scale[:, None]
-        s1 = self._scores(Rc, views, inpl, scale, center)
-        # box-level cues shared by all placements of a template: colour NCC, box aspect agreement
-        prior = p.colour_weight * self._colour_scores(crop_img) - p.aspect_weight * np.abs(
-            np.log(np.maximum(wt, 1e-6) / np.maximum(ht, 1e-6)) - np.log(bw / bh))
-        s1 = s1 + prior
+        # every cue z-scored over the templates, then weighted: orientation (placed at the box fit),
+        # and the box-level cues shared by all placements of a template
+        line = self._scores(Rc, views, inpl, scale, center)
+        cues = self._box_cues(crop_img)
+        cues["aspect"] = -np.abs(np.log(np.maximum(wt, 1e-6) / np.maximum(ht, 1e-6)) - np.log(bw / bh))
+        z = {k: (v - v.mean()) / (v.std() + 1e-9) for k, v in cues.items()}
+        prior = p.separation_weight * z["separation"] + p.colour_weight * z["ncc"] + p.aspect_weight * z["aspect"]
+        line_sd = line.std() + 1e-9
+        s1 = (line - line.mean()) / line_sd + prior
         top = np.argsort(-s1)[:p.n_rerank]
         # re-rank: a few scales and shifts around the box fit, tight spread
         step = p.shift * p.box_px
@@ -255,7 +272,7 @@ class PoseEstimator:
         bc = self._box_c[vv, ii]
         ce = np.array([c, c]) + np.tile(offs, (M * F, 1)) - bc * sc[:, None]
         s2 = self._scores(Rf, vv, ii, sc, ce).reshape(M, F * O)
-        s2 = s2 + prior[top][:, None]
+        s2 = s2 / line_sd + prior[top][:, None]
         best = s2.argmax(1)
         order = np.argsort(-s2[np.arange(M), best])
         t2 = time.perf_counter()

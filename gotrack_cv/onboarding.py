@@ -42,8 +42,8 @@ N_BINS = 8  # orientation bins over 180 degrees, as LINE-2D
 class OnboardingParams:
     """How templates are rendered and described (all are part of the cache key)."""
 
-    n_views: int = 66             # viewpoints on the sphere (Fibonacci lattice); 66 ~ 25 deg apart
-    n_inplane: int = 14           # in-plane rotations per viewpoint (360 / 14 ~ 25.7 deg)
+    n_views: int = 162            # viewpoints on the sphere (Fibonacci lattice); 162 ~ 16 deg apart
+    n_inplane: int = 24           # in-plane rotations per viewpoint (360 / 24 = 15 deg)
     size: int = 128               # template image side, px
     margin: float = 1.15          # the bounding sphere times this spans the template side
     distance: float = 10.0        # canonical camera distance, in object radii

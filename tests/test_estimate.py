@@ -12,7 +12,7 @@ from gotrack_cv.data.synthetic import random_pose
 from gotrack_cv.errors import InvalidInputError
 from gotrack_cv.estimate import PoseEstimator
 from gotrack_cv.geometry import rotation_error_deg, translation_error
-from gotrack_cv.onboarding import cache_path
+from gotrack_cv.onboarding import OnboardingParams, cache_path
 
 
 def scene(model, camera, pose, seed=0):
@@ -24,7 +24,8 @@ def scene(model, camera, pose, seed=0):
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("templates")
+    """The template folder (``$GOTRACK_CV_CACHE/templates`` for the CLI test)."""
+    return tmp_path_factory.mktemp("cache") / "templates"
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +68,7 @@ def test_estimate_and_refine_recover_a_known_pose(estimator, box, camera):
     assert ok >= 2
 
 
-def test_template_cache_is_reused_and_rebuilt_when_corrupt(estimator, box, camera, cache):
+def test_template_cache_is_reused(estimator, box, camera, cache):
     path = cache_path(box, estimator.params.onboarding, estimator.params.light, str(cache))
     assert path.exists() and not estimator.templates.from_cache
     t0 = time.perf_counter()
@@ -76,12 +77,23 @@ def test_template_cache_is_reused_and_rebuilt_when_corrupt(estimator, box, camer
     np.testing.assert_array_equal(again.templates.points, estimator.templates.points)
     img, bx = scene(box, camera, random_pose(box, camera, np.random.default_rng(2)))
     np.testing.assert_allclose(again.retrieve(img, bx, 1)[0].pose, estimator.retrieve(img, bx, 1)[0].pose)
-    path.write_bytes(b"not a zip file")
-    with pytest.warns(UserWarning, match="rebuilding"):
-        rebuilt = PoseEstimator.create(box, camera, PoseEstimator.Params(cache_dir=str(cache), progress=False,
-                                                                           top_k=0))
-    assert not rebuilt.templates.from_cache
-    np.testing.assert_allclose(rebuilt.templates.points, estimator.templates.points)
+
+
+def test_corrupt_or_stale_cache_is_rebuilt_with_a_warning(box, camera, tmp_path):
+    params = PoseEstimator.Params(onboarding=OnboardingParams(n_views=12, n_inplane=4), cache_dir=str(tmp_path),
+                                  progress=False, top_k=0)
+    first = PoseEstimator.create(box, camera, params)
+    path = cache_path(box, params.onboarding, params.light, str(tmp_path))
+    for damage in (b"not a zip file", None):
+        if damage is None:  # stale: written by another format version
+            np.savez(path, version=-1)
+        else:
+            path.write_bytes(damage)
+        with pytest.warns(UserWarning, match="rebuilding"):
+            rebuilt = PoseEstimator.create(box, camera, params)
+        assert not rebuilt.templates.from_cache
+        np.testing.assert_allclose(rebuilt.templates.points, first.templates.points)
+    assert PoseEstimator.create(box, camera, params).templates.from_cache
 
 
 @pytest.mark.parametrize("bad", [(10, 10, 0, 20), (10, 10, 20, -5), (float("nan"), 1, 2, 3), (1, 2, 3),
@@ -114,6 +126,7 @@ def test_tracker_init_from_a_box_tracks(box, camera, cache):
     assert rotation_error_deg(out[-1][1], frames[-1].pose) < 5.0
 
 
+@pytest.mark.slow
 def test_cli_estimate_writes_pose_and_overlay(box, camera, tmp_path, monkeypatch):
     import json
 
@@ -131,4 +144,9 @@ def test_cli_estimate_writes_pose_and_overlay(box, camera, tmp_path, monkeypatch
     out = json.loads((tmp_path / "pose.json").read_text())
     assert np.asarray(out["pose"]).shape == (4, 4) and len(out["hypotheses"]) >= 1
     assert (tmp_path / "o.png").exists() and (tmp_path / "cache" / "templates").is_dir()
-    assert main(args + ["--box", "1,2,3"]) == 2
+
+
+def test_cli_estimate_rejects_a_bad_box(tmp_path, capsys):
+    from gotrack_cv.cli import main
+    assert main(["estimate", "--mesh", "m.ply", "--camera", "c.json", "--image", __file__, "--box", "1,2,3"]) == 2
+    assert "--box" in capsys.readouterr().err
