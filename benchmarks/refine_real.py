@@ -43,15 +43,24 @@ TARGETS = {5: (99.0, 0.95), 15: (80.0, 0.88), 30: (50.0, 0.65)}  # ADD(-S) %, AR
 AUROC_TARGET, AGREE_TARGET, MS_TARGET = 0.90, 90.0, 150.0
 
 
-def _refiner(**params):
-    return lambda model, camera: gt.Refiner.create(model, camera, gt.Refiner.Params(**params))
+def _refiner(joint=None, **params):
+    def make(model, camera):
+        p = gt.Refiner.Params(**params)
+        for k, v in (joint or {}).items():
+            setattr(p.joint, k, v)
+        return gt.Refiner.create(model, camera, p)
+    return make
 
 
 #: method name -> factory(model, camera) of an object with ``refine(image, pose0) -> RefineResult``.
 METHODS = {
     "none": lambda model, camera: NoRefinement(),
     "rapid": RapidRefiner,
-    "ours": _refiner(),
+    "ours": _refiner(),                                            # Refiner defaults (method joint)
+    "pnp": _refiner(method="pnp"),                                 # the paper's render -> match -> PnP loop
+    "region": _refiner(joint=dict(edge_weight=0.0)),               # joint fit, region cue only
+    "edges": _refiner(joint=dict(region_weight=0.0)),              # joint fit, edge cue only
+    "fit-only": _refiner(joint=dict(registrations=0)),             # joint fit, no registration
 }
 
 
@@ -103,7 +112,8 @@ def evaluate(res, t0s, targets, models, camera, points):
                 ar_mssd=mssd_recall(e_mssd, np.array(diam)), rot_med=float(np.median(e_rot)),
                 trans_med=float(np.median(e_tr)), ms=float(np.mean(t0s)), ok=100.0 * ok.mean(),
                 agree=100.0 * (ok == success).mean(), auroc=auroc(scores, success),
-                success=success.tolist(), ok_list=ok.tolist(), scores=scores.tolist())
+                success=success.tolist(), ok_list=ok.tolist(), scores=scores.tolist(),
+                score_start=[float(getattr(r, 'score_start', 0.0)) for r in res])
 
 
 def fmt(x, spec=".1f"):
@@ -123,6 +133,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="10 photos, smoke test")
     ap.add_argument("--json", help="write all numbers to this file")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
+    ap.add_argument("--section", default="", help="suffix of the doc heading (keeps several runs apart)")
     args = ap.parse_args()
     if args.quick:
         args.frames = 10
@@ -152,6 +163,12 @@ def main():
     for variant in variants:
         models = base if variant == "textured" else {oid: untextured(m) for oid, m in base.items()}
         refiners = {m: {oid: METHODS[m](mod, camera) for oid, mod in models.items()} for m in methods}
+        first = {}
+        for t in targets:
+            first.setdefault(t.obj_id, t)
+        for m in methods:  # warm-up (one-off model preprocessing is not a refinement's cost)
+            for oid, t in first.items():
+                refiners[m][oid].refine(images[t.im_id], t.pose_gt)
         for level in levels:
             for method in methods:
                 res, ms = [], []
@@ -203,10 +220,10 @@ def main():
         "10 and 11, the 180 deg turn about the model z axis. ok=success: share of targets where `ok` equals "
         "success; AUROC: of `score` for success. `none` returns the start pose; `rapid` is cv2.rapid.Rapid "
         "as a refiner (benchmarks/peers.py). `ours`: `Refiner` defaults.",
-        f"ms/refine: wall clock per refinement on this machine (shared cores; see the load average); "
-        f"wall {wall / 60:.1f} min.",
+        f"ms/refine: wall clock per refinement on this machine (shared cores; see the load average), after "
+        f"one warm-up refinement per object and method (one-off model preprocessing); wall {wall / 60:.1f} min.",
     ]
-    publish(args.doc, HEADING, notes, [table, "Targets (issue 9; value / target):", target_table])
+    publish(args.doc, HEADING + (f", {args.section}" if args.section else ""), notes, [table, "Targets (issue 9; value / target):", target_table])
     if args.json:
         Path(args.json).write_text(json.dumps(dict(args=vars(args), wall_s=wall, rows=rows), indent=1))
 

@@ -1,8 +1,13 @@
-"""GoTrack model-to-frame registration on the CPU (METHOD.md section 1).
+"""Pose refinement of one object in one image (docs/METHOD.md, sections Registration and
+Refinement on real photographs).
 
-Each iteration: virtual-camera crop at the current pose -> render a template in that crop ->
-matcher (flow + visibility) template -> crop -> lift template pixels to 3D with the template
-depth -> RANSAC PnP + LM in the crop camera -> quality q = inlier weight / total weight.
+Method ``joint`` (default): one robust fit over region, edge (and optionally point) cues,
+:mod:`gotrack_cv.joint`.  Method ``pnp``: GoTrack's model-to-frame registration, each iteration a
+virtual-camera crop at the current pose -> render a template in that crop -> matcher (flow +
+visibility) template -> crop -> lift template pixels to 3D with the template depth -> RANSAC PnP +
+LM in the crop camera -> quality q = inlier weight / total weight.  Both do no harm: the score is
+measured at the start pose too, and a refinement that does not beat it returns the start pose
+with ``ok=False``.
 """
 from __future__ import annotations
 
@@ -17,10 +22,12 @@ from .camera import Camera, as_bgr
 from .crop import VirtualCrop, make_crop
 from .errors import InvalidInputError, InvalidTypeError
 from .geometry import as_pose, invert, rotation_error_deg, transform_points
+from .joint import JointFit, JointParams
 from .matchers import Matches, Template, create_matcher, quality
 from .model import ObjectModel
 from .pnp import PnPParams, solve_pnp
 from .render import Light, RaycastRenderer
+from .timing import Timings
 
 
 @dataclass
@@ -42,13 +49,40 @@ class Correspondences:
 
 
 @dataclass
+class Registration:
+    """One model-to-frame registration (:meth:`Refiner.register`, the paper's step): ``pose`` the
+    PnP pose (4x4) or None when PnP failed, ``q`` its quality in [0, 1] (0 when it failed),
+    ``correspondences`` (image coordinates), the virtual ``crop``, the rendered ``template``, the
+    image warped into the crop ``crop_bgr``, the matcher's ``matches`` (crop coordinates) and
+    ``timings`` ms per stage of this registration."""
+
+    pose: np.ndarray | None
+    q: float
+    correspondences: Correspondences
+    crop: VirtualCrop
+    template: Template
+    crop_bgr: np.ndarray
+    matches: Matches
+    timings: dict = field(default_factory=dict)
+
+
+@dataclass
 class RefineResult:
     """Outcome of :meth:`Refiner.refine`.
 
-    ``pose`` 4x4 model->camera (the input pose when nothing could be done), ``score`` = q in
-    [0, 1], ``ok`` trustworthy (q >= ``Params.min_score`` and enough inliers), ``n_matches`` /
-    ``n_inliers`` of the last iteration, ``iterations`` run, ``timings`` ms per stage (summed),
-    ``correspondences`` of the last iteration (image coordinates), ``debug`` last template/crop.
+    ``pose`` 4x4 model->camera; ``ok`` True means: the refinement found a pose that scores
+    better than the input pose by the refiner's own score AND scores at least
+    ``Params.min_score`` (method ``pnp``: q >= ``min_q`` with ``min_inliers`` PnP inliers), and
+    ``pose`` is that pose.  ``ok`` False means the refiner cannot vouch for any pose it found, and
+    ``pose`` is then exactly the input pose (do no harm: a failed refinement never returns a pose
+    worse than it was given, by its own score).  ``score`` in [0, 1] is the score at ``pose``
+    (``joint``: region + interior-edge consistency, :meth:`gotrack_cv.joint.JointFit.score`;
+    ``pnp``: the paper's q), ``score_start`` the same score at the input pose.  ``n_matches`` / ``n_inliers`` of the
+    last registration, ``iterations`` run, ``timings`` ms per stage (summed), ``correspondences``
+    of the last registration (image coordinates), ``reason`` why not ok, ``registration`` the
+    last :class:`Registration` (None for ``joint`` without points), ``debug`` the last template /
+    crop as a dict (for ``gotrack-cv`` drawing), ``candidates`` all results of
+    :meth:`Refiner.refine_hypotheses`.
     """
 
     pose: np.ndarray
@@ -60,12 +94,20 @@ class RefineResult:
     timings: dict = field(default_factory=dict)
     correspondences: Correspondences = field(default_factory=Correspondences.empty)
     reason: str = ""
+    score_start: float = 0.0
+    registration: Registration | None = None
     debug: dict = field(default_factory=dict)
     candidates: list = field(default_factory=list)
 
 
 class Refiner:
-    """Refines a coarse pose of one object in one image (GoTrack's model-to-frame registration).
+    """Refines a coarse pose of one object in one image.
+
+    Two methods (``Params.method``): ``"joint"`` (default) - one robust fit over the region and
+    edge cues (and optionally the matcher's correspondences), :mod:`gotrack_cv.joint`, which needs
+    no appearance match and so survives the render-to-photo gap; ``"pnp"`` - GoTrack's
+    model-to-frame registration (render a template, match it to the crop, lift, RANSAC-PnP, q).
+    Both measure their score at the start pose too and never return a worse-scoring pose.
 
     >>> refiner = Refiner.create(model, camera)
     >>> res = refiner.refine(image_bgr, pose0)   # res.pose, res.score, res.ok
@@ -73,33 +115,27 @@ class Refiner:
 
     @dataclass
     class Params:
-        """``crop_size`` px (square; the paper uses 280), ``margin`` crop padding around the
-        object's bounding sphere, ``iterations`` (paper: 5), ``matcher`` name or object with its
-        ``matcher_kwargs``, ``pnp`` RANSAC settings (threshold in crop px), ``min_score`` /
-        ``min_inliers`` for ``ok``, early stop when an update is below ``stop_rot_deg`` and
-        ``stop_trans`` (fraction of the object diameter).  ``coarse_size``: when > 0, the first
-        iteration runs on a crop of this size with ``coarse_margin`` (more context, larger search
-        range) to pull in large initial errors.  When the refinement is not ``ok`` and
-        ``hypotheses_deg`` > 0, six hypotheses rotated by that angle about the camera axes (around
-        the object centre) are tried with ``hypotheses_iterations`` each, and the best by q is
-        refined further (recovers 20-40 degree errors)."""
+        """Settings of :class:`Refiner`."""
 
-        crop_size: int = 224
-        margin: float = 1.15
-        iterations: int = 5
-        matcher: object = "flow"
-        matcher_kwargs: dict = field(default_factory=dict)
-        pnp: PnPParams = field(default_factory=PnPParams)
-        min_score: float = 0.5
-        min_inliers: int = 30
-        stop_rot_deg: float = 0.1
-        stop_trans: float = 0.001
-        coarse_size: int = 0
-        coarse_margin: float = 1.6
-        hypotheses_deg: float = 20.0
-        hypotheses_iterations: int = 2
-        light: Light = field(default_factory=Light)
-        seed: int = 0
+        method: str = "joint"              # "joint" (region + edge fit) or "pnp" (render -> match -> PnP)
+        joint: JointParams = field(default_factory=JointParams)  # the joint fit's cues, scales, score
+        crop_size: int = 224               # registration crop (px, square; the paper uses 280)
+        margin: float = 1.15               # registration crop padding around the bounding sphere
+        iterations: int = 5                # pnp: registrations (paper: 5)
+        matcher: object = "flow"           # matcher name or object (registrations; joint with point_weight > 0)
+        matcher_kwargs: dict = field(default_factory=dict)  # keyword arguments of the matcher
+        pnp: PnPParams = field(default_factory=PnPParams)   # RANSAC-PnP settings (threshold in crop px)
+        min_score: float = 0.2             # joint: ok needs JointFit.score >= this
+        min_q: float = 0.5                 # pnp: ok needs q >= this ...
+        min_inliers: int = 30              # ... and this many PnP inliers
+        stop_rot_deg: float = 0.1          # pnp: stop when an update rotates less than this (deg) ...
+        stop_trans: float = 0.001          # ... and moves less than this (fraction of the diameter)
+        coarse_size: int = 0               # pnp: first registration on a crop this big (0 = off) ...
+        coarse_margin: float = 1.6         # ... with this margin (more context, larger search range)
+        hypotheses_deg: float = 20.0       # pnp: when not ok, try 6 starts rotated this much (0 = off) ...
+        hypotheses_iterations: int = 2     # ... with this many registrations each
+        light: Light = field(default_factory=Light)  # template light
+        seed: int = 0                      # RANSAC seed
 
     def __init__(self, model: ObjectModel, camera: Camera, params: "Refiner.Params | None" = None,
                  renderer=None):
@@ -111,9 +147,20 @@ class Refiner:
         self.params = params or Refiner.Params()
         if self.params.iterations < 1:
             raise InvalidInputError(f"iterations: must be >= 1, got {self.params.iterations}")
+        if self.params.method not in ("joint", "pnp"):
+            raise InvalidInputError(f"method: expected 'joint' or 'pnp', got {self.params.method!r}")
         self.renderer = renderer or RaycastRenderer(model, light=self.params.light)
         self.matcher = create_matcher(self.params.matcher, **self.params.matcher_kwargs)
+        self._joint: JointFit | None = None
         self.rng = np.random.default_rng(self.params.seed)
+
+    @property
+    def joint(self) -> JointFit:
+        """The joint fit (region + edge cues), built on first use (the region cue renders a
+        sparse set of views of the model once)."""
+        if self._joint is None:
+            self._joint = JointFit(self.model, self.camera, self.params.joint, renderer=RaycastRenderer(self.model))
+        return self._joint
 
     @classmethod
     def create(cls, model: ObjectModel, camera: Camera, params: "Refiner.Params | None" = None, **kwargs):
@@ -122,39 +169,39 @@ class Refiner:
 
     # -- one model-to-frame registration step ----------------------------------------------------
     def register(self, image: np.ndarray, pose: np.ndarray, size: int | None = None,
-                 margin: float | None = None, mask: np.ndarray | None = None, timings: dict | None = None):
-        """One iteration at ``pose``: returns (new pose or None, score, Correspondences, debug).
+                 margin: float | None = None, mask: np.ndarray | None = None,
+                 timings: dict | None = None) -> Registration:
+        """One registration at ``pose`` (crop, render, match, lift, RANSAC-PnP, q).
 
-        ``image`` must be validated BGR uint8 of the camera's size.
+        ``image`` must be validated BGR uint8 of the camera's size; ``mask`` an optional (H, W)
+        object mask (matches outside it are dropped); ``timings``: a dict the stage ms are added to.
         """
         p = self.params
-        tm = timings if timings is not None else {}
-        t0 = time.perf_counter()
-        crop = make_crop(self.model, pose, self.camera, size or p.crop_size, margin or p.margin)
-        T_c = crop.pose_to_crop(pose)
-        crop_img = crop.warp(image)
-        t1 = time.perf_counter()
-        r = self.renderer.render(T_c, crop.camera)
-        tmpl = Template(r.bgr, r.depth, r.mask, crop.camera, T_c)
-        t2 = time.perf_counter()
-        m = self.matcher.match(tmpl, crop_img)
-        if mask is not None and len(m):
-            cm = crop.warp(mask.astype(np.uint8), interpolation=0) > 0
-            xi = np.clip(np.round(m.crop_xy).astype(int), 0, crop.camera.width - 1)
-            m = m.subset(cm[xi[:, 1], xi[:, 0]])
-        t3 = time.perf_counter()
-        X = self.lift(m, tmpl)
-        good = np.isfinite(X).all(1)
-        m, X = m.subset(good), X[good]
-        res = solve_pnp(X, m.crop_xy, crop.camera.K, p.pnp, self.rng)
-        t4 = time.perf_counter()
-        for k, dt in (("crop", t1 - t0), ("render", t2 - t1), ("match", t3 - t2), ("pnp", t4 - t3)):
-            tm[k] = tm.get(k, 0.0) + dt * 1e3
-        score = quality(m.weights, res.inliers, m.n_candidates) if res.ok else 0.0
+        tm = Timings()
+        with tm.stage("crop"):
+            crop = make_crop(self.model, pose, self.camera, size or p.crop_size, margin or p.margin)
+            T_c = crop.pose_to_crop(pose)
+            crop_img = crop.warp(image)
+        with tm.stage("render"):
+            r = self.renderer.render(T_c, crop.camera)
+            tmpl = Template(r.bgr, r.depth, r.mask, crop.camera, T_c)
+        with tm.stage("match"):
+            m = self.matcher.match(tmpl, crop_img)
+            if mask is not None and len(m):
+                cm = crop.warp(mask.astype(np.uint8), interpolation=0) > 0
+                xi = np.clip(np.round(m.crop_xy).astype(int), 0, crop.camera.width - 1)
+                m = m.subset(cm[xi[:, 1], xi[:, 0]])
+        with tm.stage("pnp"):
+            X = self.lift(m, tmpl)
+            good = np.isfinite(X).all(1)
+            m, X = m.subset(good), X[good]
+            res = solve_pnp(X, m.crop_xy, crop.camera.K, p.pnp, self.rng)
+        if timings is not None:
+            Timings(timings).merge(tm)
+        q = quality(m.weights, res.inliers, m.n_candidates) if res.ok else 0.0
         corr = Correspondences(X, crop.crop_to_image(m.crop_xy), m.weights, res.inliers)
-        debug = dict(template=tmpl, crop=crop, crop_bgr=crop_img, matches=m)
-        new_pose = crop.pose_from_crop(res.pose) if res.ok else None
-        return new_pose, score, corr, debug
+        return Registration(crop.pose_from_crop(res.pose) if res.ok else None, float(q), corr, crop, tmpl,
+                            crop_img, m, tm.ms)
 
     @staticmethod
     def lift(m: Matches, tmpl: Template) -> np.ndarray:
@@ -172,6 +219,8 @@ class Refiner:
 
     # -- public API --------------------------------------------------------------------------------
     def validate(self, image, pose, name: str = "pose"):
+        """(BGR uint8 image of the camera's size, 4x4 float64 pose); raises InvalidInputError /
+        InvalidTypeError naming the argument otherwise, or when the object is behind the camera."""
         img = as_bgr(image, "image", self.camera)
         T = as_pose(pose, name)
         c = transform_points(T, self.model.center)[0]
@@ -191,22 +240,74 @@ class Refiner:
     def refine(self, image, pose0, iterations: int | None = None, mask=None) -> RefineResult:
         """Refine ``pose0`` (4x4 model->camera) in ``image`` (BGR/gray/BGRA uint8 of the camera's size).
 
-        ``mask``: optional (H, W) object mask in the image; matches outside it are dropped.
-        Never raises for a pose that cannot be refined: returns ``ok=False`` (``score`` 0 when the
-        object is out of view).
+        ``iterations``: pnp registrations (default ``Params.iterations``); joint: Gauss-Newton
+        steps per scale (default ``Params.joint.iterations_per_scale``).  ``mask``: optional
+        (H, W) object mask in the image; matches outside it are dropped (pnp and point cue).
+        Never raises for a pose that cannot be refined: returns ``ok=False`` with the input pose
+        (``score`` 0 when the object is out of view).  See :class:`RefineResult` for ``ok``.
         """
         img, T = self.validate(image, pose0, "pose0")
         if mask is not None:
             mask = np.asarray(mask)
             if mask.shape != img.shape[:2]:
                 raise InvalidInputError(f"mask: expected shape {img.shape[:2]}, got {mask.shape}")
+        if iterations is not None and iterations < 1:
+            raise InvalidInputError(f"iterations: must be >= 1, got {iterations}")
+        t_start = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            return self._refine(img, T, iterations or self.params.iterations, mask)
+            if not self.in_view(T):
+                out = RefineResult(T.copy(), reason="object out of view")
+            elif self.params.method == "joint":
+                out = self._refine_joint(img, T, iterations, mask)
+            else:
+                out = self._refine_pnp(img, T, iterations or self.params.iterations, mask)
+        out.timings["total"] = (time.perf_counter() - t_start) * 1e3
+        return out
 
-    def _refine(self, img, T, iterations, mask) -> RefineResult:
+    def _refine_joint(self, img, T, iterations, mask) -> RefineResult:
+        """Joint fit from ``T``; then ``registrations`` model-to-frame registrations (render ->
+        match -> PnP) from the fitted pose, and (``point_weight`` > 0) a fine refit with their PnP
+        inliers as a point cue.  The best-scoring of start, fit, registration and refit is kept."""
+        p, jp = self.params, self.params.joint
+        out = RefineResult(T.copy())
+        tm = Timings(out.timings)
+        with tm.stage("score"):
+            self.joint.start(img, T)
+            out.score = out.score_start = self.joint.score(img, T)
+        with tm.stage("fit"):
+            pose = self.joint.run(img, T, iterations=iterations)
+        out.iterations = len(jp.scales) * (iterations or jp.iterations_per_scale)
+        candidates = [pose]
+        if jp.registrations > 0 and self.in_view(pose):
+            reg = self._iterate(img, pose, jp.registrations, mask, out.timings)
+            c = reg.correspondences
+            out.registration, out.correspondences, out.n_matches, out.n_inliers = \
+                reg.registration, c, reg.n_matches, reg.n_inliers
+            out.iterations += reg.iterations
+            if reg.registration is not None and reg.registration.pose is not None:
+                candidates.append(reg.pose)
+                if jp.point_weight > 0:
+                    with tm.stage("fit"):
+                        pts = (c.points3d[c.inliers], c.points2d[c.inliers], c.weights[c.inliers])
+                        candidates.append(self.joint.run(img, reg.pose, pts, scales=jp.scales[-2:],
+                                                         iterations=iterations))
+        with tm.stage("score"):
+            scored = [(self.joint.score(img, P), i, P) for i, P in enumerate(candidates)
+                      if np.isfinite(P).all() and self.in_view(P)]
+        score, _, best = max(scored, key=lambda x: (x[0], x[1]), default=(0.0, 0, None))
+        if best is None or score <= out.score_start:
+            out.reason = "no improvement over the start pose (returned unchanged)"
+        elif score < p.min_score:
+            out.reason = f"score {score:.2f} below min_score {p.min_score:g} (returned unchanged)"
+        else:
+            out.pose, out.score, out.ok = best, score, True
+        return out
+
+    def _refine_pnp(self, img, T, iterations, mask) -> RefineResult:
         p = self.params
-        t_start = time.perf_counter()
+        start = self.register(img, T, mask=mask)
+        s0 = start.q
         out = self._iterate(img, T, iterations, mask)
         if not out.ok and p.hypotheses_deg > 0 and out.reason != "object out of view":
             tries = [self._iterate(img, H, p.hypotheses_iterations, mask, out.timings)
@@ -216,8 +317,15 @@ class Refiner:
                 more = self._iterate(img, best.pose, iterations, mask, out.timings)
                 out = more if more.score >= best.score else best
                 out.iterations += p.hypotheses_iterations * len(tries)
-        out.ok = bool(out.score >= p.min_score and out.n_inliers >= p.min_inliers and self.in_view(out.pose))
-        out.timings["total"] = (time.perf_counter() - t_start) * 1e3
+        Timings(out.timings).merge(start.timings)
+        out.score_start = s0
+        out.ok = bool(out.score > s0 and out.score >= p.min_q and out.n_inliers >= p.min_inliers
+                      and self.in_view(out.pose))
+        if not out.ok:  # do no harm: a pose the refiner cannot vouch for is not returned
+            out.reason = out.reason or ("no improvement over the start pose" if out.score <= s0 else
+                                        f"q {out.score:.2f} / {out.n_inliers} inliers below min_q / min_inliers")
+            out.reason += " (returned unchanged)"
+            out.pose, out.score = T.copy(), s0
         return out
 
     def _rotated_hypotheses(self, T, deg):
@@ -245,32 +353,33 @@ class Refiner:
         for it in range(iterations):
             coarse = it == 0 and p.coarse_size > 0 and iterations > 1
             try:
-                new, score, corr, dbg = self.register(
-                    img, cur, p.coarse_size if coarse else None, p.coarse_margin if coarse else None, mask,
-                    out.timings)
+                reg = self.register(img, cur, p.coarse_size if coarse else None, p.coarse_margin if coarse else None,
+                                    mask, out.timings)
             except InvalidInputError as exc:  # the estimate went behind the camera
                 out.reason = str(exc)
                 break
             out.iterations = it + 1
-            if new is None:
+            if reg.pose is None:
                 out.reason = "PnP failed (too few or degenerate correspondences)"
                 break
-            step_r = rotation_error_deg(new, cur)
-            step_t = np.linalg.norm(new[:3, 3] - cur[:3, 3])
-            cur = new
-            if score >= out.score:
-                out.pose, out.score, out.correspondences, out.debug = cur, score, corr, dbg
-                out.n_matches, out.n_inliers = len(corr), int(corr.inliers.sum())
+            step_r = rotation_error_deg(reg.pose, cur)
+            step_t = np.linalg.norm(reg.pose[:3, 3] - cur[:3, 3])
+            cur = reg.pose
+            if reg.q >= out.score:
+                c = reg.correspondences
+                out.pose, out.score, out.correspondences, out.registration = cur, reg.q, c, reg
+                out.debug = dict(template=reg.template, crop=reg.crop, crop_bgr=reg.crop_bgr, matches=reg.matches)
+                out.n_matches, out.n_inliers = len(c), int(c.inliers.sum())
             if not self.in_view(cur):
                 out.reason = "estimate left the image"
                 break
             if not coarse and step_r < p.stop_rot_deg and step_t < p.stop_trans * self.model.diameter:
                 break
-        out.ok = bool(out.score >= p.min_score and out.n_inliers >= p.min_inliers)
+        out.ok = bool(out.score >= p.min_q and out.n_inliers >= p.min_inliers)
         return out
 
     def refine_hypotheses(self, image, poses, iterations: int | None = None, mask=None) -> RefineResult:
-        """Refine each pose hypothesis and return the best by quality q; all results are in
+        """Refine each pose hypothesis and return the best by (ok, score); all results are in
         ``result.candidates`` (same order as ``poses``)."""
         if len(poses) == 0:
             raise InvalidInputError("poses: expected at least one hypothesis")

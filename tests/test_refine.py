@@ -1,4 +1,5 @@
-"""Refiner: convergence from known perturbations on rendered scenes, failure as a state."""
+"""Refiner: convergence from known perturbations on rendered scenes (also drawn with a domain gap),
+do no harm, failure as a state."""
 import numpy as np
 import pytest
 
@@ -6,6 +7,7 @@ import gotrack_cv as g
 from gotrack_cv.data.synthetic import make_refinement_samples
 from gotrack_cv.errors import InvalidInputError
 from gotrack_cv.geometry import perturb_pose, rotation_error_deg, translation_error
+from gotrack_cv.refine import Registration
 
 
 @pytest.fixture(scope="module")
@@ -18,17 +20,73 @@ def refiner(box, camera):
     return g.Refiner.create(box, camera)
 
 
+@pytest.fixture(scope="module")
+def pnp_refiner(box, camera):
+    return g.Refiner.create(box, camera, g.Refiner.Params(method="pnp"))
+
+
 @pytest.mark.parametrize("deg", [5.0, 15.0])
 def test_converges_from_perturbation(refiner, scenes, box, deg):
     rng = np.random.default_rng(int(deg))
     for s in scenes:
         P = perturb_pose(s.pose, rng, deg, deg * box.diameter / 200)
         res = refiner.refine(s.bgr, P)
-        assert res.ok and res.score > 0.6
+        assert res.ok and res.score > res.score_start
         assert rotation_error_deg(res.pose, s.pose) < 2.0
         assert translation_error(res.pose, s.pose) < 0.03 * box.diameter
-        assert res.n_inliers >= 30 and 1 <= res.iterations
+        assert 1 <= res.iterations and {"fit", "score", "total"} <= set(res.timings)
+
+
+def test_pnp_method_converges_and_reports_registration(pnp_refiner, scenes, box):
+    rng = np.random.default_rng(7)
+    for s in scenes[:2]:
+        res = pnp_refiner.refine(s.bgr, perturb_pose(s.pose, rng, 10.0, 5.0))
+        assert res.ok and res.score > 0.6 and res.n_inliers >= 30
+        assert rotation_error_deg(res.pose, s.pose) < 2.0
         assert {"render", "match", "pnp"} <= set(res.timings)
+        reg = res.registration
+        assert isinstance(reg, Registration) and reg.q == res.score
+        assert reg.template.mask.any() and len(reg.correspondences) == len(reg.matches)
+
+
+def test_register_returns_a_typed_registration(pnp_refiner, scenes):
+    s = scenes[0]
+    tm = {}
+    reg = pnp_refiner.register(s.bgr, perturb_pose(s.pose, np.random.default_rng(1), 3.0, 2.0), timings=tm)
+    assert reg.pose is not None and 0.5 < reg.q <= 1.0
+    assert rotation_error_deg(reg.pose, s.pose) < 1.5
+    assert set(reg.timings) == {"crop", "render", "match", "pnp"} and tm == reg.timings
+    c = reg.correspondences
+    assert c.points3d.shape[1] == 3 and c.points2d.shape == (len(c), 2) and c.inliers.sum() >= 30
+
+
+@pytest.mark.parametrize("method", ["joint", "pnp"])
+def test_do_no_harm_on_an_unrelated_image(method, box, camera, scenes):
+    """Started on a photo the object is not in, the refiner returns its start pose, not ok."""
+    from gotrack_cv.data.images import background
+
+    ref = g.Refiner.create(box, camera, g.Refiner.Params(method=method, hypotheses_deg=0))
+    img = background(camera.width, camera.height, seed=5, name="coffee")
+    for s in scenes[:2]:
+        res = ref.refine(img, s.pose)
+        assert not res.ok
+        np.testing.assert_array_equal(res.pose, s.pose)
+        assert res.score == res.score_start and res.reason
+
+
+def test_converges_across_a_domain_gap(box, grey_blob, camera):
+    """Test images drawn differently from the templates (Phong + coloured light, colour jitter,
+    white balance, look-alike clutter, blur, noise): the joint fit still converges."""
+    from gotrack_cv.data.domain_gap import make_gap_samples
+
+    ref = g.Refiner.create(box, camera)
+    rng = np.random.default_rng(3)
+    for s in make_gap_samples(box, camera, n=2, seed=4, others=(grey_blob,)):
+        P = perturb_pose(s.pose, rng, 8.0, 6.0)
+        res = ref.refine(s.bgr, P)
+        assert res.ok and res.score > res.score_start
+        assert rotation_error_deg(res.pose, s.pose) < 3.0
+        assert translation_error(res.pose, s.pose) < min(0.03 * box.diameter, translation_error(P, s.pose))
 
 
 def test_pose_convention_survives_refinement(refiner, scenes):
@@ -41,20 +99,21 @@ def test_pose_convention_survives_refinement(refiner, scenes):
 
 def test_poorly_textured_object_converges(grey_blob, camera):
     """A uniformly coloured blob over a photo, lit from the side (its shadowed rim is dark on a
-    dark background): silhouette and shading carry the signal (the default matcher's shading part)."""
+    dark background): silhouette and shading carry the signal (the joint fit's region and edge
+    cues; the pnp method's shading matcher)."""
     from gotrack_cv.metrics import adds
 
     s = next(make_refinement_samples(grey_blob, camera, n=1, seed=3))
-    ref = g.Refiner.create(grey_blob, camera)
     P = perturb_pose(s.pose, np.random.default_rng(0), 5.0, 3.0)
-    res = ref.refine(s.bgr, P)
     pts = grey_blob.sample_points(500)
-    assert rotation_error_deg(res.pose, s.pose) < min(2.0, rotation_error_deg(P, s.pose))
-    assert translation_error(res.pose, s.pose) < translation_error(P, s.pose)
-    assert adds(res.pose, s.pose, pts) < min(0.02 * grey_blob.diameter, adds(P, s.pose, pts))
-    assert res.ok and res.score >= 0.5
+    for method, max_rot in (("joint", 3.5), ("pnp", 2.0)):
+        res = g.Refiner.create(grey_blob, camera, g.Refiner.Params(method=method)).refine(s.bgr, P)
+        assert rotation_error_deg(res.pose, s.pose) < min(max_rot, rotation_error_deg(P, s.pose))
+        assert translation_error(res.pose, s.pose) < translation_error(P, s.pose)
+        assert adds(res.pose, s.pose, pts) < min(0.02 * grey_blob.diameter, adds(P, s.pose, pts))
+        assert res.ok and res.score > res.score_start
     # flow alone (brightness constancy on shading) cannot do it: that is what the shading part adds
-    flow_only = g.Refiner.create(grey_blob, camera, g.Refiner.Params(matcher_kwargs=dict(shading=False),
+    flow_only = g.Refiner.create(grey_blob, camera, g.Refiner.Params(method="pnp", matcher_kwargs=dict(shading=False),
                                                                       hypotheses_deg=0))
     assert not flow_only.refine(s.bgr, P).ok
 
@@ -64,7 +123,7 @@ def test_hypotheses_pick_the_right_one(refiner, scenes, box):
     rng = np.random.default_rng(5)
     wrong = [perturb_pose(s.pose, rng, 90.0, 0.0), perturb_pose(s.pose, rng, 120.0, 20.0)]
     right = perturb_pose(s.pose, rng, 4.0, 3.0)
-    fast = g.Refiner.create(box, refiner.camera, g.Refiner.Params(hypotheses_deg=0))
+    fast = refiner
     best = fast.refine_hypotheses(s.bgr, [wrong[0], right, wrong[1]])
     assert len(best.candidates) == 3
     assert best is best.candidates[1]
