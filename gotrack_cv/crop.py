@@ -1,4 +1,4 @@
-"""Virtual-camera crops (METHOD.md section 1, step 1).
+"""Virtual-camera crops (docs/METHOD.md, section Crop).
 
 A :class:`VirtualCrop` is a pinhole camera sharing the optical centre of the real camera,
 rotated so that its optical axis passes through the object's box centre, with a focal length

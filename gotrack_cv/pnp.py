@@ -1,4 +1,4 @@
-"""2D-3D pose fitting (METHOD.md section 1, step 5): RANSAC PnP + Levenberg-Marquardt polish.
+"""2D-3D pose fitting (docs/METHOD.md, section Pose fitting): RANSAC PnP + Levenberg-Marquardt polish.
 
 Solved in a pinhole camera (the crop camera), so distortion never enters here.  Never raises on
 degenerate input: the result says ``ok=False``.
