@@ -29,12 +29,11 @@ import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, provenance, write_section  # noqa: E402
 from peers import CvRapid, Static  # noqa: E402
 from gotrack_cv.data import meshes, synthetic  # noqa: E402
-from gotrack_cv.geometry import (rotation_error_deg, translation_error)
+from gotrack_cv.eval import rbot_step  # noqa: E402
 from gotrack_cv.metrics import add, auc  # noqa: E402
 
 HEADING = "Tracking (benchmarks/track_synthetic.py)"
 VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion")
-SUCCESS_MM, SUCCESS_DEG = 50.0, 5.0
 # cv2.rapid settings (search lines, search radius px, compute() calls per frame): the best success with
 # reset of TUNE_GRID with `--tune --frames 100 --seed 100` (held-out sequences, regular variant).
 # Radii >= 8 px or more calls drift faster on these textured objects over cluttered photos.
@@ -85,18 +84,13 @@ def run_pass(tracker, bgr, poses, reset, bar):
     fresh = True  # no reset between this frame and the previous one
     for img, T in zip(bgr[1:], poses[1:]):
         regs = tracker.stats.registrations if ours else 0
-        t0 = time.perf_counter()
-        ok, pose = tracker.update(img)
-        rec["ms"].append((time.perf_counter() - t0) * 1e3)
-        success = translation_error(pose, T) < SUCCESS_MM and rotation_error_deg(pose, T) < SUCCESS_DEG
-        rec["success"].append(success), rec["ok"].append(ok), rec["add_pose"].append(pose)
-        rec["registered"].append(ours and tracker.stats.registrations > regs)
+        step = rbot_step(tracker, img, T, reset=reset)  # the RBOT rule of gotrack_cv.eval (5 cm / 5 deg)
+        rec["ms"].append(step.seconds * 1e3)
+        rec["success"].append(step.success), rec["ok"].append(step.ok), rec["add_pose"].append(step.pose)
+        rec["registered"].append(ours and tracker.stats.registrations > regs)  # init (a reset) registers nothing
         rec["reset_before"].append(not fresh)
-        fresh = True
-        if reset and not success:
-            tracker.init(img, T)
-            rec["resets"] += 1
-            fresh = False
+        fresh = not step.reset
+        rec["resets"] += int(step.reset)
         bar.update()
     if ours:
         rec["stage_ms"], rec["frames"] = dict(tracker.stats.stage_ms), tracker.stats.frames
@@ -282,7 +276,7 @@ def main():
         + f"; {args.sequences} sequence(s) x {args.frames} frames per object and variant, "
         "~2 deg and 1% of the diameter of motion per frame. All frames are rendered before tracking; "
         "times are wall ms per `update()` call.",
-        f"- Success: translation error < {SUCCESS_MM:g} mm and rotation error < {SUCCESS_DEG:g} deg. With reset: "
+        "- Success: translation error < 50 mm and rotation error < 5 deg (`gotrack_cv.eval.rbot_step`). With reset: "
         "re-init at the failed frame's ground truth (a reset). Without reset: one run, never re-initialised; "
         "'until 1st failure' = share of frames before the first failure. ADD AUC (0-100 mm) on the "
         "without-reset run. Jitter: mean |e_i - e_(i-1)| of the pose error vector (translation t_est - t_gt "
