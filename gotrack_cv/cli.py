@@ -3,7 +3,7 @@
     gotrack-cv demo                       # generated sequence -> ./gotrack_demo/ (video, PNGs, poses.json)
     gotrack-cv track  --mesh M --camera C (--video V | --frames DIR) --init-pose P [--out poses.jsonl] [--overlay o.mp4]
     gotrack-cv refine --mesh M --camera C --image I --pose P [--out refined.json] [--overlay o.png]
-    gotrack-cv eval   SCENE_OR_SPLIT_DIR (--mesh M | --models DIR) [--mode track|refine]
+    gotrack-cv eval   SCENE_OR_SPLIT_DIR (--mesh M | --models DIR) [--mode track|refine] [--workers N | --ray [ADDRESS]]
     gotrack-cv info
 
 Pose files (``--init-pose``, ``--pose``) are JSON in any of these forms, model->camera, OpenCV
@@ -304,221 +304,37 @@ def cmd_estimate(args) -> int:
 # ---------------------------------------------------------------------------------------------
 # eval
 # ---------------------------------------------------------------------------------------------
-def _scenes(path) -> list[Path]:
-    d = Path(path)
-    if not d.is_dir():
-        raise CliError(f"{path}: dataset folder not found" if not d.exists() else f"{path}: not a folder")
-    if (d / "scene_camera.json").is_file():
-        return [d]
-    scenes = sorted(p for p in d.iterdir() if (p / "scene_camera.json").is_file())
-    if not scenes:
-        raise CliError(f"{path}: neither a BOP scene (no scene_camera.json) nor a split folder of scenes")
-    return scenes
-
-
-def _models(args, scenes):
-    """obj_id -> (ObjectModel, models_info entry or {})."""
-    from .data.bop import read_models_info
-
-    if args.mesh:
-        return {args.obj_id: (load_mesh(args.mesh), {})} if args.obj_id is not None else {None: (load_mesh(args.mesh), {})}
-    mdir = Path(args.models) if args.models else None
-    if mdir is None:
-        root = scenes[0].parent
-        for c in (root / "models", root.parent / "models", root.parent.parent / "models"):
-            if c.is_dir():
-                mdir = c
-                break
-        if mdir is None:
-            raise CliError(f"{scenes[0]}: no --mesh or --models given and no models/ folder next to the dataset")
-    if not mdir.is_dir():
-        raise CliError(f"{mdir}: models folder not found")
-    info = read_models_info(mdir / "models_info.json") if (mdir / "models_info.json").is_file() else {}
-    out = {}
-    for p in sorted(q for q in mdir.glob("obj_*.*") if q.suffix.lower() in (".ply", ".obj", ".glb", ".stl")):
-        try:
-            oid = int(p.stem.split("_")[1])
-        except (IndexError, ValueError):
-            continue
-        out[oid] = (p, info.get(oid, {}))
-    if not out:
-        raise CliError(f"{mdir}: no obj_XXXXXX.ply (or .obj/.glb/.stl) meshes in the models folder")
-    return out
-
-
-def _bop_names(path) -> tuple[str, str]:
-    d = Path(path).resolve()
-    if (d / "scene_camera.json").is_file():
-        d = d.parent
-    return d.parent.name or "dataset", d.name or "test"
-
-
 def cmd_eval(args) -> int:
-    import cv2
+    """Parse the eval options, run :func:`gotrack_cv.eval.evaluate`, print its table, write its files."""
+    from .eval import EvalParams, evaluate
+    from .parallel import Engine, require_ray
 
-    from . import viz
-    from .data.bop import read_scene, write_results_csv
-    from .geometry import perturb_pose, rotation_error_deg, translation_error
-    from .metrics import add, adds, auc, cm_deg_success, mspd, mspd_recall, mssd, mssd_recall, \
-        symmetries_from_models_info
-
-    scenes = _scenes(args.dataset)
-    objs = _models(args, scenes)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    upc = args.units_per_cm
-    rng = np.random.default_rng(args.seed)
-    records = []  # one per (scene, im, obj, instance)
-    series = {}
-    loaded = {}
-
-    def model_for(oid):
-        key = oid if oid in objs else (None if None in objs else "missing")
-        if key == "missing":
-            return None, {}
-        m, info = objs[key]
-        if key not in loaded:
-            loaded[key] = load_mesh(m) if isinstance(m, (str, Path)) else m
-        return loaded[key], info
-
-    for sdir in scenes:
-        scene = read_scene(sdir)
-        scene_id = int(sdir.name) if sdir.name.isdigit() else 0
-        if scene.scene_gt is None:
-            raise CliError(f"{sdir / 'scene_gt.json'}: ground truth not found (eval needs scene_gt.json)")
-        im_ids = scene.im_ids[:args.max_frames] if args.max_frames else scene.im_ids
-        if not im_ids:
-            continue
-        cam = scene.camera(im_ids[0])
-        # instances: (obj_id, index among that obj_id's entries in the frame)
-        inst = []
-        for oid in sorted({g[0] for g in scene.gt(im_ids[0])}):
-            if args.obj_id is not None and oid != args.obj_id:
-                continue
-            if args.mesh and args.obj_id is None and inst:
-                break  # one mesh without --obj-id: the first object id of the scene
-            n_same = sum(1 for g in scene.gt(im_ids[0]) if g[0] == oid)
-            inst += [(oid, k) for k in range(n_same)]
-        workers = {}
-        for oid, k in inst:
-            model, info = model_for(oid)
-            if model is None:
-                continue
-            syms = symmetries_from_models_info(info) if info else None
-            diam = float(info.get("diameter", model.diameter)) if info else model.diameter
-            w = dict(model=model, syms=syms, diam=diam, pts=model.sample_points(1000), resets=0, errs=[])
-            if args.mode == "track":
-                w["tracker"] = _tracker(model, cam, args)
-            else:
-                w["refiner"] = _refiner(model, cam, args)
-            workers[(oid, k)] = w
-        if not workers:
-            raise CliError(f"{sdir}: no object of the scene has a model (check --mesh/--models/--obj-id)")
-        for j, im_id in enumerate(_progress(im_ids, len(im_ids), f"scene {scene_id}")):
-            img = scene.image(im_id)
-            cam = scene.camera(im_id)
-            gts = scene.gt(im_id)
-            for (oid, k), w in workers.items():
-                same = [T for o, T in gts if o == oid]
-                if k >= len(same):
-                    continue
-                Tgt = same[k]
-                t0 = time.perf_counter()
-                if args.mode == "track":
-                    tr = w["tracker"]
-                    if j == 0:
-                        ok = tr.init(img, Tgt)
-                        T, score, event = tr.pose.copy(), tr.score, "init"
-                    else:
-                        ok, T = tr.update(img)
-                        score, event = tr.score, tr.last_event
-                else:
-                    pose0 = perturb_pose(Tgt, rng, args.rot_deg, args.trans)
-                    res = w["refiner"].refine(img, pose0)
-                    ok, T, score, event = res.ok, res.pose, res.score, ""
-                dt = time.perf_counter() - t0
-                e_r, e_t = rotation_error_deg(T, Tgt), translation_error(T, Tgt)
-                success = cm_deg_success(T, Tgt, units_per_cm=upc)
-                counted = not (args.mode == "track" and j == 0)
-                if args.mode == "track" and not success and j > 0:
-                    # RBOT protocol: a 5 cm / 5 deg failure counts, and the tracker restarts from the
-                    # ground truth of this frame
-                    w["resets"] += 1
-                    tr.init(img, Tgt)
-                    event = "reset"
-                rec = dict(scene_id=scene_id, im_id=int(im_id), obj_id=int(oid), instance=k, ok=bool(ok),
-                           score=float(score), event=event, time=dt, counted=counted, success=bool(success),
-                           rot_err=e_r, trans_err=e_t, add=add(T, Tgt, w["pts"]), adds=adds(T, Tgt, w["pts"]),
-                           mssd=mssd(T, Tgt, w["pts"], w["syms"]), mspd=mspd(T, Tgt, w["pts"], cam, w["syms"]),
-                           diameter=w["diam"], width=cam.width, pose=T)
-                records.append(rec)
-                w["errs"].append((e_r, e_t))
-        for (oid, k), w in workers.items():
-            e = np.array(w["errs"]).reshape(-1, 2)
-            series[f"s{scene_id} obj{oid}" + (f".{k}" if k else "")] = e
-            w["stats"] = w["tracker"].stats.as_dict() if args.mode == "track" else None
-    if not records:
-        raise CliError(f"{args.dataset}: no frames with ground truth to evaluate")
-
-    # --- table
-    def summarize(rs):
-        rs = [r for r in rs if r["counted"]]
-        if not rs:
-            return None
-        a = lambda k: np.array([r[k] for r in rs], dtype=np.float64)  # noqa: E731
-        d = a("diameter")
-        return dict(n=len(rs), success_5cm5deg=100 * a("success").mean(), add_auc=auc(a("add"), 10 * upc),
-                    adds_auc=auc(a("adds"), 10 * upc), add_01d=100 * float((a("add") < 0.1 * d).mean()),
-                    ar_mssd=100 * mssd_recall(a("mssd"), d), ar_mspd=100 * mspd_recall(a("mspd"), float(rs[0]["width"])),
-                    rot_err_mean=float(a("rot_err").mean()), trans_err_mean=float(a("trans_err").mean()),
-                    ok_share=100 * a("ok").mean(), ms=1e3 * float(a("time").mean()),
-                    resets=int(sum(1 for r in rs if not r["success"])) if args.mode == "track" else None)
-
-    groups = {}
-    for r in records:
-        groups.setdefault((r["scene_id"], r["obj_id"]), []).append(r)
-    table = [(f"scene {s} obj {o}", summarize(rs)) for (s, o), rs in sorted(groups.items())]
-    table.append(("all", summarize(records)))
-    table = [(n, s) for n, s in table if s]
-    cols = [("frames" if args.mode == "track" else "samples", "n", "{:d}"), ("5cm5deg %", "success_5cm5deg", "{:.1f}"),
-            ("ADD AUC", "add_auc", "{:.1f}"), ("ADD-S AUC", "adds_auc", "{:.1f}"), ("ADD<0.1d %", "add_01d", "{:.1f}"),
-            ("AR_MSSD", "ar_mssd", "{:.1f}"), ("AR_MSPD", "ar_mspd", "{:.1f}"), ("rot deg", "rot_err_mean", "{:.2f}"),
-            ("trans", "trans_err_mean", "{:.2f}"), ("ok %", "ok_share", "{:.1f}"), ("ms", "ms", "{:.1f}")]
-    if args.mode == "track":
-        cols.insert(2, ("resets", "resets", "{:d}"))
-    head = ["", *[c[0] for c in cols]]
-    body = [[n, *[fmt.format(s[k]) for _, k, fmt in cols]] for n, s in table]
-    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
-    proto = ("RBOT protocol: reset to ground truth after a 5 cm / 5 deg failure" if args.mode == "track" else
-             f"refinement from ground truth perturbed by {args.rot_deg} deg and {args.trans} units")
-    print(f"gotrack-cv eval --mode {args.mode} on {args.dataset} ({proto}); matcher {args.matcher}"
-          + (f", flow {args.flow}" if args.mode == "track" else ""))
-    for row in [head, *body]:
-        print("  ".join(str(x).rjust(w) for x, w in zip(row, widths)))
-
-    # --- files: BOP CSV (same time for all rows of one image), JSON report, error plot
-    dataset, split = _bop_names(args.dataset)
-    csv_path = out / f"gotrackcv_{dataset}-{split}.csv"
-    per_image = {}
-    for r in records:
-        per_image[(r["scene_id"], r["im_id"])] = per_image.get((r["scene_id"], r["im_id"]), 0.0) + r["time"]
-    write_results_csv(csv_path, [dict(scene_id=r["scene_id"], im_id=r["im_id"], obj_id=r["obj_id"], score=r["score"],
-                                      pose=r["pose"], time=round(per_image[(r["scene_id"], r["im_id"])], 6))
-                                 for r in records])
-    report = dict(dataset=str(args.dataset), mode=args.mode, matcher=args.matcher,
-                  flow=args.flow if args.mode == "track" else None, units_per_cm=upc,
-                  perturbation=dict(rot_deg=args.rot_deg, trans=args.trans) if args.mode == "refine" else None,
-                  summary={n: s for n, s in table},
-                  frames=[{k: (pose_to_json(v) if k == "pose" else v) for k, v in r.items()
-                           if k not in ("diameter", "width", "counted")} for r in records])
-    (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
-    xlabel = "frame" if args.mode == "track" else "sample"
-    rot_plot = viz.plot_errors({k: v[:, 0] for k, v in series.items()}, ylabel="rotation error (deg)",
-                               title=f"{args.mode}: rotation error per {xlabel}")
-    tra_plot = viz.plot_errors({k: v[:, 1] for k, v in series.items()}, ylabel="translation error",
-                               title=f"{args.mode}: translation error per {xlabel}")
-    cv2.imwrite(str(out / "errors.png"), np.vstack([rot_plot, tra_plot]))
-    print(f"wrote {csv_path}, {out / 'report.json'}, {out / 'errors.png'}")
+    if args.ray is not None:
+        require_ray()  # one clear line and exit 2 when Ray is not installed
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers: need at least 1, got {args.workers}")
+    if args.retries < 0:
+        raise CliError(f"--retries: need 0 or more, got {args.retries}")
+    if args.chunk < 1:
+        raise CliError(f"--chunk: need at least 1, got {args.chunk}")
+    flow, fkw = (_backend_spec("flow", args.flow, getattr(args, "flow_model", None)) if args.mode == "track"
+                 else (args.flow, {}))
+    matcher, mkw = _backend_spec("matcher", args.matcher, getattr(args, "matcher_model", None))
+    params = EvalParams(mode=args.mode, flow=flow, flow_kwargs=fkw, matcher=matcher, matcher_kwargs=mkw,
+                        rot_deg=args.rot_deg, trans=args.trans, units_per_cm=args.units_per_cm,
+                        max_frames=args.max_frames, obj_id=args.obj_id, seed=args.seed, chunk=args.chunk)
+    workers = args.workers or ((os.cpu_count() or 1) if args.ray == "local" else 1)
+    engine = Engine(workers=workers, ray=args.ray, retries=args.retries, desc="eval")
+    report = evaluate(args.dataset, params, mesh=args.mesh, models=args.models, engine=engine)
+    for line in report.table():
+        print(line)
+    paths = report.write(args.out)
+    print(f"wrote {', '.join(map(str, paths))}")
+    if report.incomplete:
+        print(f"gotrack-cv: error: {len(report.incomplete)} task(s) failed {args.retries + 1} times, their images "
+              f"are missing (report.json lists them under 'incomplete'): "
+              + "; ".join(f"{n} ({report.task_errors[n]})" for n in report.incomplete), file=sys.stderr)
+        return EXIT_INCOMPLETE
     return 0
 
 
@@ -657,6 +473,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, help="use only the first N images of each scene")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="gotrack_eval", help="output folder (default ./gotrack_eval)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="run the tasks (one per scene and object; refine: per --chunk images) on N local "
+                        "processes (default 1: serial); with --ray: the CPUs of a local Ray")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="run the tasks on Ray (pip install gotrack_cv[ray]): no ADDRESS starts a local Ray, "
+                        "'auto' or host:port joins a running cluster; inputs are read from paths every node sees")
+    p.add_argument("--retries", type=int, default=2,
+                   help="run a failing task (error or dead worker) again up to this many times (default 2)")
+    p.add_argument("--chunk", type=int, default=20, help="refine mode: images per task (default 20)")
     _add_backend_args(p)
     p.set_defaults(func=cmd_eval)
 
