@@ -133,7 +133,8 @@ def cmd_demo(args) -> int:
     print(f"wrote {res.out}/: demo.mp4 ({res.video_codec}, {playable}), contact_sheet.png, template_panel.png, "
           f"errors.png, poses.json (+ input.mp4, camera.json, init_pose.json, box.obj for `gotrack-cv track`)")
     t = res.seconds
-    print(f"time: {t['total']:.1f} s in all (generating {t['generate']:.1f} s, tracking {t['track']:.1f} s)")
+    print(f"time: {sum(t.values()):.1f} s in all (generating {t['generate']:.1f} s, tracking "
+          f"{t['init'] + t['track']:.1f} s, writing {t['write']:.1f} s)")
     return 0
 
 

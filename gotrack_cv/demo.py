@@ -8,7 +8,6 @@ lost) and the ground truth (orange), a contact sheet, a template panel, an error
 from __future__ import annotations
 
 import json
-import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ from .matchers import Template, create_matcher
 from .metrics import add, auc, cm_deg_success
 from .refine import Refiner
 from .render import RaycastRenderer
+from .timing import Timings
 from .track import TrackerGoTrack
 
 ESTIMATE_BGR, LOST_BGR, GROUND_TRUTH_BGR = (0, 255, 0), (0, 0, 255), (0, 165, 255)  # green, red, orange
@@ -56,7 +56,8 @@ class DemoParams:
 class DemoResult:
     """What :func:`run_demo` did: ``summary`` (also in poses.json), ``stats`` the tracker's
     :class:`~gotrack_cv.track.TrackerStats`, ``files`` written (names in ``out``), ``video_codec``
-    the fourcc of demo.mp4 (``"mp4v"`` unless ``browser_video``), ``seconds`` wall time per phase (generate, track, total)."""
+    the fourcc of demo.mp4 (``"mp4v"`` unless ``browser_video``), ``seconds`` wall time per phase
+    (generate, init, track, write)."""
 
     out: Path
     summary: dict
@@ -87,34 +88,37 @@ def run_demo(out, params: DemoParams | None = None, progress: Callable = lambda 
     p = params or DemoParams()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
-    model = meshes.textured_box(seed=p.seed)
-    camera = synthetic.rbot_camera()
-    frames = list(progress(synthetic.make_sequence(model, camera, p.frames, p.seed, background_name=_photo(p)),
-                           p.frames, "generating"))
-    t_gen = time.perf_counter() - t_start
-
+    tm = Timings()
+    with tm.stage("generate"):
+        model = meshes.textured_box(seed=p.seed)
+        camera = synthetic.rbot_camera()
+        frames = list(progress(synthetic.make_sequence(model, camera, p.frames, p.seed, background_name=_photo(p)),
+                               p.frames, "generating"))
     tracker = TrackerGoTrack.create(model, camera, TrackerGoTrack.Params(
         flow=p.flow, flow_kwargs=p.flow_kwargs,
         refiner=Refiner.Params(matcher=p.matcher, matcher_kwargs=p.matcher_kwargs)))
     rng = np.random.default_rng(p.seed)
     pose0 = perturb_pose(frames[0].pose, rng, p.init_rot_deg, p.init_trans)
-    t0 = time.perf_counter()
-    tracker.init(frames[0].bgr, pose0)
-    t_init = time.perf_counter() - t0
+    with tm.stage("init"):
+        tracker.init(frames[0].bgr, pose0)
     rows = [dict(frame=0, ok=bool(tracker.ok), score=float(tracker.score), event="init", pose=tracker.pose.copy())]
-    t0 = time.perf_counter()
-    for f in progress(frames[1:], len(frames) - 1, "tracking"):
-        ok, pose = tracker.update(f.bgr)
-        rows.append(dict(frame=f.index, ok=bool(ok), score=float(tracker.score), event=tracker.last_event, pose=pose))
-    t_track = time.perf_counter() - t0
-    st = tracker.stats
-    summary, rot, tra = _summary(model, frames, rows, st, t_init, p)
+    with tm.stage("track"):
+        for f in progress(frames[1:], len(frames) - 1, "tracking"):
+            ok, pose = tracker.update(f.bgr)
+            rows.append(dict(frame=f.index, ok=bool(ok), score=float(tracker.score), event=tracker.last_event,
+                             pose=pose))
+    summary, rot, tra = _summary(model, frames, rows, tracker.stats, tm.ms["init"], p)
+    codec = (viz.browser_fourcc() or "mp4v") if p.browser_video else "mp4v"
+    with tm.stage("write"):
+        files = _write_outputs(out, model, camera, frames, rows, rot, tra, summary, pose0, codec, rng, p, progress)
+    return DemoResult(out, summary, tracker.stats, files, codec, {k: v / 1e3 for k, v in tm.ms.items()})
 
+
+def _write_outputs(out, model, camera, frames, rows, rot, tra, summary, pose0, codec, rng, p, progress) -> list:
+    """The overlay video, contact sheet, template panel, error plot, poses.json and the inputs."""
     renderer = RaycastRenderer(model)
     overlays = [_overlay(f, r, renderer, camera, rot, tra)
                 for r, f in progress(list(zip(rows, frames)), len(rows), "drawing")]
-    codec = (viz.browser_fourcc() or "mp4v") if p.browser_video else "mp4v"
     viz.write_video(out / "demo.mp4", overlays, fps=VIDEO_FPS, fourcc=codec)
     pick = np.unique(np.linspace(0, len(overlays) - 1, SHEET_FRAMES).round().astype(int))
     sheet = viz.contact_sheet([overlays[i] for i in pick], cols=SHEET_COLS, width=SHEET_WIDTH)
@@ -134,13 +138,11 @@ def run_demo(out, params: DemoParams | None = None, progress: Callable = lambda 
         warnings.simplefilter("ignore")
         model.save(out / "box.obj")
     viz.write_video(out / "input.mp4", (f.bgr for f in frames), fps=VIDEO_FPS)
-    files = ["demo.mp4", "contact_sheet.png", "template_panel.png", "errors.png", "poses.json", "input.mp4",
-             "camera.json", "init_pose.json", "box.obj"]
-    return DemoResult(out, summary, st, files, codec,
-                      dict(generate=t_gen, track=t_track, total=time.perf_counter() - t_start))
+    return ["demo.mp4", "contact_sheet.png", "template_panel.png", "errors.png", "poses.json", "input.mp4",
+            "camera.json", "init_pose.json", "box.obj"]
 
 
-def _summary(model, frames, rows, st, t_init, p: DemoParams):
+def _summary(model, frames, rows, st, init_ms, p: DemoParams):
     """Accuracy and speed summary (frame 0, the initialisation, is left out of the errors)."""
     pts = model.sample_points(1000)
     rot = np.array([rotation_error_deg(r["pose"], f.pose) for r, f in zip(rows, frames)])
@@ -153,7 +155,7 @@ def _summary(model, frames, rows, st, t_init, p: DemoParams):
         add_01d=100 * float((e_add[1:] < 0.1 * model.diameter).mean()),
         ok_share=100 * float(np.mean([r["ok"] for r in rows[1:]])),
         ms_per_frame=st.mean_ms, fps=1000.0 / max(st.mean_ms, 1e-9), registration_share=100 * st.registration_share,
-        init_ms=1e3 * t_init, tracker=st.as_dict(), init_error=dict(rot_deg=p.init_rot_deg, trans_mm=p.init_trans))
+        init_ms=init_ms, tracker=st.as_dict(), init_error=dict(rot_deg=p.init_rot_deg, trans_mm=p.init_trans))
     return summary, rot, tra
 
 
