@@ -3,22 +3,15 @@
     gotrack-cv demo                       # generated sequence -> ./gotrack_demo/ (video, PNGs, poses.json)
     gotrack-cv track  --mesh M --camera C (--video V | --frames DIR) --init-pose P [--out poses.jsonl] [--overlay o.mp4]
     gotrack-cv refine --mesh M --camera C --image I --pose P [--out refined.json] [--overlay o.png]
+    gotrack-cv estimate --mesh M --camera C --image I --box x,y,w,h [--out pose.json] [--overlay o.png]
     gotrack-cv eval   SCENE_OR_SPLIT_DIR (--mesh M | --models DIR) [--mode track|refine] [--workers N | --ray [ADDRESS]]
     gotrack-cv info
 
-Pose files (``--init-pose``, ``--pose``) are JSON in any of these forms, model->camera, OpenCV
-axes, translation in mesh units (see :mod:`gotrack_cv.geometry`):
-
-* a 4x4 (or 3x4) nested list, or ``{"pose": 4x4}``;
-* ``{"R": 3x3 or 9 row-major, "t": 3}`` (also BOP's ``{"cam_R_m2c", "cam_t_m2c"}``);
-* ``{"rvec": 3 (Rodrigues, rad), "tvec": 3}`` as used by ``cv2.solvePnP``.
-
-Camera files (``--camera``): ``{"K": 3x3 or 9, "width", "height", "dist"?}`` or a BOP
-``camera.json`` (``fx, fy, cx, cy, width, height``).
+Pose and camera files: the forms of :mod:`gotrack_cv.io` (docs/USAGE.md, section Inputs).
 
 Bad input (missing or malformed files, a camera that does not match the frames, an unreadable
 video) prints one line ``gotrack-cv: error: <file>: <problem>`` on stderr and exits with status 2;
-``--debug`` shows the traceback instead.
+``--debug`` shows the traceback too (same status); a video that ends early exits with status 1.
 """
 from __future__ import annotations
 
@@ -30,8 +23,6 @@ import time
 import traceback
 import warnings
 from pathlib import Path
-
-import numpy as np
 
 from .files import need_file
 from .io import FrameSource, load_camera, load_mesh, load_pose, pose_to_json
@@ -117,24 +108,7 @@ def cmd_demo(args) -> int:
                         browser_video=args.browser_video)
     print(describe(params))
     res = run_demo(args.out, params, progress=_progress)
-    s, st = res.summary, res.stats
-    print(f"accuracy: 5cm-5deg success {s['success_5cm5deg']:.1f} %, mean rotation error {s['rot_err_mean_deg']:.2f} deg, "
-          f"mean translation error {s['trans_err_mean_mm']:.2f} mm, ADD AUC (0-10 cm) {s['add_auc_10cm']:.1f}, "
-          f"ADD < 0.1d {s['add_01d']:.1f} %, ok on {s['ok_share']:.1f} % of frames")
-    print(f"speed: {s['ms_per_frame']:.1f} ms/frame ({s['fps']:.0f} fps) tracking on {os.cpu_count()} cores, "
-          f"model-to-frame registration on {s['registration_share']:.1f} % of frames "
-          f"({st.f2f_accepted} of {st.frames} frames frame-to-frame), init {s['init_ms']:.0f} ms")
-    if res.video_codec != "mp4v":
-        playable = "browser-playable"
-    elif args.browser_video:
-        playable = "MPEG-4 Part 2: this OpenCV build writes neither H.264 nor VP9; play it with VLC or ffplay"
-    else:
-        playable = "MPEG-4 Part 2: play it with VLC or ffplay, or add --browser-video"
-    print(f"wrote {res.out}/: demo.mp4 ({res.video_codec}, {playable}), contact_sheet.png, template_panel.png, "
-          f"errors.png, poses.json (+ input.mp4, camera.json, init_pose.json, box.obj for `gotrack-cv track`)")
-    t = res.seconds
-    print(f"time: {sum(t.values()):.1f} s in all (generating {t['generate']:.1f} s, tracking "
-          f"{t['init'] + t['track']:.1f} s, writing {t['write']:.1f} s)")
+    print("\n".join(res.report(args.browser_video)))
     return 0
 
 
@@ -204,12 +178,10 @@ def cmd_track(args) -> int:
 # ---------------------------------------------------------------------------------------------
 # refine
 # ---------------------------------------------------------------------------------------------
-def cmd_refine(args) -> int:
+def _image_job(args):
+    """(image, camera, model) of a one-image command (``--image``, ``--camera``, ``--mesh``), the
+    image checked against the camera size; the folders of ``--out`` / ``--overlay`` must exist."""
     import cv2
-
-    from . import viz
-    from .geometry import rotation_error_deg, translation_error
-    from .render import RaycastRenderer
 
     need_file(args.image, "image file")
     img = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
@@ -218,10 +190,21 @@ def cmd_refine(args) -> int:
     camera = load_camera(args.camera)
     _check_size(img, camera, str(args.image), args.camera)
     model = load_mesh(args.mesh)
-    pose0 = load_pose(args.pose)
     for p in (args.out, args.overlay):
         if p:
             _mkparent(p)
+    return img, camera, model
+
+
+def cmd_refine(args) -> int:
+    import cv2
+
+    from . import viz
+    from .geometry import rotation_error_deg, translation_error
+    from .render import RaycastRenderer
+
+    img, camera, model = _image_job(args)
+    pose0 = load_pose(args.pose)
     refiner = _refiner(model, camera, args, iterations=args.iterations)
     res = refiner.refine(img, pose0)
     dr, dt = rotation_error_deg(res.pose, pose0), translation_error(res.pose, pose0)
@@ -274,16 +257,7 @@ def cmd_estimate(args) -> int:
     from .render import RaycastRenderer
 
     box = _parse_box(args.box)
-    need_file(args.image, "image file")
-    img = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
-    if img is None:
-        raise CliError(f"{args.image}: unreadable image")
-    camera = load_camera(args.camera)
-    _check_size(img, camera, str(args.image), args.camera)
-    model = load_mesh(args.mesh)
-    for p in (args.out, args.overlay):
-        if p:
-            _mkparent(p)
+    img, camera, model = _image_job(args)
     res = _estimate_from_box(model, camera, img, box)
     if args.out:
         Path(args.out).write_text(json.dumps(dict(
@@ -362,32 +336,9 @@ def cmd_generate(args) -> int:
 # info
 # ---------------------------------------------------------------------------------------------
 def cmd_info(args) -> int:
-    import platform
-    from importlib import metadata
+    from .about import environment
 
-    import gotrack_cv
-    from .flow import available_flows
-    from .learned import shipped_model
-    from .matchers import available_matchers
-
-    def ver(pkg):
-        try:
-            return metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            return "not installed"
-
-    import cv2
-    import onnxruntime as ort
-
-    print(f"gotrack_cv {gotrack_cv.__version__} ({Path(gotrack_cv.__file__).parent})")
-    print(f"python {platform.python_version()}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}")
-    print(f"opencv {cv2.__version__}, numpy {np.__version__}, onnxruntime {ort.__version__}, "
-          f"open3d {ver('open3d')}, scipy {ver('scipy')}, scikit-image {ver('scikit-image')}")
-    print(f"flows: {', '.join(available_flows())}")
-    print(f"matchers: {', '.join(available_matchers())}")
-    print(f"onnx providers: {', '.join(ort.get_available_providers())}")
-    xfeat = shipped_model("xfeat.onnx")
-    print(f"xfeat model: {xfeat} ({'found' if os.path.isfile(xfeat) else 'missing'})")
+    print("\n".join(environment()))
     return 0
 
 

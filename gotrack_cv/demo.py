@@ -8,6 +8,7 @@ lost) and the ground truth (orange), a contact sheet, a template panel, an error
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,6 +66,28 @@ class DemoResult:
     files: list
     video_codec: str
     seconds: dict
+
+    def report(self, browser_requested: bool = False) -> list[str]:
+        """The lines ``gotrack-cv demo`` prints: accuracy, speed, files, time."""
+        s, st, t = self.summary, self.stats, self.seconds
+        if self.video_codec != "mp4v":
+            playable = "browser-playable"
+        elif browser_requested:
+            playable = "MPEG-4 Part 2: this OpenCV build writes neither H.264 nor VP9; play it with VLC or ffplay"
+        else:
+            playable = "MPEG-4 Part 2: play it with VLC or ffplay, or add --browser-video"
+        return [f"accuracy: 5cm-5deg success {s['success_5cm5deg']:.1f} %, mean rotation error "
+                f"{s['rot_err_mean_deg']:.2f} deg, mean translation error {s['trans_err_mean_mm']:.2f} mm, ADD AUC "
+                f"(0-10 cm) {s['add_auc_10cm']:.1f}, ADD < 0.1d {s['add_01d']:.1f} %, ok on {s['ok_share']:.1f} % "
+                "of frames",
+                f"speed: {s['ms_per_frame']:.1f} ms/frame ({s['fps']:.0f} fps) tracking on {os.cpu_count()} cores, "
+                f"model-to-frame registration on {s['registration_share']:.1f} % of frames ({st.f2f_accepted} of "
+                f"{st.frames} frames frame-to-frame), init {s['init_ms']:.0f} ms",
+                f"wrote {self.out}/: demo.mp4 ({self.video_codec}, {playable}), contact_sheet.png, "
+                "template_panel.png, errors.png, poses.json (+ input.mp4, camera.json, init_pose.json, box.obj "
+                "for `gotrack-cv track`)",
+                f"time: {sum(t.values()):.1f} s in all (generating {t['generate']:.1f} s, tracking "
+                f"{t['init'] + t['track']:.1f} s, writing {t['write']:.1f} s)"]
 
 
 def describe(params: DemoParams) -> str:

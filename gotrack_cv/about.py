@@ -1,0 +1,38 @@
+"""What is installed: versions, cores, flow backends, matchers, ONNX providers, shipped models
+(``gotrack-cv info``; paste it into a bug report)."""
+from __future__ import annotations
+
+import os
+import platform
+from importlib import metadata
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+
+from .flow import available_flows
+from .learned import shipped_model
+from .matchers import available_matchers
+
+
+def _version(pkg: str) -> str:
+    try:
+        return metadata.version(pkg)
+    except metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def environment() -> list[str]:
+    """One line per fact about this installation."""
+    import gotrack_cv
+
+    xfeat = shipped_model("xfeat.onnx")
+    return [f"gotrack_cv {gotrack_cv.__version__} ({Path(gotrack_cv.__file__).parent})",
+            f"python {platform.python_version()}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}",
+            f"opencv {cv2.__version__}, numpy {np.__version__}, onnxruntime {ort.__version__}, "
+            f"open3d {_version('open3d')}, scipy {_version('scipy')}, scikit-image {_version('scikit-image')}",
+            f"flows: {', '.join(available_flows())}",
+            f"matchers: {', '.join(available_matchers())}",
+            f"onnx providers: {', '.join(ort.get_available_providers())}",
+            f"xfeat model: {xfeat} ({'found' if os.path.isfile(xfeat) else 'missing'})"]
