@@ -5,8 +5,9 @@ benchmarks and the tests call them).
   image; after every update a frame succeeds when the pose is within 5 cm and 5 deg of the ground
   truth (:func:`gotrack_cv.metrics.cm_deg_success`); a failure counts, and the tracker restarts at
   that frame's ground truth (a reset).  The first image is not counted.
-* Refinement: the refiner starts from the ground truth perturbed by up to ``rot_deg`` degrees and
-  ``trans`` mesh units, with a generator seeded by ``(seed, scene_id, im_id, obj_id, instance)``.
+* Refinement: the refiner starts from the ground truth perturbed by ``rot_deg`` degrees and
+  ``trans`` mesh units in random directions, drawn from a generator seeded by
+  ``(seed, scene_id, im_id, obj_id, instance)``.
 
 Work is split into tasks that share nothing (:func:`plan_tasks`): one per (scene, object
 instance) for tracking, one per ``chunk`` consecutive images of a (scene, object instance) for
@@ -45,8 +46,8 @@ class EvalParams:
     flow_kwargs: dict = field(default_factory=dict)  # keyword arguments of that flow backend
     matcher: str = "flow"  # model-to-frame matcher (registry name)
     matcher_kwargs: dict = field(default_factory=dict)  # keyword arguments of that matcher
-    rot_deg: float = 10.0  # refine mode: rotation perturbation, degrees (uniform up to it)
-    trans: float = 10.0  # refine mode: translation perturbation, mesh units (uniform up to it)
+    rot_deg: float = 10.0  # refine mode: rotation perturbation, degrees (exactly this, random axis)
+    trans: float = 10.0  # refine mode: translation perturbation, mesh units (this norm, random direction)
     units_per_cm: float = 10.0  # mesh units per cm, for the 5 cm rule and the AUC ranges (BOP mm: 10)
     max_frames: int | None = None  # use only the first N images of each scene (None: all)
     obj_id: int | None = None  # evaluate only this object id (None: all with a model)

@@ -34,6 +34,7 @@ from .errors import GoTrackError, InvalidInputError
 __all__ = ["Engine", "RunResult", "MissingEngineError", "run_tasks", "require_ray"]
 
 FAIL_TASK_ENV, FAIL_DIR_ENV = "GOTRACK_CV_FAIL_TASK", "GOTRACK_CV_FAIL_DIR"
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 class MissingEngineError(GoTrackError, ImportError):
@@ -184,6 +185,10 @@ def _run_local(fn, tasks, names, engine) -> RunResult:
             return False
         return True
 
+    # workers read these when they start (as Ray sets OMP_NUM_THREADS for its workers): BLAS and
+    # OpenMP threads of all workers together stay within the cores; results do not depend on them
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update({k: str(threads) for k in THREAD_ENV})
     pool, inflight = new_pool(), {}
     out.startup_s = time.perf_counter() - t0
     with _bar(len(tasks), engine.desc) as bar:
@@ -220,6 +225,11 @@ def _run_local(fn, tasks, names, engine) -> RunResult:
                         suspects.extend(sorted(broken))
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
     return out
 
 

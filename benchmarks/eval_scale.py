@@ -1,0 +1,181 @@
+"""Dataset-scale evaluation: ``gotrack-cv eval`` serial vs ``--workers 2`` vs ``--ray`` (local).
+
+Generates a 4-object BOP dataset (one textured box per scene, ``write_bop``, RBOT camera 640x512)
+and runs the same evaluation (``gotrack_cv.eval.evaluate``, what ``gotrack-cv eval`` calls) on each
+engine, in this order, each starting cold (meshes and what is built from them are loaded again):
+serial, 2 local worker processes, a local Ray with 2 CPUs.  Prints and publishes the wall time
+ratio against serial, the per-task overhead (``(workers x wall - sum of task times) / tasks``: worker
+start-up, imports, scheduling, idle ends), the task time inflation (sum of task times against the
+serial run's: 2 processes sharing the cores and caches) and whether every result (records in order,
+BOP CSV without the time column, summary without ms) equals the serial run's; then the arithmetic
+for YCB-V's 4123 BOP19 targets on a 10-node cluster from the measured per-target time.
+
+    nice -n 5 python benchmarks/eval_scale.py --quick
+    nice -n 5 python benchmarks/eval_scale.py --frames 40 --doc docs/BENCHMARKS.md
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import markdown_table, publish  # noqa: E402
+
+HEADING = "Dataset-scale evaluation (benchmarks/eval_scale.py)"
+YCBV_TARGETS = 4123  # BOP19 test targets of YCB-V
+CLUSTER_NODES = 10
+
+
+def make_dataset(root: Path, objects: int, frames: int, seed: int) -> Path:
+    """``objects`` scenes with one textured box each (obj ids 1..objects); returns the split folder."""
+    from gotrack_cv.data import meshes, synthetic
+    from gotrack_cv.data.bop import read_models_info, write_models_info
+
+    camera = synthetic.rbot_camera()
+    infos = {}
+    for i in range(1, objects + 1):
+        model = meshes.textured_box(seed=seed + i)
+        seq = synthetic.make_sequence(model, camera, frames, seed=seed + i)
+        synthetic.write_bop(seq, root, model, camera, obj_id=i, scene_id=i)
+        infos.update(read_models_info(root / "models" / "models_info.json"))  # write_bop writes its object's only
+    write_models_info(root / "models" / "models_info.json", infos)
+    return root / "test"
+
+
+def csv_rows(path: Path) -> list:
+    with open(path, newline="") as f:
+        return [row[:-1] for row in csv.reader(f)]  # all columns but time
+
+
+def run(split: Path, params, engine, out: Path):
+    from gotrack_cv import eval as ev
+
+    ev._load_mesh_version.cache_clear()  # every engine starts cold, like a fresh `gotrack-cv eval`
+    t0 = time.perf_counter()
+    report = ev.evaluate(split, params, engine=engine)
+    report.write(out)
+    return report, time.perf_counter() - t0
+
+
+def comparable(report):
+    recs = [{k: (v.tolist() if k == "pose" else v) for k, v in r.items() if k != "time"} for r in report.records]
+    return recs, [(n, {k: v for k, v in s.items() if k != "ms"}) for n, s in report.summary]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--objects", type=int, default=4)
+    ap.add_argument("--frames", type=int, default=40, help="images per object (one scene each)")
+    ap.add_argument("--mode", default="refine", choices=("refine", "track"))
+    ap.add_argument("--chunk", type=int, default=10, help="refine mode: images per task")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--engines", default="serial,workers,ray", help="subset of serial,workers,ray")
+    ap.add_argument("--data", help="dataset folder to write (default: a temporary folder, removed)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="2 objects x 6 frames, chunk 3: a smoke test")
+    ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
+    args = ap.parse_args()
+    if args.quick:
+        args.objects, args.frames, args.chunk = 2, 6, 3
+    from gotrack_cv.eval import EvalParams
+    from gotrack_cv.parallel import Engine
+
+    tmp = None if args.data else Path(tempfile.mkdtemp(prefix="gotrack_eval_scale_"))
+    root = Path(args.data) if args.data else tmp
+    try:
+        load0 = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        split = make_dataset(root / "dataset", args.objects, args.frames, args.seed)
+        t_gen = time.perf_counter() - t0
+        params = EvalParams(mode=args.mode, chunk=args.chunk, seed=args.seed)
+        engines = {"serial": Engine(workers=1), "workers": Engine(workers=args.workers),
+                   "ray": Engine(workers=args.workers, ray="local")}
+        wanted = [e.strip() for e in args.engines.split(",") if e.strip()]
+        results = {}
+        for name in wanted:
+            if name == "ray":
+                try:
+                    import ray  # noqa: F401
+                except ImportError:
+                    print("ray is not installed (pip install gotrack_cv[ray]): skipping --ray")
+                    continue
+            out = root / f"eval_{name}"
+            report, wall = run(split, params, engines[name], out)
+            results[name] = dict(report=report, wall=wall, csv=csv_rows(next(out.glob("*.csv"))),
+                                 load=os.getloadavg()[0])
+            print(f"{name}: {wall:.1f} s")
+        load1 = os.getloadavg()[0]
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    base = results.get("serial")
+    rows, n_targets = [], None
+    for name, r in results.items():
+        rep, wall = r["report"], r["wall"]
+        n_tasks, n_targets = len(rep.task_seconds), len(rep.records)
+        busy = sum(rep.task_seconds)
+        k = 1 if name == "serial" else args.workers
+        same = (comparable(rep) == comparable(base["report"]) and r["csv"] == base["csv"]) if base else None
+        rows.append([engines[name].label, f"{wall:.1f}", f"{base['wall'] / wall:.2f}" if base else "-",
+                     f"{n_tasks} ({rep.run.attempts} attempts)", f"{busy:.1f}",
+                     f"{busy / sum(base['report'].task_seconds):.2f}" if base else "-",
+                     f"{(k * wall - busy) / n_tasks:.2f}", f"{1e3 * busy / n_targets:.0f}",
+                     f"{rep.run.startup_s:.1f}", "-" if same is None else ("yes" if same else "NO"),
+                     f"{r['load']:.1f}"])
+    table = markdown_table(["engine", "wall s", "x serial", "tasks", "sum of task s", "task time vs serial",
+                            "overhead s per task", "ms per target (task time)", "engine start s",
+                            "results = serial", "load avg after"], rows)
+
+    def ratio(a, b):
+        return results[a]["wall"] / results[b]["wall"] if a in results and b in results else None
+
+    speedup, ray_vs = (1 / ratio("workers", "serial") if ratio("workers", "serial") else None), ratio("ray", "workers")
+    same_all = all(r[9] == "yes" for r in rows[1:]) if base and len(rows) > 1 else None
+    fmt = lambda x, s=".2f": "-" if x is None else format(x, s)  # noqa: E731
+    targets = markdown_table(["target", "measured", "met"], [
+        [f"{args.workers} workers >= 1.7x faster than serial", fmt(speedup) + "x",
+         "-" if speedup is None else ("yes" if speedup >= 1.7 else "no")],
+        ["Ray local within 15 % of --workers (wall ratio ray / workers)", fmt(ray_vs),
+         "-" if ray_vs is None else ("yes" if ray_vs <= 1.15 else "no")],
+        ["identical results to serial in every mode", "-" if same_all is None else ("yes" if same_all else "NO"),
+         "-" if same_all is None else ("yes" if same_all else "no")]])
+    notes = [f"Data: {args.objects} scenes x 1 textured box (obj 1..{args.objects}) x {args.frames} images, "
+             f"640x512 (`write_bop`, generated in {t_gen:.0f} s); `gotrack_cv.eval.evaluate` "
+             f"(= `gotrack-cv eval`) mode {args.mode}"
+             + (f", {args.chunk} images per task" if args.mode == "refine" else ", one task per (scene, object)")
+             + f"; {n_targets} targets.",
+             f"Load average (1 min) {load0:.1f} before, {load1:.1f} after, on {os.cpu_count()} cores: the machine "
+             "is shared, so speed-ups are depressed when the load exceeds the core count.",
+             "Each engine starts cold (meshes reloaded, region sparse views rebuilt per process). Overhead per task "
+             "= (workers x wall - sum of task times) / tasks: worker start-up and imports, scheduling, idle "
+             "workers at the end; task time vs serial > 1 means the tasks themselves ran slower (2 processes "
+             "sharing 2 cores, their caches and memory bandwidth)."]
+    if base and n_targets:
+        per_target = sum(base["report"].task_seconds) / n_targets
+        eff = (speedup / args.workers) if speedup else None
+        workers_total = CLUSTER_NODES * (os.cpu_count() or 1)
+        hours_serial = YCBV_TARGETS * per_target / 3600
+        eff_used = eff if eff else 1.0
+        minutes = YCBV_TARGETS * per_target / (workers_total * eff_used) / 60
+        notes.append(
+            f"YCB-V arithmetic: {YCBV_TARGETS} BOP19 targets x {per_target:.2f} s per target (serial task time per "
+            f"target measured here, mesh set-up included) = {hours_serial:.1f} h on one worker. A {CLUSTER_NODES}-node "
+            f"cluster of machines like this one ({os.cpu_count()} cores each) runs {workers_total} tasks at once; "
+            f"at the parallel efficiency measured here ({fmt(eff)} = speed-up / workers) that is "
+            f"{YCBV_TARGETS} x {per_target:.2f} / ({workers_total} x {eff_used:.2f}) = {minutes:.1f} min, plus Ray's "
+            f"start-up and each worker's mesh set-up; with {args.chunk} targets per task there are "
+            f"{-(-YCBV_TARGETS // args.chunk)} tasks, {-(-YCBV_TARGETS // args.chunk) / workers_total:.0f} per "
+            "worker, so the last round leaves little idle time. Command: `gotrack-cv eval ycbv/test --models "
+            "ycbv/models --mode refine --ray auto` with ycbv/ at the same path on every node.")
+    publish(args.doc, HEADING, notes, [table, "Targets:", targets])
+
+
+if __name__ == "__main__":
+    main()
