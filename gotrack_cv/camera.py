@@ -11,6 +11,7 @@ import numpy as np
 
 from .errors import InputFileError, InvalidInputError, InvalidTypeError
 from .files import read_json
+from .imgops import grey
 
 
 @dataclass
@@ -168,5 +169,5 @@ def as_gray(image, name: str = "image") -> np.ndarray:
     img = np.asarray(image)
     if img.ndim == 2 and img.dtype == np.uint8:
         return img
-    return cv2.cvtColor(as_bgr(img, name), cv2.COLOR_BGR2GRAY)
+    return grey(as_bgr(img, name))
 
