@@ -55,28 +55,31 @@ def lost_for_good(aligned) -> int | None:
     return start + 1 if len(a) - start > 10 else None  # +1: frame index (frame 0 is the init)
 
 
-def run(tracker, frames, seq, renderer, edges):
-    """Track ``frames[1:]`` from ``seq.pose0``; per-frame records."""
-    ok0 = tracker.init(frames[0], seq.pose0)
-    ours = isinstance(tracker, gt.TrackerGoTrack)
-    rec = dict(init=ok0, ok=[], ms=[], dist=[], event=[], poses=[])
+def run(trackers, frames, seq, renderer, edges):
+    """Track ``frames[1:]`` from ``seq.pose0`` with every tracker of ``trackers`` (name -> tracker),
+    interleaved frame by frame so that a shared machine's load hits them alike; name -> records."""
+    recs = {name: dict(init=t.init(frames[0], seq.pose0), ok=[], ms=[], dist=[], event=[], poses=[])
+            for name, t in trackers.items()}
     for img in frames[1:]:
-        t0 = time.perf_counter()
-        ok, pose = tracker.update(img)
-        rec["ms"].append((time.perf_counter() - t0) * 1e3)
-        rec["ok"].append(bool(ok))
-        rec["poses"].append(pose)
-        rec["event"].append(tracker.last_event if ours else "")
+        for name, t in trackers.items():
+            t0 = time.perf_counter()
+            ok, pose = t.update(img)
+            rec = recs[name]
+            rec["ms"].append((time.perf_counter() - t0) * 1e3)
+            rec["ok"].append(bool(ok))
+            rec["poses"].append(pose)
+            rec["event"].append(t.last_event if isinstance(t, gt.TrackerGoTrack) else "")
     # scored after tracking so that the scoring never competes with the timed calls
-    for k, pose in enumerate(rec["poses"], 1):
-        try:
-            mask = renderer.render(pose, seq.camera, roi=True).mask
-            rec["dist"].append(real_data.contour_edge_distance(frames[k], mask, edges[k]))
-        except gt.InvalidInputError:
-            rec["dist"].append(float("inf"))
-    if ours:
-        rec["stats"] = tracker.stats.as_dict()
-    return rec
+    for name, rec in recs.items():
+        for k, pose in enumerate(rec["poses"], 1):
+            try:
+                mask = renderer.render(pose, seq.camera, roi=True).mask
+                rec["dist"].append(real_data.contour_edge_distance(frames[k], mask, edges[k]))
+            except gt.InvalidInputError:
+                rec["dist"].append(float("inf"))
+        if isinstance(trackers[name], gt.TrackerGoTrack):
+            rec["stats"] = trackers[name].stats.as_dict()
+    return recs
 
 
 def summary(rec):
@@ -129,11 +132,8 @@ def main():
     renderer = gt.RaycastRenderer(seq.model)
     d0 = real_data.contour_edge_distance(frames[0], renderer.render(seq.pose0, seq.camera, roi=True).mask, edges[0])
     methods = {k: v for k, v in make_methods(seq).items() if k in args.methods.split(",")}
-    recs, res = {}, {}
-    for name, make in methods.items():
-        recs[name] = run(make(), frames, seq, renderer, edges)
-        res[name] = summary(recs[name])
-        print(name, {k: v for k, v in res[name].items()}, file=sys.stderr, flush=True)
+    recs = run({name: make() for name, make in methods.items()}, frames, seq, renderer, edges)
+    res = {name: summary(rec) for name, rec in recs.items()}
     rapid_ms = res[RAPID_NAME]["ms_mean"] if RAPID_NAME in res else None
     rows = [[name, "yes" if r["init"] else "no", fmt(r["ok"]), fmt(r["aligned"]), fmt(r["agree"]),
              fmt(r["dist_median"], ".2f"), fmt(r["ms_mean"], ".2f"), fmt(r["ms_f2f"], ".2f"), fmt(r["ms_max"], ".1f"),
@@ -146,7 +146,8 @@ def main():
     notes = [f"Data: ViSP `mbt/cube` (Debian visp-images-data), {n} real {seq.camera.width}x{seq.camera.height} "
              f"grey frames, bare cube CAD model ({seq.model.diameter:.0f} mm diagonal, {len(seq.model.faces)} "
              "triangles, no texture); every method starts from the given frame-0 pose and tracks frames 1.."
-             f"{n - 1}. Times are wall ms per `update()` on grey frames read before tracking.",
+             f"{n - 1}. Times are wall ms per `update()` on grey frames read before tracking; the methods "
+             "run interleaved frame by frame, so that the machine's load affects them alike.",
              f"Aligned: contour-to-edge distance <= {ALIGNED_PX:g} px (mean px from the outer contour of the "
              "silhouette at the estimate to the nearest Canny edge, 3x3 blur, 50/150; the given frame-0 pose "
              f"scores {d0:.2f} px). ok = aligned %: frames whose `ok` equals aligned. Lost for good: the final "

@@ -171,7 +171,7 @@ def object_roi(model, pose, camera: Camera, pad: float) -> tuple[int, int, int, 
 def lk_moves(prev, cur, x, roi, window: int, levels: int, fb_px: float):
     """Pyramidal Lucas-Kanade of pixels ``x`` (N, 2) from ``prev`` to ``cur`` (grey) inside ``roi``
     (x0, y0, x1, y1), forward then backward: (moved (N, 2) float32, good (N,) bool where both
-    directions converged and the round trip returns within ``fb_px``)."""
+    directions converged and the round trip returns within ``fb_px``; ``fb_px`` 0: forward only)."""
     x = np.asarray(x, np.float32).reshape(-1, 2)
     if not len(x) or roi is None:
         return x.copy(), np.zeros(len(x), bool)
@@ -181,8 +181,10 @@ def lk_moves(prev, cur, x, roi, window: int, levels: int, fb_px: float):
     p0 = np.ascontiguousarray(x - o)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
     p1, st1, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, winSize=(window, window), maxLevel=levels, criteria=crit)
-    back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, p1, None, winSize=(window, window), maxLevel=levels, criteria=crit)
-    good = (st1[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(back - p0, axis=1) < fb_px)
+    good = st1[:, 0] == 1
+    if fb_px > 0:
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, p1, None, winSize=(window, window), maxLevel=levels, criteria=crit)
+        good &= (st2[:, 0] == 1) & (np.linalg.norm(back - p0, axis=1) < fb_px)
     moved = p1 + o
     inside = (moved[:, 0] >= 0) & (moved[:, 1] >= 0) & (moved[:, 0] <= cur.shape[1] - 1) & (moved[:, 1] <= cur.shape[0] - 1)
     return moved, good & inside

@@ -76,12 +76,11 @@ class SilhouetteEdges(Modality):
         return len(self.X)
 
     def set_frame(self, grey, roi) -> None:
-        """Gradients of the grey frame inside ``roi`` (x0, y0, x1, y1), blurred by 0.8 px and scaled
-        so that a step edge of height h peaks at about h."""
+        """3x3 Sobel gradients of the grey frame inside ``roi`` (x0, y0, x1, y1), scaled so that a
+        step edge of height h peaks at about h."""
         x0, y0, x1, y1 = roi
-        sub = cv2.GaussianBlur(grey[y0:y1, x0:x1].astype(np.float32), (0, 0), 0.8)
-        k = np.sqrt(2 * np.pi * (0.8 ** 2 + 0.5)) / 8.0
-        self._g = np.dstack([cv2.Sobel(sub, cv2.CV_32F, 1, 0), cv2.Sobel(sub, cv2.CV_32F, 0, 1)]) * k
+        gx, gy = cv2.spatialGradient(np.ascontiguousarray(grey[y0:y1, x0:x1]))
+        self._g = np.dstack([gx, gy]).astype(np.float32) * 0.25  # 3x3 Sobel: a step of h peaks at h
         self._origin = np.array([x0, y0], np.float64)
 
     def _project(self, pose):

@@ -33,7 +33,7 @@ from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves
 from .flow import create_flow
 from .geometry import rotation_error_deg, transform_points
 from .model import ObjectModel
-from .optimize import FitParams, PointModality, fit
+from .optimize import FitParams, PointModality, apply_update, fit, normal_equations
 from .pnp import PnPParams, solve_pnp
 from .refine import Refiner
 from .render import RaycastRenderer
@@ -75,6 +75,20 @@ class TrackerStats:
                     stage_ms={k: round(v / max(self.frames, 1), 3) for k, v in self.stage_ms.items()})
 
 
+def _gauss_newton_step(modalities, pose, center, damping: float) -> np.ndarray:
+    """One damped Gauss-Newton step over ``modalities`` (:func:`gotrack_cv.optimize.normal_equations`),
+    as :func:`gotrack_cv.optimize.fit` takes them but without its closing cost evaluation (one more
+    edge search per frame); the points-only fit before it has already taken the frame's motion."""
+    H, g, _, n = normal_equations(modalities, pose)
+    if n < 6:
+        return pose
+    try:
+        step = -np.linalg.solve(H + damping * np.diag(np.maximum(np.diag(H), 1e-12)), g)
+    except np.linalg.LinAlgError:
+        return pose
+    return apply_update(pose, step, center) if np.isfinite(step).all() else pose
+
+
 def _default_refiner() -> Refiner.Params:
     # no rotated hypotheses inside a refinement: the tracker spreads its own over lost frames
     return Refiner.Params(hypotheses_deg=0.0)
@@ -98,11 +112,12 @@ class TrackerGoTrack:
         replenish: float = 0.7       # seed new points when fewer than this share of n_points remain
         flow: object = "lk"          # "lk" (sparse pyramidal Lucas-Kanade) or a dense flow backend name/object
         flow_kwargs: dict = field(default_factory=dict)  # keyword arguments of a dense flow backend
-        lk_window: int = 15          # Lucas-Kanade window (px)
+        lk_window: int = 11          # Lucas-Kanade window (px)
         lk_levels: int = 3           # Lucas-Kanade pyramid levels above the frame
-        fb_px: float = 1.0           # forward-backward round-trip error (px) above which a point is dropped
+        fb_px: float = 1.0           # forward-backward round-trip error (px) above which a point is dropped (0: no check)
         threshold: float = 3.0       # reprojection error (px) of a fit inlier
-        fit: FitParams = field(default_factory=lambda: FitParams(iterations=4))  # Gauss-Newton settings
+        fit: FitParams = field(default_factory=lambda: FitParams(iterations=3))  # the points-only fit from the previous pose
+        edge_iterations: int = 1     # Gauss-Newton steps on the points and the silhouette edges that follow it
         crop_size: int = 160         # virtual crop (px) of the dense flow backends
         margin: float = 1.15         # padding of that crop around the bounding sphere
         register_every: int = 15     # a registration step every N tracked frames as a correction (0: never)
@@ -110,9 +125,10 @@ class TrackerGoTrack:
         trust_score: float = 0.6     # registration q needed to replace the tracked pose
         consistency_px: float = 8.0  # ... and the tracked points' median reprojection (px) at its pose
         edges: bool = True           # silhouette-to-edge cue in the fit and as the per-frame check (score)
-        edge_every: int = 3          # re-render the silhouette contour every N frames (it follows the pose between)
+        edge_every: int = 1          # the edge cue joins the fit (and re-scores) every N tracked frames
+        contour_every: int = 3       # the silhouette contour is re-sampled every N edge steps (it follows the pose between)
         edge_weight: float = 3.0     # weight of the edge cue against the points in the joint fit
-        min_score: float = 0.3       # score (edge cue: share of the contour on image edges) for ok
+        min_score: float = 0.4       # score (edge cue: share of the contour on image edges) for ok
         mode: str = "f2f"            # "f2f" (point tracking) or "refine" (full refinement every frame)
         refiner: Refiner.Params = field(default_factory=_default_refiner)  # registration settings
         init_iterations: int = 5     # registration iterations of init's own refinement
@@ -220,7 +236,8 @@ class TrackerGoTrack:
         self.pose = self.last_good = pose
         self.tracks = tracks if tracks is not None else self._seed(frame, pose, PointTracks.empty(), ())
         self._grey = frame.grey
-        self._since_reg = self._since_edge = 0
+        self._since_reg = self._frames_tracked = 0
+        self._edge_steps = -1  # the first edge step re-samples the contour
         self._reg_interval = self.params.register_every
         self._queue = []
         self.ok = self._tracking = True
@@ -271,21 +288,26 @@ class TrackerGoTrack:
         t2 = time.perf_counter()
         # points first (they carry the motion), then the edges join from there: an edge search
         # started at the previous pose would latch on to whatever edge lies nearest
-        res = fit([mod], self.pose, self.model.center, self.model.diameter, p.fit)
-        if edges:
-            res = fit([mod] + edges, res.pose, self.model.center, self.model.diameter, FitParams(iterations=2))
-        inl = mod.errors(res.pose) < p.threshold
+        pose = fit([mod], self.pose, self.model.center, self.model.diameter, p.fit).pose
+        for _ in range(p.edge_iterations if edges else 0):
+            pose = _gauss_newton_step([mod] + edges, pose, self.model.center, p.fit.damping)
+        inl = mod.errors(pose) < p.threshold
         t3 = time.perf_counter()
         st.add("f2f_flow", (t1 - t0) * 1e3)
         st.add("edges", (t2 - t1) * 1e3)
         st.add("f2f_fit", (t3 - t2) * 1e3)
         ratio = float(inl.sum() / max(n_vis, 1))
-        if inl.sum() < p.min_points or ratio < p.tau_i or not self.refiner.in_view(res.pose):
+        if inl.sum() < p.min_points or ratio < p.tau_i or not self.refiner.in_view(pose):
             return self._lose(ratio)
         keep = np.flatnonzero(use)[inl]
         self.tracks = PointTracks(tr.X[keep], moved[keep], tr.normals[keep])
-        self.pose = res.pose
-        self.score = self.edges.score(res.pose) if edges else ratio
+        self.pose = pose
+        if edges:
+            self.score = self.edges.score(pose)
+            if self._edge_steps % max(p.contour_every, 1) == 0 and self.score >= p.min_score:
+                self._reanchor(pose)
+        elif self.edges is None:
+            self.score = ratio
         self._grey = frame.grey
         st.f2f_accepted += 1
         self._since_reg += 1
@@ -297,20 +319,28 @@ class TrackerGoTrack:
         if self.ok:
             self.last_good = self.pose
 
+    def _reanchor(self, pose):
+        """Lift the tracked pixels onto the model at ``pose`` again: points seeded at a pose the edges
+        have since corrected would otherwise keep pulling back towards it."""
+        tr = self.tracks
+        hit, _, X, n = cast(self.caster.scene, pose, self.camera, tr.x)
+        if hit.sum() >= self.params.min_points:
+            self.tracks = PointTracks(X[hit], tr.x[hit], n[hit])
+
     def _edges_at(self, frame: Frame) -> list:
-        """[the silhouette-edge cue on ``frame``] (contour re-sampled every ``edge_every`` frames),
-        or [] without it or out of view."""
-        e = self.edges
-        if e is None:
+        """[the silhouette-edge cue on ``frame``] on every ``edge_every``-th tracked frame (contour
+        re-sampled every ``contour_every`` edge steps), else [] (also without the cue or out of view)."""
+        e, p = self.edges, self.params
+        self._frames_tracked += 1
+        if e is None or self._frames_tracked % max(p.edge_every, 1):
             return []
-        roi = object_roi(self.model, self.pose, self.camera, 2 * (e.search_px + self.params.lk_window))
+        roi = object_roi(self.model, self.pose, self.camera, 2 * (e.search_px + p.lk_window))
         if roi is None:
             return []
         e.set_frame(frame.grey, roi)
-        self._since_edge += 1
-        if self._since_edge >= self.params.edge_every or not len(e.X):
+        self._edge_steps += 1
+        if self._edge_steps % max(p.contour_every, 1) == 0 or not len(e.X):
             e.prepare(self.pose)
-            self._since_edge = 0
         return [e] if len(e.X) else []
 
     def _register(self, frame: Frame, pose):

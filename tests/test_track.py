@@ -6,7 +6,7 @@ import pytest
 import gotrack_cv as g
 from gotrack_cv.data.synthetic import make_sequence
 from gotrack_cv.errors import GoTrackError, InvalidInputError
-from gotrack_cv.geometry import rotation_error_deg, translation_error
+from gotrack_cv.geometry import perturb_pose, rotation_error_deg, transform_points, translation_error
 
 
 @pytest.fixture(scope="module")
@@ -118,3 +118,67 @@ def test_bad_input(box, camera, sequence):
     ok1, _ = tr.update(cv2.cvtColor(sequence[1].bgr, cv2.COLOR_BGR2GRAY))
     ok2, p2 = tr.update(cv2.cvtColor(sequence[2].bgr, cv2.COLOR_BGR2BGRA))
     assert ok1 and ok2 and rotation_error_deg(p2, sequence[2].pose) < 3.0
+
+
+@pytest.fixture(scope="module")
+def grey_box(box):
+    # the box's geometry without its texture: registration has nothing to match, tracking must not care
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return g.ObjectModel(box.vertices, box.faces, name="grey_box")
+
+
+def test_tracking_starts_when_registration_cannot(grey_box, camera, sequence):
+    tr = g.TrackerGoTrack.create(grey_box, camera)
+    tr.init(sequence[0].bgr, sequence[0].pose)  # its own refinement may disagree: the pose is trusted anyway
+    out = [tr.update(f.bgr) for f in sequence[1:20]]
+    rot = [rotation_error_deg(p, f.pose) for (_, p), f in zip(out, sequence[1:20])]
+    assert all(ok for ok, _ in out) and max(rot) < 3.0
+    assert tr.stats.f2f_accepted == 19 and tr.stats.lost_frames == 0
+
+
+def test_drift_is_corrected_without_appearance(grey_box, camera, sequence):
+    # the user's pose is 3 deg off, registration cannot help (grey model, and its refinement is never
+    # trusted here): the points seeded at that pose carry the error along; the silhouette edges pull it in
+    pts = grey_box.sample_points(300)
+
+    def px(P, T):  # mean reprojection distance of the model's surface points
+        return np.linalg.norm(camera.project(transform_points(P, pts)) - camera.project(transform_points(T, pts)), axis=1).mean()
+
+    pose0 = perturb_pose(sequence[0].pose, np.random.default_rng(0), 3.0, 0.0)
+    err = {}
+    for edges in (False, True):
+        params = g.TrackerGoTrack.Params(edges=edges, refiner=g.Refiner.Params(min_score=1.01))
+        tr = g.TrackerGoTrack.create(grey_box, camera, params)
+        tr.init(sequence[0].bgr, pose0)
+        for f in sequence[1:16]:
+            ok, pose = tr.update(f.bgr)
+        err[edges] = px(pose, sequence[15].pose)
+    assert px(pose0, sequence[0].pose) > 2.5
+    assert err[False] > 2.5 and err[True] < 1.2
+
+
+def test_a_wrong_pose_is_flagged(grey_box, camera, sequence):
+    rng = np.random.default_rng(1)
+    tr = g.TrackerGoTrack.create(grey_box, camera)
+    tr.init(sequence[0].bgr, perturb_pose(sequence[0].pose, rng, 15.0, 20.0))
+    oks = [tr.update(f.bgr)[0] for f in sequence[1:6]]
+    assert not any(oks) and tr.score < tr.params.min_score
+
+
+def test_time_while_lost_is_bounded(box, camera, slow_sequence):
+    frames = slow_sequence
+    blank = np.zeros_like(frames[0].bgr)
+    for budget, steps in ((1e-3, 0), (30.0, 1)):
+        tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(budget_ms=budget))
+        tr.init(frames[0].bgr, frames[0].pose)
+        tr.update(blank)  # lost
+        regs = tr.stats.registrations
+        for _ in range(3):
+            ok, _ = tr.update(blank)
+            assert not ok and tr.last_event == "lost"
+        # a tiny budget leaves no room for registration steps; the default runs them, spread over updates
+        assert (tr.stats.registrations - regs == 0) if steps == 0 else (tr.stats.registrations - regs >= 1)
+        assert tr.stats.reacquire_ms > 0 and "reacquire" in tr.stats.stage_ms
