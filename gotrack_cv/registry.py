@@ -45,9 +45,6 @@ class Registry:
         """Registered names, sorted."""
         return sorted(self._entries)
 
-    def __contains__(self, name) -> bool:
-        return isinstance(name, str) and name.lower() in self._entries
-
     def create(self, spec, /, **kwargs):
         """A plug-in from a registered name (``kwargs`` override the preset) or an object that
         :attr:`accepts` says is one already (returned unchanged, ``kwargs`` ignored)."""

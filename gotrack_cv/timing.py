@@ -32,7 +32,3 @@ class Timings:
         """Adds every stage of ``other`` (a :class:`Timings` or a dict of ms)."""
         for k, v in (other.ms if isinstance(other, Timings) else other).items():
             self.add(k, v)
-
-    def total(self) -> float:
-        """Sum over all stages, ms."""
-        return float(sum(self.ms.values()))
