@@ -185,19 +185,23 @@ def _run_local(fn, tasks, names, engine) -> RunResult:
             return False
         return True
 
-    # workers read these when they start (as Ray sets OMP_NUM_THREADS for its workers): BLAS and
-    # OpenMP threads of all workers together stay within the cores; results do not depend on them
-    saved = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update({k: str(threads) for k in THREAD_ENV})
     pool, inflight = new_pool(), {}
     out.startup_s = time.perf_counter() - t0
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
     with _bar(len(tasks), engine.desc) as bar:
         try:
+            # workers read these when they start (as Ray sets OMP_NUM_THREADS for its workers): the
+            # BLAS and OpenMP threads of all workers stay within the cores; results do not depend on them
+            os.environ.update({k: str(threads) for k in THREAD_ENV})
+            lone = None  # the suspect running alone
             while pending or suspects or inflight:
                 # at most one task per worker in flight, so that a dead worker implicates only those;
-                # suspects run alone until each has finished or used up its tries
-                while (suspects and not inflight) or (not suspects and pending and len(inflight) < engine.workers):
-                    i = (suspects or pending).popleft()
+                # suspects run alone, one after the other, until each has finished or used up its tries
+                while lone is None and (suspects or (pending and len(inflight) < engine.workers)):
+                    if suspects:  # (only after a break, when nothing is in flight)
+                        i = lone = suspects.popleft()
+                    else:
+                        i = pending.popleft()
                     out.attempts += 1
                     inflight[pool.submit(_run_one, fn, names[i], tasks[i], threads)] = i
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
@@ -206,6 +210,7 @@ def _run_local(fn, tasks, names, engine) -> RunResult:
                 alone, broken = len(inflight) == 1, []
                 for f in done:
                     i = inflight.pop(f)
+                    lone = None if i == lone else lone
                     exc = f.exception()
                     if exc is None:
                         out.results[i] = f.result()

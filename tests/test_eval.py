@@ -160,3 +160,25 @@ def test_ray_local_equals_serial_and_retries(dataset, tmp_path, monkeypatch):
     ray_run = evaluate(dataset, params, engine=Engine(workers=2, ray="local"))
     assert not ray_run.incomplete and len(list(tmp_path.iterdir())) == 1
     assert comparable(ray_run) == comparable(serial)
+
+
+def _slow_abs(x):
+    """A task for run_tasks: |x|, after 3 s for x == 0 (so that it is in flight when another dies)."""
+    import time
+
+    time.sleep(3.0 if x == 0 else 0.0)
+    return abs(x)
+
+
+@pytest.mark.slow
+def test_worker_killed_every_time_fails_alone(tmp_path, monkeypatch):
+    """A task that kills its worker on every try is reported; the task that was running beside it
+    is not charged for the broken pool (with no retries it still finishes), nor are the others."""
+    from gotrack_cv.parallel import run_tasks
+
+    monkeypatch.setenv(FAIL_DIR_ENV, str(tmp_path))
+    monkeypatch.setenv(FAIL_TASK_ENV, "t1:99:kill")
+    res = run_tasks(_slow_abs, [0, -1, -2, -3], ["t0", "t1", "t2", "t3"], Engine(workers=2, retries=0))
+    assert res.results == [0, None, 2, 3]
+    assert list(res.failed) == ["t1"] and "worker process died" in res.failed["t1"]
+    assert len(list(tmp_path.iterdir())) == 2  # t1: beside t0 (not charged), then alone (charged, failed)
