@@ -275,7 +275,6 @@ class PoseEstimator:
         s2 = s2 / line_sd + prior[top][:, None]
         best = s2.argmax(1)
         order = np.argsort(-s2[np.arange(M), best])
-        t2 = time.perf_counter()
         out: list[Candidate] = []
         for m in order:
             k = m * F * O + best[m]

@@ -23,6 +23,7 @@ import json
 import os
 import time
 import warnings
+import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -192,7 +193,7 @@ def describe_view(bgr: np.ndarray, mask: np.ndarray, p: OnboardingParams, n_cont
     sel = np.linspace(0, len(cont), n_contour_pts, endpoint=False).astype(int)
     contour = cont[sel]
     # contour features: mask-gradient orientation at evenly spaced contour pixels
-    mg, ma = gradients(cv2.GaussianBlur(m8 * 255, (5, 5), 0))
+    _, ma = gradients(cv2.GaussianBlur(m8 * 255, (5, 5), 0))
     k = np.linspace(0, len(cont), p.n_contour, endpoint=False).astype(int)
     c_xy = cont[k]
     xi, yi = c_xy[:, 0].astype(int), c_xy[:, 1].astype(int)
@@ -297,7 +298,7 @@ def onboard(model: ObjectModel, p: OnboardingParams | None = None, light: Light 
     if use_cache and path.exists():
         try:
             return _load(path)
-        except Exception as exc:  # corrupt, truncated or from another version: rebuild
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # corrupt or stale
             warnings.warn(f"template cache {path} is unreadable or stale ({exc}); rebuilding it", stacklevel=2)
     t = build_templates(model, p, light, progress)
     if use_cache:
