@@ -3,8 +3,8 @@
 - Tracker outputs: ours (``TrackerGoTrack`` defaults) tracks each sequence once without reset;
   per frame ``ok`` and ``score`` are compared with 5 cm / 5 deg success (ok = success %, score AUROC
   where both outcomes occur).
-- The per-frame check itself: on every second frame the ground truth is perturbed (0-12 deg,
-  0-12 % of the diameter) and the tracker's check (:class:`gotrack_cv.silhouette.SilhouetteEdges`:
+- The per-frame check itself: on every second frame the ground truth is perturbed (0-10 deg,
+  0-80 mm, so that both halves of the criterion matter) and the tracker's check (:class:`gotrack_cv.silhouette.SilhouetteEdges`:
   share of the silhouette contour on image edges) scores the perturbed pose; AUROC against the
   perturbed pose's success.  This is the number that says whether ``score`` ranks good poses above
   bad ones.
@@ -12,8 +12,7 @@
   5 deg / 5 mm): ok = success %, and the worst rotation error and ok share on frames 33-43 (where
   the tracker used to report ok at q 0.99 while drifting to 9.9 deg).
 
-Sequences: ``make_sequence`` variants and a domain-gap variant (test images drawn differently from
-the templates: :mod:`gotrack_cv.data.domain_gap`, one fixed gap per sequence).
+Sequences: those of ``benchmarks/track_synthetic.py`` (its four RBOT-like variants and the domain gap).
 
     python benchmarks/track_score.py --frames 40 --objects box           # quick look
     python benchmarks/track_score.py --cache /tmp/track_cache --doc docs/BENCHMARKS.md
@@ -31,37 +30,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, publish  # noqa: E402
 from refine_real import auroc  # noqa: E402
-from track_synthetic import load_sequence, objects  # noqa: E402
+from track_synthetic import VARIANTS, load_sequence, objects  # noqa: E402
 from gotrack_cv.data import meshes, synthetic  # noqa: E402
-from gotrack_cv.data.domain_gap import GapRenderer  # noqa: E402
-from gotrack_cv.data.images import PHOTOS, background  # noqa: E402
+from gotrack_cv.data.images import PHOTOS  # noqa: E402
 from gotrack_cv.f2f import Frame, object_roi  # noqa: E402
 from gotrack_cv.geometry import perturb_pose, rotation_error_deg  # noqa: E402
 from gotrack_cv.metrics import cm_deg_success  # noqa: E402
 from gotrack_cv.silhouette import SilhouetteEdges  # noqa: E402
 
 HEADING = "Tracking: ok and score against success (benchmarks/track_score.py)"
-VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion", "domain_gap")
-
-
-def gap_sequence(model, camera, n, seed, cache):
-    """A smooth trajectory drawn with a domain gap: the gap renderer's random draws (colour jitter,
-    light, clutter) are repeated every frame, so the scene stays the same while the object moves."""
-    path = cache and Path(cache) / f"{model.name.replace(' ', '_')}_domain_gap_{seed}_{n}"
-    if path and (path / "poses.npy").exists():
-        return np.load(path / "bgr.npy"), np.load(path / "poses.npy")
-    poses = synthetic.smooth_trajectory(model, camera, n, seed)
-    bg = background(camera.width, camera.height, seed, name=PHOTOS[seed % 9])
-    scene = GapRenderer(model, camera, seed=seed)
-    bgr = []
-    for i, T in enumerate(poses):
-        scene.rng = np.random.default_rng(seed)
-        bgr.append(scene.frame(T, bg, index=i).bgr)
-    bgr = np.stack(bgr)
-    if path:
-        path.mkdir(parents=True, exist_ok=True)
-        np.save(path / "bgr.npy", bgr), np.save(path / "poses.npy", poses)
-    return bgr, poses
 
 
 def track(model, camera, bgr, poses):
@@ -81,7 +58,7 @@ def perturbed(model, camera, bgr, poses, seed):
     rng = np.random.default_rng(seed)
     out = []
     for img, T in zip(bgr[::2], poses[::2]):
-        P = perturb_pose(T, rng, rng.uniform(0, 12), rng.uniform(0, 0.12) * model.diameter)
+        P = perturb_pose(T, rng, rng.uniform(0, 10), rng.uniform(0, 80))  # mm: both criteria matter
         roi = object_roi(model, P, camera, 2 * check.search_px)
         grey = Frame(img, camera).grey
         if roi is None or not check.prepare(P):
@@ -129,10 +106,7 @@ def main():
         t_all, p_all = [], []
         for i, (name, model) in enumerate(objs.items()):
             seed = args.seed + 10 * i
-            if variant == "domain_gap":
-                bgr, poses = gap_sequence(model, camera, args.frames, seed, args.cache)
-            else:
-                bgr, poses = load_sequence(model, camera, name, variant, args.frames, seed, args.cache)
+            bgr, poses = load_sequence(model, camera, name, variant, args.frames, seed, args.cache)
             t_all.append(track(model, camera, bgr, poses))
             p_all.append(perturbed(model, camera, bgr, poses, seed))
             print(variant, name, "done", file=sys.stderr, flush=True)
@@ -159,7 +133,7 @@ def main():
              "ours = `TrackerGoTrack` defaults, one run per sequence without reset.",
              "Success: 5 cm / 5 deg. Score AUROC (tracker): the tracker's own `score` against the success of "
              "its own estimate ('-' where every frame succeeded: no failures to rank). Check AUROC (perturbed): "
-             "the same check scoring ground truths perturbed by 0-12 deg and 0-12 % of the diameter.",
+             "the same check scoring ground truths perturbed by 0-10 deg and 0-80 mm.",
              "Demo: the `gotrack-cv demo` recipe (textured box, 120 frames, seed 0, photo background, initial "
              "error 5 deg / 5 mm)."]
     publish(args.doc, HEADING, notes, [table, "Targets:", targets])

@@ -1,4 +1,5 @@
-"""Tracking on synthetic RBOT-like sequences (640x512, four variants), RBOT protocol.
+"""Tracking on synthetic RBOT-like sequences (640x512, five variants: four RBOT-like ones and a
+domain gap, test images drawn differently from the templates), RBOT protocol.
 
 Every method tracks the same pre-rendered frames: ours (``TrackerGoTrack`` defaults), ours in
 ``mode="refine"`` (model-to-frame registration every frame), ``cv2.rapid`` Rapid / GOS / OLS, and a
@@ -29,11 +30,13 @@ import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, provenance, write_section  # noqa: E402
 from peers import CvRapid, Static  # noqa: E402
 from gotrack_cv.data import meshes, synthetic  # noqa: E402
+from gotrack_cv.data.domain_gap import GapRenderer  # noqa: E402
+from gotrack_cv.data.images import PHOTOS, background  # noqa: E402
 from gotrack_cv.eval import rbot_step  # noqa: E402
 from gotrack_cv.metrics import add, auc  # noqa: E402
 
 HEADING = "Tracking (benchmarks/track_synthetic.py)"
-VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion")
+VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion", "domain_gap")
 # cv2.rapid settings (search lines, search radius px, compute() calls per frame): the best success with
 # reset of TUNE_GRID with `--tune --frames 100 --seed 100` (held-out sequences, regular variant).
 # Radii >= 8 px or more calls drift faster on these textured objects over cluttered photos.
@@ -57,13 +60,26 @@ def make_methods(model, camera):
     return methods
 
 
+def gap_frames(model, camera, n, seed):
+    """A smooth trajectory drawn with a domain gap (:mod:`gotrack_cv.data.domain_gap`: test images drawn
+    differently from the templates); the gap renderer's random draws (colour jitter, light, clutter)
+    repeat every frame, so the scene stays the same while the object moves."""
+    poses = synthetic.smooth_trajectory(model, camera, n, seed)
+    bg = background(camera.width, camera.height, seed, name=PHOTOS[seed % 9])
+    scene = GapRenderer(model, camera, seed=seed)
+    for i, T in enumerate(poses):
+        scene.rng = np.random.default_rng(seed)
+        yield scene.frame(T, bg, index=i)
+
+
 def load_sequence(model, camera, name, variant, n, seed, cache):
     """(images N x H x W x 3 uint8, poses N x 4 x 4), rendered once (optionally cached as .npy)."""
     path = cache and Path(cache) / f"{name.replace(' ', '_')}_{variant}_{seed}_{n}"
     if path and (path / "poses.npy").exists():
         return np.load(path / "bgr.npy"), np.load(path / "poses.npy")
-    frames = list(tqdm(synthetic.make_sequence(model, camera, n, seed, variant), total=n, leave=False,
-                       desc=f"render {name} {variant} #{seed}"))
+    gen = gap_frames(model, camera, n, seed) if variant == "domain_gap" else \
+        synthetic.make_sequence(model, camera, n, seed, variant)
+    frames = list(tqdm(gen, total=n, leave=False, desc=f"render {name} {variant} #{seed}"))
     bgr, poses = np.stack([f.bgr for f in frames]), np.stack([f.pose for f in frames])
     if path:
         path.mkdir(parents=True, exist_ok=True)
@@ -170,7 +186,7 @@ def results_table(results):
 
 
 def stage_table(results):
-    stages = ("f2f_crop", "f2f_flow", "f2f_pnp", "m2f")
+    stages = ("f2f_flow", "edges", "f2f_fit", "seed", "m2f", "reacquire")
     rows = [[v, *(fmt(res[OURS]["stage_ms"].get(k, 0.0), ".2f") for k in stages),
              fmt(sum(res[OURS]["stage_ms"].values()), ".2f"), fmt(res[OURS]["ms_mean"], ".2f")]
             for v, res in results.items()]
@@ -287,8 +303,9 @@ def main():
         "mesh: " + ", ".join(f"{n} {s}" for n, (_, s) in CLASSICAL.items())
         + " (picked with `--tune --frames 100 --seed 100`: held-out sequences, regular variant).",
         "", results_table(results), "",
-        "Ours, mean ms per update by stage (f2f = frame-to-frame crop / flow / PnP; m2f = model-to-frame "
-        "registration incl. its PnP), and the update time measured around the call:", "",
+        "Ours, mean ms per update by stage (f2f_flow: Lucas-Kanade; edges: silhouette-edge cue set-up; "
+        "f2f_fit: point and edge fit; seed: new points; m2f: registration steps; reacquire: lost updates), "
+        "and the update time measured around the call:", "",
         stage_table(results), "", "Targets (ours):", "", target_table(results)])
     print(body)
     if args.doc:

@@ -48,11 +48,16 @@ class Frame:
 @dataclass
 class PointTracks:
     """``X`` (N, 3) model points, ``x`` (N, 2) their pixels in the last frame, ``normals`` (N, 3)
-    model-frame surface normals."""
+    model-frame surface normals, ``age`` (N,) frames each has been tracked (None: all 0)."""
 
     X: np.ndarray
     x: np.ndarray
     normals: np.ndarray
+    age: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.age is None:
+            self.age = np.zeros(len(self.X), np.int32)
 
     def __len__(self) -> int:
         return len(self.X)
@@ -62,11 +67,20 @@ class PointTracks:
         return PointTracks(np.zeros((0, 3)), np.zeros((0, 2), np.float32), np.zeros((0, 3)))
 
     def subset(self, keep) -> "PointTracks":
-        return PointTracks(self.X[keep], self.x[keep], self.normals[keep])
+        return PointTracks(self.X[keep], self.x[keep], self.normals[keep], self.age[keep])
+
+    def moved(self, keep, x) -> "PointTracks":
+        """The tracks ``keep`` (indices) at their new pixels ``x[keep]``, one frame older."""
+        return PointTracks(self.X[keep], x[keep], self.normals[keep], self.age[keep] + 1)
+
+    def weights(self, probation: int) -> np.ndarray:
+        """(N,) fit weights: a new point counts fully only after ``probation`` frames (one seeded
+        on an occluder inside the silhouette is dropped as an outlier before it can pull the pose)."""
+        return np.minimum(1.0, (self.age + 1.0) / max(probation, 1))
 
     def concat(self, other: "PointTracks") -> "PointTracks":
         return PointTracks(np.vstack([self.X, other.X]), np.vstack([self.x, other.x]).astype(np.float32),
-                           np.vstack([self.normals, other.normals]))
+                           np.vstack([self.normals, other.normals]), np.concatenate([self.age, other.age]))
 
 
 def cast(scene, pose, camera: Camera, uv, min_facing: float = MIN_FACING):

@@ -90,8 +90,10 @@ def _gauss_newton_step(modalities, pose, center, damping: float) -> np.ndarray:
 
 
 def _default_refiner() -> Refiner.Params:
-    # no rotated hypotheses inside a refinement: the tracker spreads its own over lost frames
-    return Refiner.Params(hypotheses_deg=0.0)
+    # GoTrack's registration (render -> match -> PnP): measured on the demo's init (5 deg off, textured
+    # box), "pnp" refines to 0.3 deg where the joint region + edge fit leaves 7.6; no rotated
+    # hypotheses inside a refinement: the tracker spreads its own over lost frames
+    return Refiner.Params(method="pnp", hypotheses_deg=0.0)
 
 
 class TrackerGoTrack:
@@ -109,7 +111,8 @@ class TrackerGoTrack:
         n_points: int = 200          # tracked points per object (well spread frame corners on the object)
         tau_i: float = 0.5           # share of the tracked points that must be fit inliers to accept a frame
         min_points: int = 12         # fewer fit inliers than this: lost
-        replenish: float = 0.7       # seed new points when fewer than this share of n_points remain
+        replenish: float = 0.7       # seed new points when fewer than this share of the last seeding remain
+        probation: int = 5           # a new point's fit weight grows to 1 over this many frames
         flow: object = "lk"          # "lk" (sparse pyramidal Lucas-Kanade) or a dense flow backend name/object
         flow_kwargs: dict = field(default_factory=dict)  # keyword arguments of a dense flow backend
         lk_window: int = 11          # Lucas-Kanade window (px)
@@ -127,6 +130,7 @@ class TrackerGoTrack:
         edges: bool = True           # silhouette-to-edge cue in the fit and as the per-frame check (score)
         edge_every: int = 1          # the edge cue joins the fit (and re-scores) every N tracked frames
         contour_every: int = 3       # the silhouette contour is re-sampled every N edge steps (it follows the pose between)
+        reanchor: bool = True        # lift the tracked pixels onto the model again at each re-sample when the edges agree
         edge_weight: float = 3.0     # weight of the edge cue against the points in the joint fit
         min_score: float = 0.4       # score (edge cue: share of the contour on image edges) for ok
         mode: str = "f2f"            # "f2f" (point tracking) or "refine" (full refinement every frame)
@@ -184,7 +188,7 @@ class TrackerGoTrack:
         self._queue = []
         self._step_ms = 0.0
         res = self.refiner.refine(img, T, self.params.init_iterations)
-        agreed = bool(res.score >= self.refiner.params.min_score and self.refiner.in_view(res.pose))
+        agreed = bool(res.ok)
         frame = self._frame(img)
         self._restart(frame, res.pose if agreed else T)
         self.score = float(res.score)
@@ -283,7 +287,7 @@ class TrackerGoTrack:
         if use.sum() < p.min_points:
             return self._lose(use.sum() / max(n_vis, 1))
         mod = PointModality(self.camera.K, tr.X[use], pinhole_pixels(self.camera, moved[use]),
-                            huber_px=p.threshold / 2)
+                            tr.weights(p.probation)[use], huber_px=p.threshold / 2)
         edges = self._edges_at(frame)
         t2 = time.perf_counter()
         # points first (they carry the motion), then the edges join from there: an edge search
@@ -300,11 +304,11 @@ class TrackerGoTrack:
         if inl.sum() < p.min_points or ratio < p.tau_i or not self.refiner.in_view(pose):
             return self._lose(ratio)
         keep = np.flatnonzero(use)[inl]
-        self.tracks = PointTracks(tr.X[keep], moved[keep], tr.normals[keep])
+        self.tracks = tr.moved(keep, moved)
         self.pose = pose
         if edges:
             self.score = self.edges.score(pose)
-            if self._edge_steps % max(p.contour_every, 1) == 0 and self.score >= p.min_score:
+            if p.reanchor and self._edge_steps % max(p.contour_every, 1) == 0 and self.score >= p.min_score:
                 self._reanchor(pose)
         elif self.edges is None:
             self.score = ratio
@@ -325,7 +329,7 @@ class TrackerGoTrack:
         tr = self.tracks
         hit, _, X, n = cast(self.caster.scene, pose, self.camera, tr.x)
         if hit.sum() >= self.params.min_points:
-            self.tracks = PointTracks(X[hit], tr.x[hit], n[hit])
+            self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
 
     def _edges_at(self, frame: Frame) -> list:
         """[the silhouette-edge cue on ``frame``] on every ``edge_every``-th tracked frame (contour
@@ -377,7 +381,7 @@ class TrackerGoTrack:
             return
         self._reg_interval = p.register_every
         hit, _, X, n = cast(self.caster.scene, new, self.camera, tr.x)
-        self.tracks = PointTracks(X[hit], tr.x[hit], n[hit])
+        self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
         self.pose = new
         self.stats.corrections += 1
 
@@ -408,7 +412,7 @@ class TrackerGoTrack:
                 if fit_.ok and fit_.inliers.sum() >= need and self.refiner.in_view(fit_.pose):
                     keep = np.flatnonzero(good)[fit_.inliers]
                     self.stats.reacquisitions += 1
-                    self._restart(frame, fit_.pose, PointTracks(tr.X[keep], moved[keep], tr.normals[keep]))
+                    self._restart(frame, fit_.pose, tr.moved(keep, moved))
                     self.tracks = self._seed(frame, self.pose, self.tracks, ())
                     self.score = float(fit_.inliers.mean())
                     return
