@@ -177,9 +177,9 @@ class TrackerGoTrack:
         """Start tracking at ``pose`` (4x4 model->camera, model units).
 
         The pose is trusted: points are seeded from the model rendered at it, so tracking runs
-        whether or not a registration can succeed on this object.  One refinement runs first; when
-        it is trustworthy (q >= ``trust_score``) tracking starts from its pose instead.  Returns
-        whether that refinement agreed.  Raises for malformed input (image of the wrong size, NaN
+        whether or not a registration can succeed on this object.  Up to ``init_iterations``
+        registration steps run first; when one is trustworthy (q >= ``trust_score``) tracking starts
+        from the best one's pose instead.  Returns whether a registration agreed.  Raises for malformed input (image of the wrong size, NaN
         pose, object behind the camera).
         """
         img, T = self.refiner.validate(image, pose, "pose")
@@ -187,17 +187,37 @@ class TrackerGoTrack:
         self._initialized = True
         self._queue = []
         self._step_ms = 0.0
-        res = self.refiner.refine(img, T, self.params.init_iterations)
-        agreed = bool(res.ok)
         frame = self._frame(img)
-        self._restart(frame, res.pose if agreed else T)
-        self.score = float(res.score)
+        best, best_q = self._init_registration(frame, T)
+        agreed = best is not None
+        self._restart(frame, best if agreed else T)
+        self.score = best_q
         if self.edges is not None:
             roi = object_roi(self.model, self.pose, self.camera, 2 * self.edges.search_px)
             if roi is not None:
                 self.edges.set_frame(frame.grey, roi)
                 self.score = self.edges.score(self.pose)
         return agreed
+
+    def _init_registration(self, frame: Frame, T):
+        """Up to ``init_iterations`` registration steps from ``T`` (GoTrack's render -> match -> PnP,
+        whatever ``Refiner.Params.method`` says): (best trusted pose or None, its q)."""
+        best, best_q, cur = None, 0.0, T
+        for _ in range(self.params.init_iterations):
+            try:
+                reg = self.refiner.register(frame.bgr, cur)
+            except InvalidInputError:  # the estimate went behind the camera
+                break
+            if reg.pose is None or not self.refiner.in_view(reg.pose):
+                break
+            if reg.q > best_q and self._trusted(reg.q, int(reg.correspondences.inliers.sum())):
+                best, best_q = reg.pose, float(reg.q)
+            converged = (rotation_error_deg(reg.pose, cur) < 0.1
+                         and np.linalg.norm(reg.pose[:3, 3] - cur[:3, 3]) < 1e-3 * self.model.diameter)
+            cur = reg.pose
+            if converged:
+                break
+        return best, best_q
 
     def update(self, image) -> tuple[bool, np.ndarray]:
         """Track into ``image``; returns ``(ok, pose)``.  Never raises for tracking failure."""
