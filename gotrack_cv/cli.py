@@ -398,7 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pose", required=True, help="coarse pose (JSON 4x4, R/t or rvec/tvec)")
     p.add_argument("--out", help="JSON output {pose, score, ok, ...}")
     p.add_argument("--overlay", help="overlay image (.png): input pose red, refined pose green")
-    p.add_argument("--iterations", type=int, default=5, help="registration iterations (default 5)")
+    p.add_argument("--iterations", type=int, default=5, help="registration iterations of the pnp method (default 5)")
     _add_backend_args(p, flow=False)
     p.set_defaults(func=cmd_refine)
 
