@@ -179,7 +179,9 @@ class TrackerGoTrack:
         The pose is trusted: points are seeded from the model rendered at it, so tracking runs
         whether or not a registration can succeed on this object.  Up to ``init_iterations``
         registration steps run first; when one is trustworthy (q >= ``trust_score``) tracking starts
-        from the best one's pose instead.  Returns whether a registration agreed.  Raises for malformed input (image of the wrong size, NaN
+        from the best one's pose instead.  Returns whether the tracker's own checks agree with the
+        start: a trusted registration, or the silhouette-edge score >= ``min_score`` there (also
+        ``ok`` until the first update).  Raises for malformed input (image of the wrong size, NaN
         pose, object behind the camera).
         """
         img, T = self.refiner.validate(image, pose, "pose")
@@ -189,15 +191,16 @@ class TrackerGoTrack:
         self._step_ms = 0.0
         frame = self._frame(img)
         best, best_q = self._init_registration(frame, T)
-        agreed = best is not None
-        self._restart(frame, best if agreed else T)
+        registered = best is not None
+        self._restart(frame, best if registered else T)
         self.score = best_q
         if self.edges is not None:
             roi = object_roi(self.model, self.pose, self.camera, 2 * self.edges.search_px)
             if roi is not None:
                 self.edges.set_frame(frame.grey, roi)
                 self.score = self.edges.score(self.pose)
-        return agreed
+            self.ok = self.score >= self.params.min_score
+        return bool(registered or self.ok)
 
     def _init_registration(self, frame: Frame, T):
         """Up to ``init_iterations`` registration steps from ``T`` (GoTrack's render -> match -> PnP,

@@ -132,7 +132,8 @@ def grey_box(box):
 
 def test_tracking_starts_when_registration_cannot(grey_box, camera, sequence):
     tr = g.TrackerGoTrack.create(grey_box, camera)
-    tr.init(sequence[0].bgr, sequence[0].pose)  # its own refinement may disagree: the pose is trusted anyway
+    # no registration can be trusted on a grey model; the silhouette-edge check agrees with the pose
+    assert tr.init(sequence[0].bgr, sequence[0].pose)
     out = [tr.update(f.bgr) for f in sequence[1:20]]
     rot = [rotation_error_deg(p, f.pose) for (_, p), f in zip(out, sequence[1:20])]
     assert all(ok for ok, _ in out) and max(rot) < 3.0
@@ -163,7 +164,7 @@ def test_drift_is_corrected_without_appearance(grey_box, camera, sequence):
 def test_a_wrong_pose_is_flagged(grey_box, camera, sequence):
     rng = np.random.default_rng(1)
     tr = g.TrackerGoTrack.create(grey_box, camera)
-    tr.init(sequence[0].bgr, perturb_pose(sequence[0].pose, rng, 15.0, 20.0))
+    assert not tr.init(sequence[0].bgr, perturb_pose(sequence[0].pose, rng, 15.0, 20.0))
     oks = [tr.update(f.bgr)[0] for f in sequence[1:6]]
     assert not any(oks) and tr.score < tr.params.min_score
 
