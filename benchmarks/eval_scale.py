@@ -2,8 +2,10 @@
 
 Generates a 4-object BOP dataset (one textured box per scene, ``write_bop``, RBOT camera 640x512)
 and runs the same evaluation (``gotrack_cv.eval.evaluate``, what ``gotrack-cv eval`` calls) on each
-engine, in this order, each starting cold (meshes and what is built from them are loaded again):
-serial, 2 local worker processes, a local Ray with 2 CPUs.  Prints and publishes the wall time
+engine, each run starting cold (meshes and what is built from them are loaded again): serial, 2
+local worker processes, a local Ray with 2 CPUs; ``--repeats 2`` runs them in the order
+serial, workers, ray, ray, workers, serial and averages, so that a load that drifts during the run
+(a shared machine) weighs on every engine alike.  Prints and publishes the wall time
 ratio against serial, the per-task overhead (``(workers x wall - sum of task times) / tasks``: worker
 start-up, imports, scheduling, idle ends), the task time inflation (sum of task times against the
 serial run's: 2 processes sharing the cores and caches) and whether every result (records in order,
@@ -11,7 +13,7 @@ BOP CSV without the time column, summary without ms) equals the serial run's; th
 for YCB-V's 4123 BOP19 targets on a 10-node cluster from the measured per-target time.
 
     nice -n 5 python benchmarks/eval_scale.py --quick
-    nice -n 5 python benchmarks/eval_scale.py --frames 40 --doc docs/BENCHMARKS.md
+    nice -n 5 python benchmarks/eval_scale.py --frames 40 --repeats 2 --doc docs/BENCHMARKS.md
 """
 from __future__ import annotations
 
@@ -77,6 +79,7 @@ def main():
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--engines", default="serial,workers,ray", help="subset of serial,workers,ray")
     ap.add_argument("--data", help="dataset folder to write (default: a temporary folder, removed)")
+    ap.add_argument("--repeats", type=int, default=1, help="runs per engine, in alternating order (ABC CBA ...)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="2 objects x 6 frames, chunk 3: a smoke test")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
@@ -97,19 +100,26 @@ def main():
         engines = {"serial": Engine(workers=1), "workers": Engine(workers=args.workers),
                    "ray": Engine(workers=args.workers, ray="local")}
         wanted = [e.strip() for e in args.engines.split(",") if e.strip()]
+        if "ray" in wanted:
+            try:
+                import ray  # noqa: F401
+            except ImportError:
+                print("ray is not installed (pip install gotrack_cv[ray]): skipping --ray")
+                wanted.remove("ray")
         results = {}
-        for name in wanted:
-            if name == "ray":
-                try:
-                    import ray  # noqa: F401
-                except ImportError:
-                    print("ray is not installed (pip install gotrack_cv[ray]): skipping --ray")
-                    continue
-            out = root / f"eval_{name}"
-            report, wall = run(split, params, engines[name], out)
-            results[name] = dict(report=report, wall=wall, csv=csv_rows(next(out.glob("*.csv"))),
-                                 load=os.getloadavg()[0])
-            print(f"{name}: {wall:.1f} s")
+        for rep in range(args.repeats):
+            for name in (wanted if rep % 2 == 0 else wanted[::-1]):
+                out = root / f"eval_{name}_{rep}"
+                report, wall = run(split, params, engines[name], out)
+                r = results.setdefault(name, dict(runs=[], walls=[], loads=[]))
+                r["runs"].append((report, csv_rows(next(out.glob("*.csv")))))
+                r["walls"].append(wall)
+                r["loads"].append(os.getloadavg()[0])
+                print(f"{name}: {wall:.1f} s")
+        for r in results.values():
+            r["report"], r["csv"] = r["runs"][0]
+            r["busy"] = sum(sum(rp.task_seconds) for rp, _ in r["runs"]) / len(r["runs"])
+            r["wall"], r["load"] = sum(r["walls"]) / len(r["walls"]), max(r["loads"])
         load1 = os.getloadavg()[0]
     finally:
         if tmp is not None:
@@ -120,18 +130,20 @@ def main():
     for name, r in results.items():
         rep, wall = r["report"], r["wall"]
         n_tasks, n_targets = len(rep.task_seconds), len(rep.records)
-        busy = sum(rep.task_seconds)
+        busy = r["busy"]  # sum of task times, mean over the runs
         k = 1 if name == "serial" else args.workers
-        same = (comparable(rep) == comparable(base["report"]) and r["csv"] == base["csv"]) if base else None
-        rows.append([engines[name].label, f"{wall:.1f}", f"{base['wall'] / wall:.2f}" if base else "-",
+        same = all(comparable(rp) == comparable(base["report"]) and c == base["csv"] for rp, c in r["runs"]) \
+            if base else None
+        rows.append([engines[name].label, f"{wall:.1f}" + (f" ({', '.join(f'{w:.0f}' for w in r['walls'])})"
+                                                          if len(r["walls"]) > 1 else ""), f"{base['wall'] / wall:.2f}" if base else "-",
                      f"{n_tasks} ({rep.run.attempts} attempts)", f"{busy:.1f}",
-                     f"{busy / sum(base['report'].task_seconds):.2f}" if base else "-",
+                     f"{busy / base['busy']:.2f}" if base else "-",
                      f"{(k * wall - busy) / n_tasks:.2f}", f"{1e3 * busy / n_targets:.0f}",
                      f"{rep.run.startup_s:.1f}", "-" if same is None else ("yes" if same else "NO"),
                      f"{r['load']:.1f}"])
-    table = markdown_table(["engine", "wall s", "x serial", "tasks", "sum of task s", "task time vs serial",
+    table = markdown_table(["engine", "wall s (mean of runs)", "x serial", "tasks", "sum of task s", "task time vs serial",
                             "overhead s per task", "ms per target (task time)", "engine start s",
-                            "results = serial", "load avg after"], rows)
+                            "results = serial", "max load avg after a run"], rows)
 
     def ratio(a, b):
         return results[a]["wall"] / results[b]["wall"] if a in results and b in results else None
@@ -158,7 +170,7 @@ def main():
              "workers at the end; task time vs serial > 1 means the tasks themselves ran slower (2 processes "
              "sharing 2 cores, their caches and memory bandwidth)."]
     if base and n_targets:
-        per_target = sum(base["report"].task_seconds) / n_targets
+        per_target = base["busy"] / n_targets
         eff = (speedup / args.workers) if speedup else None
         workers_total = CLUSTER_NODES * (os.cpu_count() or 1)
         hours_serial = YCBV_TARGETS * per_target / 3600
