@@ -58,7 +58,8 @@ def csv_rows(path: Path) -> list:
 def run(split: Path, params, engine, out: Path):
     from gotrack_cv import eval as ev
 
-    ev._load_mesh_version.cache_clear()  # every engine starts cold, like a fresh `gotrack-cv eval`
+    ev._load_mesh_version.cache_clear()  # every run starts cold, like a fresh `gotrack-cv eval` on new nodes:
+    os.environ["GOTRACK_CV_CACHE"] = str(out / "cache")  # no mesh or viewpoint cache from an earlier run
     t0 = time.perf_counter()
     report = ev.evaluate(split, params, engine=engine)
     report.write(out)
@@ -165,7 +166,8 @@ def main():
              + f"; {n_targets} targets.",
              f"Load average (1 min) {load0:.1f} before, {load1:.1f} after, on {os.cpu_count()} cores: the machine "
              "is shared, so speed-ups are depressed when the load exceeds the core count.",
-             "Each engine starts cold (meshes reloaded, region sparse views rebuilt per process). Overhead per task "
+             "Each run starts cold (meshes reloaded, an empty GOTRACK_CV_CACHE: what is built from a mesh is "
+             "built again, once per process or read from that run's disk cache). Overhead per task "
              "= (workers x wall - sum of task times) / tasks: worker start-up and imports, scheduling, idle "
              "workers at the end; task time vs serial > 1 means the tasks themselves ran slower (2 processes "
              "sharing 2 cores, their caches and memory bandwidth)."]
