@@ -83,3 +83,19 @@ def test_bad_input(box, camera, two):
     with pytest.raises(g.InvalidTypeError, match="camera"):
         g.MultiTracker.create("camera")
     assert len(mt) == 0
+
+
+def test_objects_occlude_each_other(box, blob, camera):
+    # the box in front covers 28-39 % of the blob: the blob's tracked points never sit on the box
+    frames, poses = _scene([box, blob], camera, 8, [np.array([40.0, 20, -100]), np.array([60.0, 0, 150])])
+    mt = g.MultiTracker.create(camera)
+    mt.add(box, frames[0], poses[0][0])
+    mt.add(blob, frames[0], poses[1][0])
+    front = g.RaycastRenderer(box)
+    for i in range(1, len(frames)):
+        res = mt.update(frames[i])
+        assert all(ok for ok, _ in res)
+        cover = front.render(poses[0][i], camera, roi=True).mask
+        x = np.round(mt.trackers[1].tracks.x).astype(int)
+        assert len(x) >= 12 and not cover[x[:, 1], x[:, 0]].any()
+        assert rotation_error_deg(res[1][1], poses[1][i]) < 3.0
