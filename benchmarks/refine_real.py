@@ -61,6 +61,7 @@ METHODS = {
     "region": _refiner(joint=dict(edge_weight=0.0)),               # joint fit, region cue only
     "edges": _refiner(joint=dict(region_weight=0.0)),              # joint fit, edge cue only
     "fit-only": _refiner(joint=dict(registrations=0)),             # joint fit, no registration
+    "keep-reg": _refiner(joint=dict(keep_registration=True)),      # the registration's PnP pose competes too
 }
 
 

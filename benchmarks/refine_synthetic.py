@@ -1,12 +1,19 @@
-"""Pose refinement on synthetic images: textured objects rendered over real photos.
+"""Pose refinement on synthetic images: objects rendered over real photos.
+
+``--data gap`` (the main benchmark): test images drawn differently from the templates
+(:mod:`gotrack_cv.data.domain_gap`: Phong + coloured light, albedo jitter, white balance,
+look-alike clutter, blur, noise).  ``--data plain``: drawn like the templates (Lambert), a sanity
+check only - it flatters appearance matchers.
 
 For each object x perturbation level, the same perturbed poses go to every method: no refinement
-(pose0 itself), gotrack_cv's Refiner with each matcher in ``--matchers``, and ``cv2.rapid.Rapid``
-used as a refiner.  Prints a markdown table (ADD / ADD-S < 0.1 d recall, median errors, ok-rate,
-timings), a speed line (one 224 px iteration on the 50k-triangle mesh) and the issue's targets.
+(pose0 itself), gotrack_cv's Refiner with each method in ``--refiners`` and each matcher in
+``--matchers``, and ``cv2.rapid.Rapid`` used as a refiner.  Prints a markdown table (ADD / ADD-S <
+0.1 d recall, median errors, ok-rate, timings), a speed line (one 224 px registration on the
+50k-triangle mesh) and the issue's targets.
 
     python benchmarks/refine_synthetic.py --quick
-    python benchmarks/refine_synthetic.py --samples 30 --matchers flow,xfeat,xfeat+flow --doc docs/BENCHMARKS.md
+    python benchmarks/refine_synthetic.py --samples 10 --doc docs/BENCHMARKS.md
+    python benchmarks/refine_synthetic.py --data plain --samples 30 --doc docs/BENCHMARKS.md
 """
 from __future__ import annotations
 
@@ -24,12 +31,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, provenance, write_section  # noqa: E402
 from peers import RAPID_SCHEDULE, NoRefinement, RapidRefiner  # noqa: E402
-from gotrack_cv.data import meshes, synthetic  # noqa: E402
+from gotrack_cv.data import domain_gap, meshes, synthetic  # noqa: E402
 from gotrack_cv.geometry import (perturb_pose, rotation_error_deg,  # noqa: E402
                                  translation_error)
 from gotrack_cv.metrics import add, adds  # noqa: E402
 
 HEADING = "Refinement (benchmarks/refine_synthetic.py)"
+GAP_HEADING = "Refinement across a domain gap (benchmarks/refine_synthetic.py --data gap)"
 LEVELS = (5, 15, 30)                 # degrees, and mm for a 150 mm object
 REF_DIAMETER = 150.0                 # translation = level mm * diameter / REF_DIAMETER
 RECALL_TARGETS = {5: 99.0, 15: 95.0, 30: 75.0}   # ADD < 0.1 d recall, textured objects
@@ -60,8 +68,8 @@ def summarize(res, model, frames, points, ours):
 
 def speed(model, camera, frames, matcher, n):
     """Median ms per stage of one 224 px iteration (no hypotheses) from a 5 deg error."""
-    ref = gt.Refiner.create(model, camera, gt.Refiner.Params(matcher=matcher, crop_size=224, iterations=1,
-                                                             hypotheses_deg=0))
+    ref = gt.Refiner.create(model, camera, gt.Refiner.Params(method="pnp", matcher=matcher, crop_size=224,
+                                                             iterations=1, hypotheses_deg=0))
     rng = np.random.default_rng(1)
     ref.refine(frames[0].bgr, frames[0].pose)  # warm-up
     tms = [ref.refine(f.bgr, perturb_pose(f.pose, rng, 5, 5 * model.diameter / REF_DIAMETER)).timings
@@ -77,12 +85,15 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=int, default=30, help="frames per object (each is tried at every level)")
     ap.add_argument("--matchers", default="flow", help=f"comma list of {gt.available_matchers()}")
+    ap.add_argument("--refiners", default="joint,pnp", help="comma list of Refiner methods: joint, pnp")
+    ap.add_argument("--data", default="gap", choices=("gap", "plain"),
+                    help="gap: test images drawn differently from the templates (main); plain: drawn alike")
     ap.add_argument("--slow-samples", type=int, help="frames for the matchers after the first one (slower)")
     ap.add_argument("--speed-samples", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="3 samples, smoke test")
     ap.add_argument("--json", help="write all numbers to this file")
-    ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
+    ap.add_argument("--doc", help=f"replace the '## {GAP_HEADING}' (--data gap) or '## {HEADING}' section of this file")
     args = ap.parse_args()
     if args.quick:
         args.samples, args.speed_samples, args.slow_samples = 3, 3, None
@@ -90,17 +101,25 @@ def main():
     matchers = [m.strip() for m in args.matchers.split(",") if m.strip()]
     camera = synthetic.rbot_camera()
     objs = objects()
-    methods = ["no refinement"] + [f"ours ({m})" for m in matchers] + ["cv2.rapid"]
+    refiner_methods = [r.strip() for r in args.refiners.split(",") if r.strip()]
+    ours = [(r, m) for r in refiner_methods for m in matchers]
+    methods = ["no refinement"] + [f"ours ({r}, {m})" for r, m in ours] + ["cv2.rapid"]
     slow = min(args.slow_samples or args.samples, args.samples)
     n_frames = {m: slow if m in methods[2:-1] else args.samples for m in methods}
     bar = tqdm(total=len(objs) * len(LEVELS) * sum(n_frames.values()), desc="refine", unit="pose")
     rows, speeds = [], {}
     t_start = time.perf_counter()
     for k, (name, (model, textured)) in enumerate(objs.items()):
-        frames = list(synthetic.make_refinement_samples(model, camera, args.samples, args.seed + k))
+        if args.data == "gap":
+            others = [m for n, (m, _) in objs.items() if n != name][:1]
+            frames = list(domain_gap.make_gap_samples(model, camera, args.samples, args.seed + k, others=others))
+        else:
+            frames = list(synthetic.make_refinement_samples(model, camera, args.samples, args.seed + k))
         points = model.sample_points(1000)
         refiners = dict(zip(methods, [NoRefinement()] + [gt.Refiner.create(model, camera, gt.Refiner.Params(
-            matcher=m, seed=args.seed)) for m in matchers] + [RapidRefiner(model, camera)]))
+            method=r, matcher=m, seed=args.seed)) for r, m in ours] + [RapidRefiner(model, camera)]))
+        for ref in refiners.values():  # warm-up (one-off model preprocessing is not a refinement's cost)
+            ref.refine(frames[0].bgr, frames[0].pose)
         for j, level in enumerate(LEVELS):
             rng = np.random.default_rng([args.seed, k, j])
             trans = level * model.diameter / REF_DIAMETER
@@ -142,12 +161,19 @@ def main():
     body = "\n".join([
         f"- Command: `{prov['command']}`",
         f"- Machine: {prov['machine']}; date {prov['date']}; commit `{prov['commit']}`; wall {wall / 60:.1f} min.",
-        f"- Data: {args.samples} frames per object (n: those used per cell) from `make_refinement_samples` (RBOT camera 640x512, object "
+        f"- Data: {args.samples} frames per object (n: those used per cell) from "
+        + ("`domain_gap.make_gap_samples` (drawn differently from the templates: Blinn-Phong with specular "
+           "highlights and coloured light, albedo hue/saturation/gain jitter, white-balance shift, clutter = renders "
+           "of this and another mesh and photo crops, blur 0.8 px, noise 4; "
+           if args.data == "gap" else "`make_refinement_samples` (drawn like the templates: Lambert; sanity check; ")
+        + "RBOT camera 640x512, object "
         "spanning ~30% of the image width, random real photo background and light); every frame is perturbed "
         "once per level by exactly the stated rotation (random axis, about the object origin) and translation "
         f"(random direction). Translation = level mm x diameter / {REF_DIAMETER:g} mm (diameters: "
         + ", ".join(f"{n} {m.diameter:.0f} mm" for n, (m, _) in objs.items()) + ").",
-        "- Ours: `Refiner` defaults (224 px crop, 5 iterations, hypotheses at 20 deg when not ok). "
+        "- Ours: `Refiner` defaults with `method` joint (region + edge fit, 2 registrations, point refit; "
+        "docs/METHOD.md, section Refinement on real photographs) or pnp (224 px crop, 5 iterations, hypotheses "
+        "at 20 deg when not ok); both return the start pose when not ok. "
         "ok=success: share of samples where `ok` equals ADD < 0.1 d. iters counts hypothesis iterations too.",
         "- Timings are wall-clock and grow with the machine's load (other jobs share the cores; see the load "
         "average above).",
@@ -159,7 +185,7 @@ def main():
         "Recall targets (ADD < 0.1 d on the textured objects over real photos):", "", target_table])
     print(body)
     if args.doc:
-        write_section(args.doc, HEADING, body)
+        write_section(args.doc, GAP_HEADING if args.data == "gap" else HEADING, body)
     if args.json:
         Path(args.json).write_text(json.dumps(dict(provenance=prov, samples=args.samples, wall_s=wall,
                                                    rapid_schedule=RAPID_SCHEDULE, rows=rows, speed=speeds), indent=1))

@@ -40,6 +40,9 @@ class JointParams:
     edge_weight: float = 1.0              # weight of the edge cue (0: off)
     registrations: int = 2                # render -> match -> PnP registrations from the fitted pose (0: none)
     point_weight: float = 1.0             # weight of their PnP inliers in a fine refit (0: no refit)
+    refit_scales: tuple = (2, 1)          # scales of that refit ...
+    refit_iterations: int = 3             # ... and its Gauss-Newton steps per scale
+    keep_registration: bool = False       # also offer the registration's own PnP pose as a candidate
     point_huber_px: float = 2.0           # Huber threshold of those correspondences (px)
     step_rot: float = 1000.0              # per-step Tikhonov damping of rotation (1 / rad^2) ...
     step_trans: float = 2e4               # ... and of translation (1 / diameter^2), as ICG's

@@ -267,8 +267,9 @@ class Refiner:
 
     def _refine_joint(self, img, T, iterations, mask) -> RefineResult:
         """Joint fit from ``T``; then ``registrations`` model-to-frame registrations (render ->
-        match -> PnP) from the fitted pose, and (``point_weight`` > 0) a fine refit with their PnP
-        inliers as a point cue.  The best-scoring of start, fit, registration and refit is kept."""
+        match -> PnP) from the fitted pose, and (``point_weight`` > 0) a fine refit of the fitted
+        pose with their PnP inliers as a low-weight robust point cue.  The best-scoring of start,
+        fit, refit (and, with ``keep_registration``, the registration's own pose) is kept."""
         p, jp = self.params, self.params.joint
         out = RefineResult(T.copy())
         tm = Timings(out.timings)
@@ -286,12 +287,13 @@ class Refiner:
                 reg.registration, c, reg.n_matches, reg.n_inliers
             out.iterations += reg.iterations
             if reg.registration is not None and reg.registration.pose is not None:
-                candidates.append(reg.pose)
+                if jp.keep_registration:
+                    candidates.append(reg.pose)
                 if jp.point_weight > 0:
                     with tm.stage("fit"):
                         pts = (c.points3d[c.inliers], c.points2d[c.inliers], c.weights[c.inliers])
-                        candidates.append(self.joint.run(img, reg.pose, pts, scales=jp.scales[-2:],
-                                                         iterations=iterations))
+                        candidates.append(self.joint.run(img, pose, pts, scales=jp.refit_scales,
+                                                         iterations=jp.refit_iterations))
         with tm.stage("score"):
             scored = [(self.joint.score(img, P), i, P) for i, P in enumerate(candidates)
                       if np.isfinite(P).all() and self.in_view(P)]
