@@ -120,6 +120,7 @@ def main():
         for r in results.values():
             r["report"], r["csv"] = r["runs"][0]
             r["busy"] = sum(sum(rp.task_seconds) for rp, _ in r["runs"]) / len(r["runs"])
+            r["cpu"] = sum(sum(rp.task_cpu_seconds) for rp, _ in r["runs"]) / len(r["runs"])
             r["wall"], r["load"] = sum(r["walls"]) / len(r["walls"]), max(r["loads"])
         load1 = os.getloadavg()[0]
     finally:
@@ -135,22 +136,22 @@ def main():
         k = 1 if name == "serial" else args.workers
         same = all(comparable(rp) == comparable(base["report"]) and c == base["csv"] for rp, c in r["runs"]) \
             if base else None
-        rows.append([engines[name].label, f"{wall:.1f}" + (f" ({', '.join(f'{w:.0f}' for w in r['walls'])})"
-                                                          if len(r["walls"]) > 1 else ""), f"{base['wall'] / wall:.2f}" if base else "-",
+        walls = f"{wall:.1f}" + (f" ({', '.join(f'{w:.0f}' for w in r['walls'])})" if len(r["walls"]) > 1 else "")
+        rows.append([engines[name].label, walls, f"{base['wall'] / wall:.2f}" if base else "-",
                      f"{n_tasks} ({rep.run.attempts} attempts)", f"{busy:.1f}",
-                     f"{busy / base['busy']:.2f}" if base else "-",
+                     f"{busy / base['busy']:.2f}" if base else "-", f"{r['cpu']:.1f}",
                      f"{(k * wall - busy) / n_tasks:.2f}", f"{1e3 * busy / n_targets:.0f}",
                      f"{rep.run.startup_s:.1f}", "-" if same is None else ("yes" if same else "NO"),
                      f"{r['load']:.1f}"])
-    table = markdown_table(["engine", "wall s (mean of runs)", "x serial", "tasks", "sum of task s", "task time vs serial",
-                            "overhead s per task", "ms per target (task time)", "engine start s",
+    table = markdown_table(["engine", "wall s (mean of runs)", "x serial", "tasks", "sum of task s",
+                            "task time vs serial", "sum of task CPU s", "overhead s per task", "ms per target (task time)", "engine start s",
                             "results = serial", "max load avg after a run"], rows)
 
     def ratio(a, b):
         return results[a]["wall"] / results[b]["wall"] if a in results and b in results else None
 
     speedup, ray_vs = (1 / ratio("workers", "serial") if ratio("workers", "serial") else None), ratio("ray", "workers")
-    same_all = all(r[9] == "yes" for r in rows[1:]) if base and len(rows) > 1 else None
+    same_all = all(r[10] == "yes" for r in rows[1:]) if base and len(rows) > 1 else None
     fmt = lambda x, s=".2f": "-" if x is None else format(x, s)  # noqa: E731
     targets = markdown_table(["target", "measured", "met"], [
         [f"{args.workers} workers >= 1.7x faster than serial", fmt(speedup) + "x",
@@ -170,7 +171,9 @@ def main():
              "built again, once per process or read from that run's disk cache). Overhead per task "
              "= (workers x wall - sum of task times) / tasks: worker start-up and imports, scheduling, idle "
              "workers at the end; task time vs serial > 1 means the tasks themselves ran slower (2 processes "
-             "sharing 2 cores, their caches and memory bandwidth)."]
+             "sharing 2 cores, their caches and memory bandwidth, and other jobs); task CPU s (process CPU "
+             "time, all threads) does not grow with the load: similar CPU with more wall time means waiting "
+             "for a core."]
     if base and n_targets:
         per_target = base["busy"] / n_targets
         eff = (speedup / args.workers) if speedup else None

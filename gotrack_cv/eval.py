@@ -88,6 +88,7 @@ class TaskResult:
     name: str
     records: list  # dicts: scene_id, im_id, obj_id, instance, ok, score, event, time, counted, success, errors, pose
     seconds: float  # wall time of the task inside its worker, mesh loading included
+    cpu_seconds: float  # CPU time of the worker process (all threads) during the task
     tracker_stats: dict | None = None  # track mode: TrackerStats.as_dict() at the end of the sequence
 
 
@@ -266,7 +267,7 @@ def run_task(task: EvalTask) -> TaskResult:
     from .geometry import perturb_pose, rotation_error_deg, translation_error
     from .metrics import add, adds, mspd, mssd, symmetries_from_models_info
 
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     p, info = task.params, task.info
     scene = read_scene(task.scene_dir)
     model = _load_mesh(task.mesh)
@@ -305,7 +306,7 @@ def run_task(task: EvalTask) -> TaskResult:
             adds=adds(T, Tgt, pts), mssd=mssd(T, Tgt, pts, syms), mspd=mspd(T, Tgt, pts, cam, syms), diameter=diam,
             width=cam.width, pose=np.array(T, dtype=np.float64)))
     stats = est.stats.as_dict() if track else None
-    return TaskResult(task.name, records, time.perf_counter() - t_start, stats)
+    return TaskResult(task.name, records, time.perf_counter() - t_start, time.process_time() - cpu_start, stats)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -324,6 +325,7 @@ class EvalReport:
     task_errors: dict  # task name -> last error
     run: RunResult  # timings and attempts of the engine
     task_seconds: list  # wall time of each finished task inside its worker
+    task_cpu_seconds: list  # CPU time of each finished task (its worker process, all threads)
 
     def table(self) -> list[str]:
         """Header line and the right-aligned summary table, as printed by ``gotrack-cv eval``."""
@@ -433,4 +435,4 @@ def evaluate(dataset, params: EvalParams | None = None, mesh=None, models=None,
     table.append(("all", _summarize(records, p)))
     return EvalReport(str(dataset), p, records, [(n, s) for n, s in table if s], series,
                       [t.name for t in tasks if t.name in run.failed], dict(run.failed), run,
-                      [r.seconds for _, r in done])
+                      [r.seconds for _, r in done], [r.cpu_seconds for _, r in done])
