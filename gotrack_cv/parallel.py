@@ -17,7 +17,8 @@ failing is reported in :attr:`RunResult.failed` with its last error; every other
 Testing hook (fault injection, used by tests/test_eval.py): the environment variable
 ``GOTRACK_CV_FAIL_TASK="<task name>:<n>"`` makes the task of that name fail its first ``n``
 attempts with a RuntimeError; ``"<task name>:<n>:kill"`` ends its worker process with SIGKILL
-instead (local processes and Ray only: serially, that process is this one).  Attempts are counted in files in the folder ``GOTRACK_CV_FAIL_DIR``, which must be set
+instead (local processes and Ray only: serially, that process is this one); several such
+specs go separated by ``;``.  Attempts are counted in files in the folder ``GOTRACK_CV_FAIL_DIR``, which must be set
 and visible to every worker.
 """
 from __future__ import annotations
@@ -93,13 +94,11 @@ def _error_line(exc) -> str:
 
 def _injected_fault(name: str) -> None:
     """The testing hook of the module docstring."""
-    spec = os.environ.get(FAIL_TASK_ENV)
-    if not spec:
+    specs = [sp.split(":") for sp in os.environ.get(FAIL_TASK_ENV, "").split(";") if sp]
+    spec = next((sp for sp in specs if sp[0] == name), None)
+    if spec is None:
         return
-    target, _, rest = spec.partition(":")
-    if target != name:
-        return
-    n, _, how = rest.partition(":")
+    n, how = spec[1], (spec[2] if len(spec) > 2 else "")
     folder = os.environ.get(FAIL_DIR_ENV)
     if not folder:
         raise InvalidInputError(f"{FAIL_TASK_ENV} is set but {FAIL_DIR_ENV} (folder of attempt counters) is not")

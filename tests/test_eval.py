@@ -156,9 +156,9 @@ def test_ray_local_equals_serial_and_retries(dataset, tmp_path, monkeypatch):
     params = EvalParams(mode="refine", chunk=2)
     serial = evaluate(dataset, params)
     monkeypatch.setenv(FAIL_DIR_ENV, str(tmp_path))
-    monkeypatch.setenv(FAIL_TASK_ENV, "scene 1 obj 1 im 2-3:1")
+    monkeypatch.setenv(FAIL_TASK_ENV, "scene 1 obj 1 im 2-3:1;scene 2 obj 2 im 0-1:1:kill")
     ray_run = evaluate(dataset, params, engine=Engine(workers=2, ray="local"))
-    assert not ray_run.incomplete and len(list(tmp_path.iterdir())) == 1
+    assert not ray_run.incomplete and len(list(tmp_path.iterdir())) == 2  # an exception, a killed worker
     assert comparable(ray_run) == comparable(serial)
 
 
