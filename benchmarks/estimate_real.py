@@ -12,7 +12,8 @@ object (built, and loaded from the cache).
 Synthetic part: textured and untextured meshes of ``gotrack_cv.data.meshes`` rendered at random
 poses over real photos, GT boxes, ADD < 0.1 d.
 
-    python benchmarks/estimate_real.py --max-targets 120 --doc docs/BENCHMARKS.md
+    python benchmarks/estimate_real.py --max-targets 200 --synthetic 20 --doc docs/BENCHMARKS.md
+    python benchmarks/estimate_real.py --untextured --max-targets 100 --synthetic 0 --doc docs/BENCHMARKS.md
 """
 from __future__ import annotations
 
@@ -183,7 +184,7 @@ def main():
              "success = ADD(-S) < 0.1 d; AUROC of res.score against it; 'q picks the best hypothesis': the "
              "refined hypothesis with the best q is also the one with the lowest MSPD",
              f"synthetic: {args.synthetic} random poses per mesh over real photos, rbot camera"]
-    publish(args.doc, HEADING, notes, tables)
+    publish(args.doc, HEADING + (", untextured LM-O models" if args.untextured else ""), notes, tables)
 
 
 if __name__ == "__main__":
