@@ -55,7 +55,9 @@ def preprocess(bgr: np.ndarray, mode: str) -> np.ndarray:
     if mode == "gradient":
         gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3)
         gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3)
-        return np.clip(cv2.magnitude(gx, gy) * GRADIENT_SCALE, 0, 255).astype(np.uint8)
+        # not cv2.magnitude: in OpenCV 5.1 its result depends on the output buffer's alignment
+        # (SIMD vs scalar path), which made identical refinements differ between calls
+        return np.clip(np.sqrt(gx * gx + gy * gy) * GRADIENT_SCALE, 0, 255).astype(np.uint8)
     raise InvalidInputError(f"preprocess: expected one of {PREPROCESS}, got {mode!r}")
 
 
