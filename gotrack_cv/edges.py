@@ -11,8 +11,9 @@ gradient points along that normal (within ``orient_deg``; either polarity) and i
 gives a point-to-line residual with a Tukey weight.  Large ``scale`` (blurred gradients, wide
 search) pulls in large errors; small ``scale`` aligns precisely.
 
-:meth:`EdgeModality.score` is the share of contour samples with such an edge within ~2 px at a pose,
-the edge half of the refiner's score.
+:meth:`EdgeModality.score` is the share of contour samples with such an edge within ~2 px at a pose;
+:meth:`EdgeModality.interior_score` (the share of the model's own texture edges the image repeats)
+is half of the joint refiner's score (:meth:`gotrack_cv.joint.JointFit.score`).
 """
 from __future__ import annotations
 

@@ -80,7 +80,7 @@ class RefineResult:
     ``pnp``: the paper's q), ``score_start`` the same score at the input pose.  ``n_matches`` / ``n_inliers`` of the
     last registration, ``iterations`` run, ``timings`` ms per stage (summed), ``correspondences``
     of the last registration (image coordinates), ``reason`` why not ok, ``registration`` the
-    last :class:`Registration` (None for ``joint`` without points), ``debug`` the last template /
+    last :class:`Registration` (None when no registration ran), ``debug`` the last template /
     crop as a dict (for ``gotrack-cv`` drawing), ``candidates`` all results of
     :meth:`Refiner.refine_hypotheses`.
     """
@@ -283,8 +283,8 @@ class Refiner:
         if jp.registrations > 0 and self.in_view(pose):
             reg = self._iterate(img, pose, jp.registrations, mask, out.timings)
             c = reg.correspondences
-            out.registration, out.correspondences, out.n_matches, out.n_inliers = \
-                reg.registration, c, reg.n_matches, reg.n_inliers
+            out.registration, out.correspondences, out.n_matches, out.n_inliers, out.debug = \
+                reg.registration, c, reg.n_matches, reg.n_inliers, reg.debug
             out.iterations += reg.iterations
             if reg.registration is not None and reg.registration.pose is not None:
                 if jp.keep_registration:
