@@ -68,7 +68,9 @@ def summary(rows, camera, diam) -> dict:
                 ms=np.mean([r["ms"] for r in rows]), auroc=auroc([r["score"] for r in rows], ok),
                 ret_ar=mspd_recall(col("mspd", "retrieval"), camera.width),
                 oracle_ar=mspd_recall(col("mspd", "oracle"), camera.width),
-                q_best=100 * np.mean([r["q_picked_best"] for r in rows]))
+                q_best=100 * np.mean([r["q_picked_best"] for r in rows]),
+                k_ar=[mspd_recall([r["k_mspd"][k] for r in rows], camera.width) for k in range(len(rows[0]["k_mspd"]))],
+                k_ms=[float(np.mean([r["k_ms"][k] for r in rows])) for k in range(len(rows[0]["k_mspd"]))])
 
 
 def run_real(args):
@@ -102,7 +104,12 @@ def run_real(args):
             ms = (time.perf_counter() - t0) * 1e3
             hyp = [errors(P, t, m, camera, pts) for P, _ in res.hypotheses]
             best = min(range(len(hyp)), key=lambda i: hyp[i]["mspd"])
+            # selection by (ok, q) among the first k retrieved hypotheses, k = 1..top_k
+            by_k = [max(range(k), key=lambda i: (res.refined[i].ok, res.refined[i].score))
+                    for k in range(1, len(res.refined) + 1)]
+            e_ref = [mspd(r.pose, t.pose_gt, pts, camera.K, symmetries(t.obj_id, m)) for r in res.refined]
             out[name].append(dict(final=errors(res.pose, t, m, camera, pts), score=res.score, ms=ms,
+                                  k_mspd=[e_ref[i] for i in by_k], k_ms=np.cumsum([r.timings.get("total", 0.0) for r in res.refined]),
                                   retrieval=errors(res.retrieved[0].pose, t, m, camera, pts),
                                   oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9))
         if (k + 1) % 20 == 0:
@@ -172,7 +179,10 @@ def main():
         ["<= 2 s from the cache (max)", f(ob[:, 1].max(), ".2f"), ob[:, 1].max() <= TARGETS["cache_s"]]]
         + [[f"synthetic {name} ADD<0.1d >= {TARGETS['syn_untextured' if 'untex' in name else 'syn_textured']:g} %",
             f(a, ".0f"), a >= TARGETS["syn_untextured" if "untex" in name else "syn_textured"]] for name, a, _, _ in syn])
-    tables = [t1, t2]
+    tables = [t1, markdown_table(["box: AR_MSPD (refine ms) with k hypotheses"] + [f"k = {k + 1}"
+                                                                                for k in range(len(g["k_ar"]))],
+                                 [[k] + [f"{a:.3f} ({ms:.0f})" for a, ms in zip(r["k_ar"], r["k_ms"])]
+                                  for k, r in real.items()]), t2]
     if syn:
         tables.append(markdown_table(["synthetic mesh (over photos, GT box)", "ADD<0.1d %", "retrieval only %",
                                       "ms/estimate"], [[a, f(b, ".0f"), f(c, ".0f"), f(d, ".0f")] for a, b, c, d in syn]))
@@ -183,6 +193,7 @@ def main():
              f"from the cache {ob[:, 1].mean():.2f} s (max {ob[:, 1].max():.2f})",
              "success = ADD(-S) < 0.1 d; AUROC of res.score against it; 'q picks the best hypothesis': the "
              "refined hypothesis with the best q is also the one with the lowest MSPD",
+             "k hypotheses: the best by (ok, q) among the first k retrieved, each refined (ms: their refinement time)",
              f"synthetic: {args.synthetic} random poses per mesh over real photos, rbot camera"]
     publish(args.doc, HEADING + (", untextured LM-O models" if args.untextured else ""), notes, tables)
 

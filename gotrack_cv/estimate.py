@@ -52,7 +52,8 @@ class EstimateResult:
     ``pose`` best hypothesis after refinement (4x4 model->camera; the best retrieved pose when
     nothing refines), ``score`` its quality q in [0, 1], ``ok`` the refiner trusts it,
     ``hypotheses`` [(pose, score), ...] best first, ``retrieved`` the retrieval candidates (before
-    refinement, best first), ``timings`` ms per stage.
+    refinement, best first), ``refined`` the Refiner's result for each of them (same order;
+    empty with ``top_k=0``), ``timings`` ms per stage.
     """
 
     pose: np.ndarray
@@ -60,6 +61,7 @@ class EstimateResult:
     ok: bool
     hypotheses: list = field(default_factory=list)
     retrieved: list = field(default_factory=list)
+    refined: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
 
 
@@ -135,7 +137,7 @@ class PoseEstimator:
         n_rerank: int = 60                # templates re-searched over scale and shift
         scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
         shift: float = 0.06               # shift step in re-ranking, fraction of box_px (-1, 0, +1 steps)
-        top_k: int = 3                    # hypotheses refined (0: retrieval only)
+        top_k: int = 5                    # hypotheses refined (0: retrieval only); LM-O: 3 -> 5 gains ~0.03 AR_MSPD
         min_view_gap_deg: float = 15.0    # hypotheses kept are at least this far apart in rotation
         refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
         refiner: object = None            # Refiner.Params for the hypotheses (None: defaults)
@@ -312,16 +314,18 @@ class PoseEstimator:
         tm: dict = {}
         cands = self._retrieve(img, box, max(self.params.top_k, 1), tm)
         if self.refiner is None:
-            res = EstimateResult(cands[0].pose, cands[0].score, False, [(c.pose, c.score) for c in cands], cands, tm)
+            res = EstimateResult(cands[0].pose, cands[0].score, False, [(c.pose, c.score) for c in cands], cands,
+                                 timings=tm)
         else:
             t1 = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 best = self.refiner.refine_hypotheses(img, [c.pose for c in cands], self.params.refine_iterations)
-            rs = sorted(getattr(best, "candidates", None) or [best], key=lambda r: (r.ok, r.score), reverse=True)
+            refined = getattr(best, "candidates", None) or [best]
+            rs = sorted(refined, key=lambda r: (r.ok, r.score), reverse=True)
             tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
             res = EstimateResult(best.pose, float(best.score), bool(best.ok),
-                                 [(r.pose, float(r.score)) for r in rs], cands, tm)
+                                 [(r.pose, float(r.score)) for r in rs], cands, list(refined), tm)
         tm["total_ms"] = (time.perf_counter() - t0) * 1e3
         return res
 
