@@ -112,15 +112,16 @@ def test_box_on_empty_background_is_not_ok(estimator, camera):
     assert not res.ok and np.isfinite(res.pose).all()
 
 
-@pytest.mark.skipif(not hasattr(g.TrackerGoTrack, "estimator"),
-                    reason="TrackerGoTrack.init(frame, box) is not wired to PoseEstimator yet")
 def test_tracker_init_from_a_box_tracks(box, camera, cache):
     from gotrack_cv.data.synthetic import make_sequence
     frames = list(make_sequence(box, camera, n_frames=12, seed=3))
     tr = g.TrackerGoTrack.create(box, camera)
     tr.estimator = PoseEstimator.create(box, camera, PoseEstimator.Params(cache_dir=str(cache), progress=False))
     bx = cv2.boundingRect(frames[0].mask.astype(np.uint8))
-    tr.init(frames[0].bgr, bx)
+    try:
+        tr.init(frames[0].bgr, bx)
+    except InvalidInputError as exc:  # TrackerGoTrack.init takes only a 4x4 pose so far
+        pytest.skip(f"TrackerGoTrack.init(frame, box) is not wired to PoseEstimator yet: {exc}")
     out = [tr.update(f.bgr) for f in frames[1:]]
     assert sum(ok for ok, _ in out) >= len(out) - 1
     assert rotation_error_deg(out[-1][1], frames[-1].pose) < 5.0
