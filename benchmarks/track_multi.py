@@ -1,9 +1,10 @@
 """MultiTracker cost: three objects in one synthetic video against one object alone.
 
 Three textured meshes (box, blob, a second blob) move side by side over a photo, z-buffered
-together; ``MultiTracker`` tracks all three, and ``TrackerGoTrack`` tracks the box alone in the same
-frames, interleaved frame by frame (a shared machine's load hits both alike).  Reports ms per
-``update``, the ratio (target: 3 objects <= 2.5 x one), and 5 cm / 5 deg success per object.
+together; ``MultiTracker`` tracks all three, and one ``TrackerGoTrack`` per object tracks it alone in the
+same frames, interleaved frame by frame (a shared machine's load hits all alike).  Reports ms per
+``update``, the ratio to one object (the single trackers' mean; target: 3 objects <= 2.5 x one),
+and 5 cm / 5 deg success per object.
 
     python benchmarks/track_multi.py --frames 60 --doc docs/BENCHMARKS.md
 """
@@ -62,21 +63,25 @@ def main():
     mt = gt.MultiTracker.create(camera)
     for m, P in zip(models, poses):
         mt.add(m, frames[0], P[0])
-    one = gt.TrackerGoTrack.create(models[0], camera)
-    one.init(frames[0], poses[0][0])
-    ms_multi, ms_one, succ = [], [], np.zeros((len(models), 2))
+    singles = [gt.TrackerGoTrack.create(m, camera) for m in models]
+    for t, P in zip(singles, poses):
+        t.init(frames[0], P[0])
+    ms_multi, ms_single, succ = [], [[] for _ in models], np.zeros((len(models), 2))
     for i in range(1, len(frames)):
         t0 = time.perf_counter()
         res = mt.update(frames[i])
-        t1 = time.perf_counter()
-        one.update(frames[i])
-        t2 = time.perf_counter()
-        ms_multi.append((t1 - t0) * 1e3), ms_one.append((t2 - t1) * 1e3)
+        ms_multi.append((time.perf_counter() - t0) * 1e3)
+        for t, ms in zip(singles, ms_single):
+            t0 = time.perf_counter()
+            t.update(frames[i])
+            ms.append((time.perf_counter() - t0) * 1e3)
         for k, ((ok, pose), P) in enumerate(zip(res, poses)):
             succ[k] += [cm_deg_success(pose, P[i]), ok]
     n = len(frames) - 1
-    ratio = np.mean(ms_multi) / np.mean(ms_one)
-    rows = [["1 object (TrackerGoTrack, the box)", f"{np.mean(ms_one):.2f}", "1.00", "-"],
+    one = float(np.mean(ms_single))  # one object: the three single-object trackers' mean
+    ratio = np.mean(ms_multi) / one
+    rows = [[f"1 object (TrackerGoTrack alone; {' / '.join(f'{np.mean(m):.2f}' for m in ms_single)} ms per object)",
+             f"{one:.2f}", "1.00", "-"],
             ["3 objects (MultiTracker)", f"{np.mean(ms_multi):.2f}", f"{ratio:.2f}",
              " / ".join(f"{100 * s / n:.0f}" for s in succ[:, 0])]]
     table = markdown_table(["tracker", "ms per update", "x one object", "success % per object"], rows)
@@ -84,7 +89,7 @@ def main():
                                                            "yes" if ratio <= 2.5 else "no"]])
     notes = [f"Data: box ({models[0].diameter:.0f} mm) and two 8k-triangle blobs side by side over a photo, "
              f"{n} tracked frames of {camera.width}x{camera.height}, z-buffered together (they occlude each other "
-             "where they overlap); both trackers run interleaved frame by frame on the same frames.",
+             "where they overlap); all trackers run interleaved frame by frame on the same frames.",
              "ok share per object: " + " / ".join(f"{100 * s / n:.0f} %" for s in succ[:, 1]) + "."]
     publish(args.doc, HEADING, notes, [table, "Targets:", targets])
 
