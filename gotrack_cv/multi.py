@@ -3,9 +3,10 @@
 
 Per frame the image is validated and converted to grey once; the tracked points of every object
 that was tracked in the previous frame move in one forward-backward Lucas-Kanade call over the
-union of their boxes (one image pyramid for all); each object's fit then drops its points hidden
-behind the others (their meshes ray-cast at their current poses), so a tracked object is not
-mistaken for another's background.  A lost object re-acquires on its own; it never stops the others.
+union of their boxes (one image pyramid for all) when the objects are close together; each
+object's fit then drops its points hidden behind the others whose boxes overlap its own (their
+meshes ray-cast at their current poses), so a tracked object is not mistaken for another's
+background.  A lost object re-acquires on its own; it never stops the others.
 """
 from __future__ import annotations
 
@@ -83,7 +84,9 @@ class MultiTracker:
         moves = self._shared_moves(fr)
         out = []
         for i, t in enumerate(self.trackers):
-            others = [(o.caster.scene, o.pose) for j, o in enumerate(self.trackers) if j != i and o._tracking]
+            mine = object_roi(t.model, t.pose, self.camera, 2 * t.params.lk_window)
+            others = [(o.caster.scene, o.pose) for j, o in enumerate(self.trackers)
+                      if j != i and o._tracking and _overlap(mine, object_roi(o.model, o.pose, self.camera, 0))]
             out.append(t.step(fr, others, moves.get(i)))
         self._grey = fr.grey
         self.total_ms += (time.perf_counter() - t0) * 1e3
@@ -92,7 +95,8 @@ class MultiTracker:
 
     def _shared_moves(self, fr: Frame) -> dict:
         """index -> (moved, good) for the Lucas-Kanade objects tracked in the previous frame: one
-        forward-backward call over the union of their boxes."""
+        forward-backward call over the union of their boxes, when that union is no larger than the
+        boxes together (the image pyramid is built once); else {} (each object runs its own)."""
         p = self.params
         group = [i for i, t in enumerate(self.trackers)
                  if t._tracking and t.flow is None and t._grey is self._grey and t.params.mode == "f2f"
@@ -103,6 +107,8 @@ class MultiTracker:
         if not group:
             return {}
         box = (min(r[0] for r in rois), min(r[1] for r in rois), max(r[2] for r in rois), max(r[3] for r in rois))
+        if _area(box) > sum(_area(r) for r in rois):
+            return {}
         xs = [self.trackers[i].tracks.x for i in group]
         moved, good = lk_moves(self._grey, fr.grey, np.vstack(xs), box, p.lk_window, p.lk_levels, p.fb_px)
         out, k = {}, 0
@@ -115,3 +121,12 @@ class MultiTracker:
     def mean_ms(self) -> float:
         """Mean ms per :meth:`update`."""
         return self.total_ms / max(self.frames, 1)
+
+
+def _area(box) -> int:
+    return (box[2] - box[0]) * (box[3] - box[1])
+
+
+def _overlap(a, b) -> bool:
+    """Whether image boxes ``a`` and ``b`` (x0, y0, x1, y1; None: off the image) intersect."""
+    return a is not None and b is not None and a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
