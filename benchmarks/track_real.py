@@ -14,7 +14,6 @@ estimate to the nearest Canny edge; the given frame-0 pose scores 1.8 px), "alig
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 import warnings

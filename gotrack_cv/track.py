@@ -23,17 +23,16 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from .camera import Camera
 from .errors import GoTrackError, InvalidInputError
-from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi, occluded,
-                  pinhole_pixels, seed_tracks)
+from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, gauss_newton_step, lk_moves, object_roi,
+                  occluded, pinhole_pixels, rotated_poses, seed_tracks)
 from .flow import create_flow
 from .geometry import rotation_error_deg, transform_points
 from .model import ObjectModel
-from .optimize import FitParams, PointModality, apply_update, fit, normal_equations
+from .optimize import FitParams, PointModality, fit
 from .pnp import PnPParams, solve_pnp
 from .refine import Refiner
 from .render import RaycastRenderer
@@ -73,20 +72,6 @@ class TrackerStats:
                     mean_ms=round(self.mean_ms, 3), max_ms=round(self.max_ms, 3),
                     reacquire_ms=round(self.reacquire_ms, 3), registration_share=round(self.registration_share, 4),
                     stage_ms={k: round(v / max(self.frames, 1), 3) for k, v in self.stage_ms.items()})
-
-
-def _gauss_newton_step(modalities, pose, center, damping: float) -> np.ndarray:
-    """One damped Gauss-Newton step over ``modalities`` (:func:`gotrack_cv.optimize.normal_equations`),
-    as :func:`gotrack_cv.optimize.fit` takes them but without its closing cost evaluation (one more
-    edge search per frame); the points-only fit before it has already taken the frame's motion."""
-    H, g, _, n = normal_equations(modalities, pose)
-    if n < 6:
-        return pose
-    try:
-        step = -np.linalg.solve(H + damping * np.diag(np.maximum(np.diag(H), 1e-12)), g)
-    except np.linalg.LinAlgError:
-        return pose
-    return apply_update(pose, step, center) if np.isfinite(step).all() else pose
 
 
 def _default_refiner() -> Refiner.Params:
@@ -317,7 +302,7 @@ class TrackerGoTrack:
         # started at the previous pose would latch on to whatever edge lies nearest
         pose = fit([mod], self.pose, self.model.center, self.model.diameter, p.fit).pose
         for _ in range(p.edge_iterations if edges else 0):
-            pose = _gauss_newton_step([mod] + edges, pose, self.model.center, p.fit.damping)
+            pose = gauss_newton_step([mod] + edges, pose, self.model.center, p.fit.damping)
         inl = mod.errors(pose) < p.threshold
         t3 = time.perf_counter()
         st.add("f2f_flow", (t1 - t0) * 1e3)
@@ -441,7 +426,7 @@ class TrackerGoTrack:
                     return
         while (time.perf_counter() - t0) * 1e3 + self._step_ms <= p.budget_ms:
             if not self._queue:
-                self._queue = [(self.last_good, 0)] + [(H, 0) for H in self._hypotheses(self.last_good)]
+                self._queue = [(self.last_good, 0)] + [(H, 0) for H in rotated_poses(self.last_good, self.model.center, self.params.hypotheses_deg)]
             hyp, depth = self._queue.pop(0)
             ts = time.perf_counter()
             new, q, n_in = self._register(frame, hyp)
@@ -457,19 +442,3 @@ class TrackerGoTrack:
                 return
             if q >= 0.5 * p.trust_score and depth < 3:
                 self._queue.insert(0, (new, depth + 1))  # promising: refine it on the next step
-
-    def _hypotheses(self, T):
-        """``T`` rotated by +-``hypotheses_deg`` about the camera axes through the object centre."""
-        deg = self.params.hypotheses_deg
-        if deg <= 0:
-            return []
-        c = transform_points(T, self.model.center)[0]
-        out = []
-        for axis in np.eye(3):
-            for sign in (1.0, -1.0):
-                dR = cv2.Rodrigues(axis * sign * np.radians(deg))[0]
-                H = T.copy()
-                H[:3, :3] = dR @ T[:3, :3]
-                H[:3, 3] = dR @ (T[:3, 3] - c) + c
-                out.append(H)
-        return out
