@@ -424,9 +424,14 @@ class TrackerGoTrack:
                     self.tracks = self._seed(frame, self.pose, self.tracks, ())
                     self.score = float(fit_.inliers.mean())
                     return
+        if (time.perf_counter() - t0) * 1e3 + self._step_ms > p.budget_ms:
+            # no room this time: the estimate decays, so a step is tried again once the machine is
+            # less busy (a single slow step must not stop re-acquisition for good)
+            self._step_ms *= 0.9
         while (time.perf_counter() - t0) * 1e3 + self._step_ms <= p.budget_ms:
             if not self._queue:
-                self._queue = [(self.last_good, 0)] + [(H, 0) for H in rotated_poses(self.last_good, self.model.center, self.params.hypotheses_deg)]
+                self._queue = [(self.last_good, 0)] + [
+                    (H, 0) for H in rotated_poses(self.last_good, self.model.center, p.hypotheses_deg)]
             hyp, depth = self._queue.pop(0)
             ts = time.perf_counter()
             new, q, n_in = self._register(frame, hyp)
