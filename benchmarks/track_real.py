@@ -93,6 +93,28 @@ def summary(rec):
                 lost_for_good=lfg)
 
 
+def covered(seq, frames, start: int, n: int):
+    """Ours with the camera covered (black frames) for ``n`` frames from ``start``: a row of the
+    lost-time table (lost updates, their mean and max ms, registration steps, frames until
+    re-acquired after the cover, mean re-acquisition ms per lost update)."""
+    tr = gt.TrackerGoTrack.create(seq.model, seq.camera)
+    tr.init(frames[0], seq.pose0)
+    lost_ms, back, regs = [], None, 0
+    for k in range(1, len(frames)):
+        img = np.zeros_like(frames[k]) if start <= k < start + n else frames[k]
+        r0 = tr.stats.registrations
+        t0 = time.perf_counter()
+        tr.update(img)
+        ms = (time.perf_counter() - t0) * 1e3
+        if start <= k < start + n or (k >= start + n and back is None):
+            lost_ms.append(ms)
+            regs += tr.stats.registrations - r0
+            if k >= start + n and tr.last_event != "lost":
+                back = k - (start + n)
+    return [f"frames {start}-{start + n - 1} black", len(lost_ms), fmt(np.mean(lost_ms), ".1f"), fmt(max(lost_ms), ".1f"),
+            regs, "-" if back is None else back, fmt(tr.stats.reacquire_ms / max(len(lost_ms), 1), ".1f")]
+
+
 def fmt(x, spec=".1f"):
     return "-" if x is None else format(x, spec)
 
@@ -165,7 +187,14 @@ def main():
         cv2.imwrite(str(path), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         notes.append(f"Contact sheet: [{args.sheet}]({Path(args.sheet).name}) (ours green, cv2.rapid red, static "
                      f"blue; {path.stat().st_size // 1024} KB).")
-    publish(args.doc, HEADING, notes, [table])
+    tables = [table]
+    if OURS in recs and n > 120:
+        lost = markdown_table(["ours, camera covered", "lost updates", "ms mean", "ms max", "registration steps",
+                               "frames to re-acquire", "re-acquisition ms per lost update"],
+                              [covered(seq, frames, 100, 15)])
+        tables += [f"Time while lost (`budget_ms` = {gt.TrackerGoTrack.Params().budget_ms:g}): the same run with "
+                   "15 black frames; lost updates include the first one back.", lost]
+    publish(args.doc, HEADING, notes, tables)
 
 
 if __name__ == "__main__":

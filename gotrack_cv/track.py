@@ -424,11 +424,12 @@ class TrackerGoTrack:
                     self.tracks = self._seed(frame, self.pose, self.tracks, ())
                     self.score = float(fit_.inliers.mean())
                     return
-        if (time.perf_counter() - t0) * 1e3 + self._step_ms > p.budget_ms:
+        # a step runs only when 1.25 x its estimated time still fits (step times vary with the load)
+        if (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms > p.budget_ms:
             # no room this time: the estimate decays, so a step is tried again once the machine is
             # less busy (a single slow step must not stop re-acquisition for good)
             self._step_ms *= 0.9
-        while (time.perf_counter() - t0) * 1e3 + self._step_ms <= p.budget_ms:
+        while (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms <= p.budget_ms:
             if not self._queue:
                 self._queue = [(self.last_good, 0)] + [
                     (H, 0) for H in rotated_poses(self.last_good, self.model.center, p.hypotheses_deg)]
