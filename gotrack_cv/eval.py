@@ -403,6 +403,18 @@ def _summarize(rs, p: EvalParams):
                 resets=int(sum(1 for r in rs if not r["success"])) if p.mode == "track" else None)
 
 
+def _interleaved(tasks) -> list[int]:
+    """Task indices taking one chunk of each object instance in turn, so that workers running at
+    the same time start on different meshes (each builds what it needs from its mesh once and puts
+    it in the disk cache for the others) rather than all on the first one.  Results do not depend
+    on the order: every task is independent and the records are sorted afterwards."""
+    groups = {}
+    for i, t in enumerate(tasks):
+        groups.setdefault((t.scene_index, t.obj_id, t.instance), []).append(i)
+    rounds = max(len(g) for g in groups.values())
+    return [g[r] for r in range(rounds) for g in groups.values() if r < len(g)]
+
+
 def evaluate(dataset, params: EvalParams | None = None, mesh=None, models=None,
              engine: Engine | None = None) -> EvalReport:
     """Run the protocol of ``params.mode`` on a BOP scene or split folder ``dataset`` with one
@@ -415,8 +427,12 @@ def evaluate(dataset, params: EvalParams | None = None, mesh=None, models=None,
     objs = find_models(scenes, mesh, models, p.obj_id)
     tasks = plan_tasks(scenes, objs, p)
     _check_inputs(tasks, p)
-    run = run_tasks(run_task, tasks, [t.name for t in tasks], engine)
-    done = [(t, r) for t, r in zip(tasks, run.results) if r is not None]
+    order = list(range(len(tasks))) if engine.workers == 1 and engine.ray is None else _interleaved(tasks)
+    run = run_tasks(run_task, [tasks[i] for i in order], [tasks[i].name for i in order], engine)
+    results = [None] * len(tasks)
+    for k, i in enumerate(order):
+        results[i] = run.results[k]
+    done = [(t, r) for t, r in zip(tasks, results) if r is not None]
     records = sorted(((t.scene_index, rec) for t, r in done for rec in r.records),
                      key=lambda x: (x[0], x[1]["im_id"], x[1]["obj_id"], x[1]["instance"]))
     records = [rec for _, rec in records]
