@@ -20,6 +20,28 @@ def refiner(box, camera):
     return g.Refiner.create(box, camera)
 
 
+def test_fit_only_uses_region_and_edges_alone(box, camera, scenes):
+    """The joint fit without registrations (region + edge cues only; the fastest configuration,
+    and the safest at small errors on real photos): every 5 deg start ends within ADD 0.1 d, and
+    the rotation error drops on average."""
+    from gotrack_cv.metrics import add
+
+    p = g.Refiner.Params()
+    p.joint.registrations = 0
+    ref = g.Refiner.create(box, camera, p)
+    pts = box.sample_points(500)
+    rng = np.random.default_rng(8)
+    before, after = [], []
+    for s in scenes:
+        P = perturb_pose(s.pose, rng, 5.0, 4.0)
+        res = ref.refine(s.bgr, P)
+        assert res.registration is None and "match" not in res.timings
+        assert add(res.pose, s.pose, pts) < 0.1 * box.diameter
+        before.append(rotation_error_deg(P, s.pose))
+        after.append(rotation_error_deg(res.pose, s.pose))
+    assert np.mean(after) < 0.8 * np.mean(before)
+
+
 @pytest.fixture(scope="module")
 def pnp_refiner(box, camera):
     return g.Refiner.create(box, camera, g.Refiner.Params(method="pnp"))
