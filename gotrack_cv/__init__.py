@@ -17,7 +17,7 @@ from .flow import FlowBackend, available_flows, create_flow, register_flow
 from .pnp import PnPParams, solve_pnp
 from .registry import Registry
 from .timing import Timings
-from .refine import Refiner, RefineResult
+from .refine import Refiner, RefineResult, Registration
 from . import learned  # registers the "onnx" flow backend
 from .track import TrackerGoTrack, TrackerStats
 from .multi import MultiTracker
