@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 import real_data  # noqa: E402
 from common import markdown_table, publish  # noqa: E402
-from peers import NoRefinement, RapidRefiner  # noqa: E402
+from peers import RAPID_SCHEDULE_SMALL, NoRefinement, RapidRefiner  # noqa: E402
 from gotrack_cv.geometry import perturb_pose, rotation_error_deg, translation_error  # noqa: E402
 from gotrack_cv.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
 
@@ -55,7 +55,7 @@ def _refiner(joint=None, **params):
 #: method name -> factory(model, camera) of an object with ``refine(image, pose0) -> RefineResult``.
 METHODS = {
     "none": lambda model, camera: NoRefinement(),
-    "rapid": RapidRefiner,
+    "rapid": lambda model, camera: RapidRefiner(model, camera, RAPID_SCHEDULE_SMALL),
     "ours": _refiner(),                                            # Refiner defaults (method joint)
     "pnp": _refiner(method="pnp"),                                 # the paper's render -> match -> PnP loop
     "region": _refiner(joint=dict(edge_weight=0.0)),               # joint fit, region cue only

@@ -4,7 +4,7 @@
   per frame ``ok`` and ``score`` are compared with 5 cm / 5 deg success (ok = success %, score AUROC
   where both outcomes occur).
 - The per-frame check itself: on every second frame the ground truth is perturbed (0-10 deg,
-  0-80 mm, so that both halves of the criterion matter) and the tracker's check (:class:`gotrack_cv.silhouette.SilhouetteEdges`:
+  0-80 mm, so that both halves of the criterion matter) and the tracker's check (:class:`gotrack_cv.edges.EdgeModality` with the tracker's settings:
   share of the silhouette contour on image edges) scores the perturbed pose; AUROC against the
   perturbed pose's success.  This is the number that says whether ``score`` ranks good poses above
   bad ones.
@@ -36,7 +36,7 @@ from gotrack_cv.data.images import PHOTOS  # noqa: E402
 from gotrack_cv.f2f import Frame, object_roi  # noqa: E402
 from gotrack_cv.geometry import perturb_pose, rotation_error_deg  # noqa: E402
 from gotrack_cv.metrics import cm_deg_success  # noqa: E402
-from gotrack_cv.silhouette import SilhouetteEdges  # noqa: E402
+from gotrack_cv.edges import EdgeModality  # noqa: E402
 
 HEADING = "Tracking: ok and score against success (benchmarks/track_score.py)"
 
@@ -54,17 +54,17 @@ def track(model, camera, bgr, poses):
 
 def perturbed(model, camera, bgr, poses, seed):
     """The check at perturbed ground truths: (score, success) on every second frame."""
-    check = SilhouetteEdges(model, camera, gt.RaycastRenderer(model).scene)
+    params = gt.TrackerGoTrack.Params().edge_params
+    check = EdgeModality(model, camera, params)
     rng = np.random.default_rng(seed)
     out = []
     for img, T in zip(bgr[::2], poses[::2]):
         P = perturb_pose(T, rng, rng.uniform(0, 10), rng.uniform(0, 80))  # mm: both criteria matter
-        roi = object_roi(model, P, camera, 2 * check.search_px)
-        grey = Frame(img, camera).grey
-        if roi is None or not check.prepare(P):
+        roi = object_roi(model, P, camera, 2 * params.search)
+        if roi is None:
             out.append((0.0, cm_deg_success(P, T)))
             continue
-        check.set_frame(grey, roi)
+        check.set_image(Frame(img, camera).grey, roi)
         out.append((check.score(P), cm_deg_success(P, T)))
     return np.array(out, float)
 

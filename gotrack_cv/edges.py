@@ -1,15 +1,18 @@
-"""Edge cue of the joint pose fit: the model's projected silhouette contour aligned to image edges
-along its normals (docs/METHOD.md, section Refinement on real photographs).
+"""Edge cue: the model's silhouette contour aligned to image edges along its normals
+(docs/METHOD.md, section Refinement on real photographs), used by the refiner's joint fit and by
+the tracker's drift correction and per-frame check.
 
 The cue needs no appearance match between the model and the photo, only an intensity or colour
 step where the object ends, in the direction the silhouette predicts; so it works for grey CAD
-models of textured objects and across any render-to-photo gap.  At a pose, :meth:`EdgeModality.prepare`
-renders the object's mask, samples its outer contour every ``step_px`` pixels and lifts the samples
-to 3D with the rendered depth; each Gauss-Newton linearisation then searches along the contour
-normal, over ``search`` samples spaced ``scale`` px apart, for the nearest image edge whose colour
-gradient points along that normal (within ``orient_deg``; either polarity) and is strong, and
-gives a point-to-line residual with a Tukey weight.  Large ``scale`` (blurred gradients, wide
-search) pulls in large errors; small ``scale`` aligns precisely.
+models of textured objects and across any render-to-photo gap.  Contour samples (3D model points
+with 3D outward normals) come from the sparse viewpoint model (:mod:`gotrack_cv.viewpoints`), so a
+pose needs no render: :meth:`EdgeModality.prepare` takes the nearest view's samples, and each
+Gauss-Newton linearisation projects them (normals follow the pose), searches along each normal,
+over ``search`` samples spaced ``scale`` px apart, for the nearest image edge whose gradient points
+along the normal (within ``orient_deg``; either polarity) and is strong, and gives a point-to-line
+residual with a Tukey weight.  Gradients are taken once per image and scale, inside a region of
+interest only; colour images use the strongest channel, grey images their one channel.  Large
+``scale`` (blurred gradients, wide search) pulls in large errors; small ``scale`` aligns precisely.
 
 :meth:`EdgeModality.score` is the share of contour samples with such an edge within ~2 px at a pose;
 :meth:`EdgeModality.interior_score` (the share of the model's own texture edges the image repeats)
@@ -24,18 +27,21 @@ import numpy as np
 
 from .camera import Camera
 from .imgops import sample_bilinear
-from .geometry import invert, transform_points
+from .geometry import transform_points
 from .model import ObjectModel
 from .optimize import Modality, Residuals, projection_jacobian
 from .render import Light, RaycastRenderer
+from .viewpoints import sparse_views
+
+NORMAL_PROBE = 1e-3  # a normal is projected as the image step of a point moved this share of the diameter
 
 
 @dataclass
 class EdgeParams:
     """Settings of :class:`EdgeModality`."""
 
-    step_px: float = 2.0          # spacing of the contour samples along the contour (px)
-    max_points: int = 300         # at most this many contour samples (the spacing grows for large objects)
+    viewpoints: int = 1000        # directions of the sparse viewpoint model (RegionParams' default: one shared build)
+    n_points: int = 200           # contour samples per view (RegionParams.n_lines' default, same reason)
     orient_deg: float = 40.0      # an image edge counts when its gradient is within this angle of the normal
     min_contrast: float = 20.0    # ... and the colour step there (max over channels, grey levels) is above this
     relative_peak: float = 0.3    # ... and it is at least this share of the strongest edge on its search line
@@ -44,6 +50,7 @@ class EdgeParams:
     tukey: float = 4.0            # Tukey threshold on the residual, in units of sigma
     score_px: float = 2.0         # score: a contour sample is explained by an edge within this distance (px)
     min_interior: int = 30        # interior_score: fewer texture-edge pixels than this -> no interior score
+    normalize: bool = True        # weights sum to 100 whatever the sample count (else 1 per sample)
     weight: float = 1.0           # weight of the cue in the joint fit
 
 
@@ -51,35 +58,35 @@ class EdgeModality(Modality):
     """Silhouette-contour-to-image-edge residuals for :func:`gotrack_cv.optimize.fit`.
 
     >>> edges = EdgeModality(model, camera)
-    >>> edges.set_image(image_bgr)
+    >>> edges.set_image(image, edges.roi_around(pose, 40))   # BGR or grey
     >>> edges.prepare(pose, scale=4)     # contour samples at pose, search lines 4 px apart
     >>> fit([edges], pose, model.center, model.diameter)
     """
 
-    def __init__(self, model: ObjectModel, camera: Camera, params: EdgeParams | None = None,
-                 renderer: RaycastRenderer | None = None):
+    def __init__(self, model: ObjectModel, camera: Camera, params: EdgeParams | None = None):
         self.model, self.camera = model, camera
-        self.params = params or EdgeParams()
-        self.weight = self.params.weight
-        self.renderer = renderer or RaycastRenderer(model)
+        self.params = p = params or EdgeParams()
+        self.weight = p.weight
+        self.views = sparse_views(model, p.viewpoints, p.n_points)
         self._albedo: RaycastRenderer | None = None    # unshaded renderer of interior_score, built on first use
         self._grads: dict = {}
         self._image = None
         self._offset = np.zeros(2)         # image px of the gradient images' top-left corner
         self.X = np.zeros((0, 3))          # contour samples, model coordinates
-        self.normals = np.zeros((0, 2))    # their outward 2D normals at the prepared pose
+        self.N = np.zeros((0, 3))          # their outward 3D normals, model coordinates
         self.scale = 1.0
 
     # -- image side ---------------------------------------------------------------------------------
-    def set_image(self, image_bgr: np.ndarray, roi=None) -> None:
-        """Use ``image_bgr`` (validated BGR uint8 of the camera's size) for the next fits; ``roi``
-        (x0, y0, x1, y1) limits the gradient images to that box (lookups outside it see no edge)."""
-        H, W = image_bgr.shape[:2]
+    def set_image(self, image: np.ndarray, roi=None) -> None:
+        """Use ``image`` (validated BGR or grey uint8 of the camera's size) for the next fits;
+        ``roi`` (x0, y0, x1, y1) limits the gradient images to that box (lookups outside it see no
+        edge)."""
+        H, W = image.shape[:2]
         x0, y0, x1, y1 = (0, 0, W, H) if roi is None else (int(max(0, roi[0])), int(max(0, roi[1])),
                                                               int(min(W, roi[2])), int(min(H, roi[3])))
         if x1 - x0 < 4 or y1 - y0 < 4:
             x0, y0, x1, y1 = 0, 0, W, H
-        self._image, self._grads = image_bgr[y0:y1, x0:x1], {}
+        self._image, self._grads = image[y0:y1, x0:x1], {}
         self._offset = np.array([x0, y0], np.float64)
 
     def roi_around(self, pose: np.ndarray, extra_px: float) -> tuple:
@@ -101,44 +108,36 @@ class EdgeModality(Modality):
             norm = np.sqrt(2 * np.pi * (sigma ** 2 + 0.5)) / 8.0   # Sobel /8 = derivative; peak of a blurred step
             gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3) * norm
             gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3) * norm
+            if gx.ndim == 2:
+                g = self._grads[key] = np.dstack([gx, gy])
+                return g
             best = np.argmax(gx * gx + gy * gy, axis=2)[..., None]
             g = self._grads[key] = np.concatenate([np.take_along_axis(gx, best, 2),
                                                    np.take_along_axis(gy, best, 2)], axis=2)
         return g
 
     # -- model side ---------------------------------------------------------------------------------
-    def contour(self, pose: np.ndarray, scale: float = 1.0):
-        """Outer contour samples of the rendered silhouette at ``pose``: (model points (N, 3),
-        pixels (N, 2), outward unit normals (N, 2)); empty when the object is not in view.  For
-        ``scale`` > 2 the silhouette is rendered at 2 / ``scale`` of the resolution (cheaper)."""
-        f = min(1.0, 2.0 / scale)
-        cam = self.camera if f == 1.0 else self.camera.scaled(f)
-        r = self.renderer.render(pose, cam, roi=True)
-        empty = np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2))
-        if r.mask.sum() < 20:
-            return empty
-        m8 = r.mask.astype(np.uint8)
-        cs, _ = cv2.findContours(m8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        pts = np.concatenate([c[:, 0] for c in cs]).astype(np.float64)
-        step = max(self.params.step_px, len(pts) / self.params.max_points)
-        pts = pts[np.round(np.arange(0, len(pts), step)).astype(int) % len(pts)]
-        # outward normal = minus the gradient of the blurred mask
-        blur = cv2.GaussianBlur(m8.astype(np.float32), (0, 0), 2.0)
-        g = sample_bilinear(np.dstack([cv2.Sobel(blur, cv2.CV_32F, 1, 0), cv2.Sobel(blur, cv2.CV_32F, 0, 1)]),
-                            pts[:, 0], pts[:, 1])
-        nrm = np.linalg.norm(g, axis=1)
-        keep = nrm > 1e-6
-        pts, n = pts[keep], -g[keep] / nrm[keep, None]
-        xi, yi = pts[:, 0].astype(int), pts[:, 1].astype(int)
-        z = r.depth[yi, xi].astype(np.float64)
-        ok = z > 0
-        pts = pts + 0.5 * n            # the silhouette runs half a pixel outside the boundary pixels
-        P = cam.backproject(pts[ok], z[ok])
-        return transform_points(invert(pose), P), self.camera.project(P), n[ok].astype(np.float64)
+    def contour(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Contour samples of the sparse view nearest to ``pose``: model points (N, 3) and their
+        outward 3D normals (N, 3); empty when the object is behind the camera."""
+        v = self.views.nearest(pose, self.model.center)
+        used = self.views.fg[v] > 0
+        X, N = self.views.X[v][used], self.views.N[v][used]
+        if (transform_points(pose, X)[:, 2] <= 0).any():
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        return X, N
 
-    def prepare(self, pose: np.ndarray, scale: float) -> int:
+    def _project(self, pose, X, N):
+        """Camera points (N, 3), pixels (N, 2) and 2D unit normals (N, 2) of samples ``X``, ``N``."""
+        P = transform_points(pose, X)
+        uv = self.camera.project(P)
+        step = self.camera.project(transform_points(pose, X + N * (NORMAL_PROBE * self.model.diameter))) - uv
+        n = step / np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-12)
+        return P, np.nan_to_num(uv), np.nan_to_num(n)
+
+    def prepare(self, pose: np.ndarray, scale: float = 1.0) -> int:
         """Contour samples at ``pose`` for search lines ``scale`` px apart; returns their count."""
-        self.X, _, self.normals = self.contour(pose, scale)
+        self.X, self.N = self.contour(pose)
         self.scale = float(scale)
         return len(self.X)
 
@@ -176,18 +175,18 @@ class EdgeModality(Modality):
         if not len(self.X) or self._image is None:
             return Residuals.empty()
         p = self.params
-        P = transform_points(pose, self.X)
+        P, uv, n = self._project(pose, self.X, self.N)
         front = P[:, 2] > 1e-6
-        uv = self.camera.project(P)
-        n = self.normals
-        d, found = self.search(np.nan_to_num(uv), n, self.scale)
+        d, found = self.search(uv, n, self.scale)
         sigma = p.sigma_px * self.scale
         r = np.where(found, -d, 0.0) / sigma                          # n . (uv - edge), edge = uv + d n
         c = pose[:3, :3] @ self.model.center + pose[:3, 3]
         Jp = projection_jacobian(P, c, self.camera.K)                 # (N, 2, 6)
         J = np.einsum("nk,nkj->nj", n, Jp) / sigma
         u = np.clip(np.abs(r) / p.tukey, 0, 1)
-        w = np.where(found & front, (1 - u * u) ** 2, 0.0) / max(len(r), 1) * 100.0
+        w = np.where(found & front, (1 - u * u) ** 2, 0.0)
+        if p.normalize:
+            w *= 100.0 / max(len(r), 1)
         return Residuals(r, J, w)
 
     def interior_score(self, pose: np.ndarray) -> float | None:
@@ -225,8 +224,9 @@ class EdgeModality(Modality):
     def score(self, pose: np.ndarray) -> float:
         """Share in [0, 1] of the silhouette's contour samples at ``pose`` that have an image edge
         within ``score_px`` along their normal (0 when the object is not in view)."""
-        _, uv, n = self.contour(pose, 1.0)
-        if not len(uv):
+        X, N = self.contour(pose)
+        if not len(X) or self._image is None:
             return 0.0
+        _, uv, n = self._project(pose, X, N)
         d, found = self.search(uv, n, 1.0)
         return float((found & (np.abs(d) <= self.params.score_px)).mean())

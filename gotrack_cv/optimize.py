@@ -45,11 +45,16 @@ def projection_jacobian(P_cam: np.ndarray, c_cam: np.ndarray, K: np.ndarray) -> 
     # d(u, v) / dP
     du = np.stack([fx / Z, np.zeros_like(Z), -fx * X / Z ** 2], 1)
     dv = np.stack([np.zeros_like(Z), fy / Z, -fy * Y / Z ** 2], 1)
-    # dP / d(w, v): -[P - c]x for the rotation, identity for the translation
+    # dP / d(w, v): -[P - c]x for the rotation, identity for the translation; du . (w x q) =
+    # w . (q x du), written out (du[1] = dv[0] = 0; np.cross is several times slower on these sizes)
     q = P - c_cam
     J = np.empty((len(P), 2, 6))
-    J[:, 0, :3] = np.cross(q, du)   # du . (w x q) = w . (q x du)
-    J[:, 1, :3] = np.cross(q, dv)
+    J[:, 0, 0] = q[:, 1] * du[:, 2]
+    J[:, 0, 1] = q[:, 2] * du[:, 0] - q[:, 0] * du[:, 2]
+    J[:, 0, 2] = -q[:, 1] * du[:, 0]
+    J[:, 1, 0] = q[:, 1] * dv[:, 2] - q[:, 2] * dv[:, 1]
+    J[:, 1, 1] = -q[:, 0] * dv[:, 2]
+    J[:, 1, 2] = q[:, 0] * dv[:, 1]
     J[:, 0, 3:] = du
     J[:, 1, 3:] = dv
     return J
@@ -138,11 +143,13 @@ class FitParams:
     max_step_trans: float = 0.1    # ... and this translation (fraction of the object diameter)
     stop_rot_deg: float = 0.01     # stop when a step is smaller than this rotation (deg) ...
     stop_trans: float = 1e-4       # ... and this translation (fraction of the object diameter)
+    final_cost: bool = True        # evaluate the cost at the final pose (one more linearisation of every cue)
 
 
 @dataclass
 class FitResult:
-    """Outcome of :func:`fit`: ``pose``, weighted squared cost at the start and at the end,
+    """Outcome of :func:`fit`: ``pose``, weighted squared cost at the start and at the end (the
+    last linearisation's when ``final_cost`` is off),
     ``iterations`` run, ``information`` = the 6x6 Gauss-Newton Hessian at the end (its smallest
     eigenvalues show the directions the cues leave unconstrained), ``n_residuals`` used."""
 
@@ -215,6 +222,6 @@ def fit(modalities, pose, center_model, diameter: float, params: FitParams | Non
         out.pose, out.iterations = pose.copy(), it + 1
         if np.degrees(np.linalg.norm(step[:3])) < p.stop_rot_deg and np.linalg.norm(step[3:]) < p.stop_trans * diameter:
             break
-    if out.iterations:
+    if out.iterations and p.final_cost:
         out.cost = normal_equations(modalities, out.pose)[2]
     return out

@@ -36,7 +36,7 @@ from .optimize import FitParams, PointModality, fit
 from .pnp import PnPParams, solve_pnp
 from .refine import Refiner
 from .render import RaycastRenderer
-from .silhouette import SilhouetteEdges
+from .edges import EdgeModality, EdgeParams
 
 
 @dataclass
@@ -113,9 +113,11 @@ class TrackerGoTrack:
         trust_score: float = 0.6     # registration q needed to replace the tracked pose
         consistency_px: float = 8.0  # ... and the tracked points' median reprojection (px) at its pose
         edges: bool = True           # silhouette-to-edge cue in the fit and as the per-frame check (score)
+        edge_params: EdgeParams = field(default_factory=lambda: EdgeParams(
+            search=6, min_contrast=12.0, normalize=False))  # that cue on grey frames, one weight unit per sample
         edge_every: int = 1          # the edge cue joins the fit (and re-scores) every N tracked frames
-        contour_every: int = 3       # the silhouette contour is re-sampled every N edge steps (it follows the pose between)
-        reanchor: bool = True        # lift the tracked pixels onto the model again at each re-sample when the edges agree
+        reanchor_every: int = 3      # lift the tracked pixels onto the model again every N edge steps ...
+        reanchor: bool = True        # ... when the edges agree with the pose there
         edge_weight: float = 3.0     # weight of the edge cue against the points in the joint fit
         min_score: float = 0.4       # score (edge cue: share of the contour on image edges) for ok
         mode: str = "f2f"            # "f2f" (point tracking) or "refine" (full refinement every frame)
@@ -143,7 +145,9 @@ class TrackerGoTrack:
         rr = self.refiner.renderer
         self.caster = rr if isinstance(rr, RaycastRenderer) else RaycastRenderer(self.model)
         self.flow = None if p.flow == "lk" else create_flow(p.flow, **p.flow_kwargs)
-        self.edges = SilhouetteEdges(self.model, self.camera, self.caster.scene, weight=p.edge_weight) if p.edges else None
+        self.edges = EdgeModality(self.model, self.camera, p.edge_params) if p.edges else None
+        if self.edges is not None:
+            self.edges.weight = p.edge_weight
         self.rng = np.random.default_rng(p.seed)
         self._initialized = False
         self.reset_stats()
@@ -180,9 +184,9 @@ class TrackerGoTrack:
         self._restart(frame, best if registered else T)
         self.score = best_q
         if self.edges is not None:
-            roi = object_roi(self.model, self.pose, self.camera, 2 * self.edges.search_px)
+            roi = object_roi(self.model, self.pose, self.camera, 2 * self.params.edge_params.search)
             if roi is not None:
-                self.edges.set_frame(frame.grey, roi)
+                self.edges.set_image(frame.grey, roi)
                 self.score = self.edges.score(self.pose)
             self.ok = self.score >= self.params.min_score
         return bool(registered or self.ok)
@@ -249,12 +253,10 @@ class TrackerGoTrack:
         self.tracks = tracks if tracks is not None else self._seed(frame, pose, PointTracks.empty(), ())
         self._grey = frame.grey
         self._since_reg = self._frames_tracked = 0
-        self._edge_steps = -1  # the first edge step re-samples the contour
+        self._edge_steps = -1  # the first edge step may re-anchor
         self._reg_interval = self.params.register_every
         self._queue = []
         self.ok = self._tracking = True
-        if self.edges is not None:
-            self.edges.prepare(pose)
 
     def _seed(self, frame: Frame, pose, tracks: PointTracks, occluders) -> PointTracks:
         t0 = time.perf_counter()
@@ -316,7 +318,7 @@ class TrackerGoTrack:
         self.pose = pose
         if edges:
             self.score = self.edges.score(pose)
-            if p.reanchor and self._edge_steps % max(p.contour_every, 1) == 0 and self.score >= p.min_score:
+            if p.reanchor and self._edge_steps % max(p.reanchor_every, 1) == 0 and self.score >= p.min_score:
                 self._reanchor(pose)
         elif self.edges is None:
             self.score = ratio
@@ -340,20 +342,18 @@ class TrackerGoTrack:
             self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
 
     def _edges_at(self, frame: Frame) -> list:
-        """[the silhouette-edge cue on ``frame``] on every ``edge_every``-th tracked frame (contour
-        re-sampled every ``contour_every`` edge steps), else [] (also without the cue or out of view)."""
+        """[the silhouette-edge cue on ``frame``, prepared at the current pose] on every
+        ``edge_every``-th tracked frame, else [] (also without the cue or out of view)."""
         e, p = self.edges, self.params
         self._frames_tracked += 1
         if e is None or self._frames_tracked % max(p.edge_every, 1):
             return []
-        roi = object_roi(self.model, self.pose, self.camera, 2 * (e.search_px + p.lk_window))
+        roi = object_roi(self.model, self.pose, self.camera, 2 * (p.edge_params.search + p.lk_window))
         if roi is None:
             return []
-        e.set_frame(frame.grey, roi)
+        e.set_image(frame.grey, roi)
         self._edge_steps += 1
-        if self._edge_steps % max(p.contour_every, 1) == 0 or not len(e.X):
-            e.prepare(self.pose)
-        return [e] if len(e.X) else []
+        return [e] if e.prepare(self.pose) else []
 
     def _register(self, frame: Frame, pose):
         """One registration step at ``pose``: (new pose or None, q, inlier count)."""
