@@ -37,6 +37,7 @@ from .pnp import PnPParams, solve_pnp
 from .refine import Refiner
 from .render import RaycastRenderer
 from .edges import EdgeModality, EdgeParams
+from .estimate import PoseEstimator
 
 
 @dataclass
@@ -149,6 +150,7 @@ class TrackerGoTrack:
         if self.edges is not None:
             self.edges.weight = p.edge_weight
         self.rng = np.random.default_rng(p.seed)
+        self.estimator = None  # PoseEstimator of init(frame, box); created on first use (or set your own)
         self._initialized = False
         self.reset_stats()
         self.last_event = ""  # "f2f", "registration", "lost", "reacquired": what the last update did
@@ -163,7 +165,10 @@ class TrackerGoTrack:
 
     # -- public API --------------------------------------------------------------------------------
     def init(self, image, pose) -> bool:
-        """Start tracking at ``pose`` (4x4 model->camera, model units).
+        """Start tracking at ``pose`` (4x4 model->camera, model units), or from a 2D box
+        ``(x, y, w, h)`` in pixels as cv2 trackers take it: the box goes to :attr:`estimator` (a
+        :class:`~gotrack_cv.estimate.PoseEstimator`, created on first use) and tracking starts at
+        its best pose.
 
         The pose is trusted: points are seeded from the model rendered at it, so tracking runs
         whether or not a registration can succeed on this object.  Up to ``init_iterations``
@@ -173,6 +178,10 @@ class TrackerGoTrack:
         ``ok`` until the first update).  Raises for malformed input (image of the wrong size, NaN
         pose, object behind the camera).
         """
+        if np.size(pose) == 4:
+            if self.estimator is None:
+                self.estimator = PoseEstimator.create(self.model, self.camera)
+            pose = self.estimator.estimate(image, pose).pose
         img, T = self.refiner.validate(image, pose, "pose")
         self.model.check_units(T, self.camera)
         self._initialized = True

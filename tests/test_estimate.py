@@ -119,10 +119,10 @@ def test_tracker_init_from_a_box_tracks(box, camera, cache):
     tr = g.TrackerGoTrack.create(box, camera)
     tr.estimator = PoseEstimator.create(box, camera, PoseEstimator.Params(cache_dir=str(cache), progress=False))
     bx = cv2.boundingRect(frames[0].mask.astype(np.uint8))
-    try:
-        tr.init(frames[0].bgr, bx)
-    except InvalidInputError as exc:  # TrackerGoTrack.init takes only a 4x4 pose so far
-        pytest.skip(f"TrackerGoTrack.init(frame, box) is not wired to PoseEstimator yet: {exc}")
+    with pytest.raises(InvalidInputError, match="box"):
+        tr.init(frames[0].bgr, (10, 10, -5, 20))
+    tr.init(frames[0].bgr, bx)
+    assert rotation_error_deg(tr.pose, frames[0].pose) < 5.0
     out = [tr.update(f.bgr) for f in frames[1:]]
     assert sum(ok for ok, _ in out) >= len(out) - 1
     assert rotation_error_deg(out[-1][1], frames[-1].pose) < 5.0
