@@ -19,7 +19,6 @@ from .camera import Camera, as_bgr, as_gray
 from .imgops import sample_bilinear
 from .crop import make_crop
 from .geometry import invert
-from .optimize import apply_update, normal_equations
 
 # a corner's surface must face the camera by at least this cosine (grazing points are unstable)
 MIN_FACING = 0.15
@@ -224,34 +223,3 @@ def pinhole_pixels(camera: Camera, x) -> np.ndarray:
     if camera.dist is None:
         return x
     return camera.normalized(x) * np.diag(camera.K)[:2] + camera.K[:2, 2]
-
-
-def gauss_newton_step(modalities, pose, center, damping: float) -> np.ndarray:
-    """One damped Gauss-Newton step over ``modalities`` (:func:`gotrack_cv.optimize.normal_equations`),
-    as :func:`gotrack_cv.optimize.fit` takes them but without its closing cost evaluation (one more
-    edge search per frame); the tracker's points-only fit before it has already taken the motion."""
-    H, g, _, n = normal_equations(modalities, pose)
-    if n < 6:
-        return pose
-    try:
-        step = -np.linalg.solve(H + damping * np.diag(np.maximum(np.diag(H), 1e-12)), g)
-    except np.linalg.LinAlgError:
-        return pose
-    return apply_update(pose, step, center) if np.isfinite(step).all() else pose
-
-
-def rotated_poses(T, center_model, deg: float) -> list:
-    """``T`` rotated by +-``deg`` about the camera axes through the object centre (six poses; none
-    for ``deg`` <= 0): the tracker's re-acquisition hypotheses."""
-    if deg <= 0:
-        return []
-    c = T[:3, :3] @ center_model + T[:3, 3]
-    out = []
-    for axis in np.eye(3):
-        for sign in (1.0, -1.0):
-            dR = cv2.Rodrigues(axis * sign * np.radians(deg))[0]
-            H = T.copy()
-            H[:3, :3] = dR @ T[:3, :3]
-            H[:3, 3] = dR @ (T[:3, 3] - c) + c
-            out.append(H)
-    return out

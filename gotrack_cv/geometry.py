@@ -176,3 +176,21 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
     phi = np.pi * (3.0 - np.sqrt(5.0)) * i
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+
+
+def rotated_about_center(T, center_model, deg: float) -> list:
+    """``T`` rotated by +-``deg`` about the camera x, y, z axes through the object's centre (six
+    poses; none for ``deg`` <= 0): the hypotheses of re-acquisition and of the refiner's fallback."""
+    if deg <= 0:
+        return []
+    T = np.asarray(T, dtype=np.float64)
+    c = T[:3, :3] @ np.asarray(center_model, dtype=np.float64) + T[:3, 3]
+    out = []
+    for axis in np.eye(3):
+        for sign in (1.0, -1.0):
+            dR = cv2.Rodrigues(axis * sign * np.radians(deg))[0]
+            H = T.copy()
+            H[:3, :3] = dR @ T[:3, :3]
+            H[:3, 3] = dR @ (T[:3, 3] - c) + c
+            out.append(H)
+    return out

@@ -18,20 +18,18 @@ rebuilt with a warning.
 """
 from __future__ import annotations
 
-import hashlib
-import json
-import os
 import time
 import warnings
-import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from . import cache
 from .camera import Camera
 from .errors import InvalidInputError
+from .geometry import fibonacci_sphere
 from .model import ObjectModel
 from .render import Light, RaycastRenderer
 
@@ -124,15 +122,6 @@ class Templates:
         return T
 
 
-def fibonacci_sphere(n: int) -> np.ndarray:
-    """``n`` nearly uniform unit vectors (n, 3)."""
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
-
-
 def view_pose(model: ObjectModel, direction, distance: float) -> np.ndarray:
     """Model->camera pose of a camera at ``model.center + distance * direction`` looking at the centre."""
     d = np.asarray(direction, np.float64) / np.linalg.norm(direction)
@@ -211,23 +200,10 @@ def describe_view(bgr: np.ndarray, mask: np.ndarray, p: OnboardingParams, n_cont
     return pts, ang, kind, contour
 
 
-def mesh_hash(model: ObjectModel) -> str:
-    """Content hash of the geometry and colours (not the name or file path)."""
-    h = hashlib.sha1()
-    for arr in (model.vertices, model.faces, model.vertex_colors, model.triangle_uvs, model.texture):
-        h.update(b"-" if arr is None else np.ascontiguousarray(arr).tobytes())
-    return h.hexdigest()[:16]
-
-
-def default_cache_dir() -> Path:
-    base = os.environ.get("GOTRACK_CV_CACHE")
-    return Path(base) / "templates" if base else Path.home() / ".cache" / "gotrack_cv" / "templates"
-
-
 def cache_path(model: ObjectModel, p: OnboardingParams, light: Light, cache_dir=None) -> Path:
-    key = json.dumps(dict(asdict(p), light=asdict(light), version=FORMAT_VERSION), sort_keys=True)
-    d = Path(cache_dir) if cache_dir else default_cache_dir()
-    return d / f"{mesh_hash(model)}-{hashlib.sha1(key.encode()).hexdigest()[:12]}.npz"
+    """The template cache file of ``model`` under these parameters (gotrack_cv.cache, kind "templates")."""
+    return cache.cache_path("templates", model, dict(asdict(p), light=asdict(light), version=FORMAT_VERSION),
+                            cache_dir)
 
 
 def build_templates(model: ObjectModel, p: OnboardingParams, light: Light | None = None,
@@ -266,23 +242,20 @@ def build_templates(model: ObjectModel, p: OnboardingParams, light: Light | None
     return Templates(**out, camera=cam, inplane=inplane, distance=dist, build_s=time.perf_counter() - t0)
 
 
-def _save(path: Path, t: Templates) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, version=FORMAT_VERSION, poses=t.poses, points=t.points, angles=t.angles, kinds=t.kinds,
-             contours=t.contours, colors=t.colors, images=t.images, masks=t.masks, K=t.camera.K, size=t.camera.width, inplane=t.inplane,
-             distance=t.distance, build_s=t.build_s)
-    os.replace(tmp, path)
+def _arrays(t: Templates) -> dict:
+    return dict(version=FORMAT_VERSION, poses=t.poses, points=t.points, angles=t.angles, kinds=t.kinds,
+                contours=t.contours, colors=t.colors, images=t.images, masks=t.masks, K=t.camera.K,
+                size=t.camera.width, inplane=t.inplane, distance=t.distance, build_s=t.build_s)
 
 
-def _load(path: Path) -> Templates:
-    with np.load(path, allow_pickle=False) as z:
-        if int(z["version"]) != FORMAT_VERSION:
-            raise ValueError(f"format version {int(z['version'])} != {FORMAT_VERSION}")
-        n = int(z["size"])
-        t = Templates(z["poses"], z["points"], z["angles"], z["kinds"], z["contours"], z["colors"],
-                      z["images"], z["masks"],
-                      Camera(z["K"], n, n), z["inplane"], float(z["distance"]), float(z["build_s"]), True)
+def _templates(z: dict) -> Templates:
+    """Templates from a cache file's arrays; ValueError/KeyError when stale or inconsistent."""
+    if int(z["version"]) != FORMAT_VERSION:
+        raise ValueError(f"format version {int(z['version'])} != {FORMAT_VERSION}")
+    n = int(z["size"])
+    t = Templates(z["poses"], z["points"], z["angles"], z["kinds"], z["contours"], z["colors"],
+                  z["images"], z["masks"],
+                  Camera(z["K"], n, n), z["inplane"], float(z["distance"]), float(z["build_s"]), True)
     if not (np.isfinite(t.points).all() and t.points.shape[:2] == t.angles.shape == t.kinds.shape
             and len(t.poses) == len(t.points)):
         raise ValueError("inconsistent arrays")
@@ -295,15 +268,13 @@ def onboard(model: ObjectModel, p: OnboardingParams | None = None, light: Light 
     p = p or OnboardingParams()
     light = light or Light()
     path = cache_path(model, p, light, cache_dir)
-    if use_cache and path.exists():
+    arrays = cache.load_arrays(path) if use_cache else None   # None (with a warning) when corrupt
+    if arrays is not None:
         try:
-            return _load(path)
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # corrupt or stale
-            warnings.warn(f"template cache {path} is unreadable or stale ({exc}); rebuilding it", stacklevel=2)
+            return _templates(arrays)
+        except (ValueError, KeyError) as exc:  # stale: another format or inconsistent
+            warnings.warn(f"template cache {path} is stale ({exc}); rebuilding it", stacklevel=2)
     t = build_templates(model, p, light, progress)
     if use_cache:
-        try:
-            _save(path, t)
-        except OSError as exc:
-            warnings.warn(f"could not write the template cache {path}: {exc}", stacklevel=2)
+        cache.save_arrays(path, **_arrays(t))
     return t

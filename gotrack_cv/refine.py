@@ -15,13 +15,12 @@ import time
 import warnings
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from .camera import Camera, as_bgr
 from .crop import VirtualCrop, make_crop
 from .errors import InvalidInputError, InvalidTypeError
-from .geometry import as_pose, invert, rotation_error_deg, transform_points
+from .geometry import as_pose, invert, rotated_about_center, rotation_error_deg, transform_points
 from .joint import JointFit, JointParams
 from .matchers import Matches, Template, create_matcher, quality
 from .model import ObjectModel
@@ -313,7 +312,7 @@ class Refiner:
         out = self._iterate(img, T, iterations, mask)
         if not out.ok and p.hypotheses_deg > 0 and out.reason != "object out of view":
             tries = [self._iterate(img, H, p.hypotheses_iterations, mask, out.timings)
-                     for H in self._rotated_hypotheses(T, p.hypotheses_deg)]
+                     for H in rotated_about_center(T, self.model.center, p.hypotheses_deg)]
             best = max(tries, key=lambda r: r.score)
             if best.score > out.score:
                 more = self._iterate(img, best.pose, iterations, mask, out.timings)
@@ -329,19 +328,6 @@ class Refiner:
             out.reason += " (returned unchanged)"
             out.pose, out.score = T.copy(), s0
         return out
-
-    def _rotated_hypotheses(self, T, deg):
-        """``T`` rotated by +-``deg`` about the camera x, y, z axes through the object centre."""
-        c = transform_points(T, self.model.center)[0]
-        hyps = []
-        for axis in np.eye(3):
-            for sign in (1.0, -1.0):
-                dR = cv2.Rodrigues(axis * sign * np.radians(deg))[0]
-                H = T.copy()
-                H[:3, :3] = dR @ T[:3, :3]
-                H[:3, 3] = dR @ (T[:3, 3] - c) + c
-                hyps.append(H)
-        return hyps
 
     def _iterate(self, img, T, iterations, mask, timings=None) -> RefineResult:
         """Up to ``iterations`` registrations from ``T``; keeps the best-scoring estimate."""

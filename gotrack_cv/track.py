@@ -21,16 +21,16 @@ update stays within ``budget_ms``, so a lost tracker never stalls the caller's l
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .camera import Camera
 from .errors import GoTrackError, InvalidInputError
-from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, gauss_newton_step, lk_moves, object_roi,
-                  occluded, pinhole_pixels, rotated_poses, seed_tracks)
+from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi,
+                  occluded, pinhole_pixels, seed_tracks)
 from .flow import create_flow
-from .geometry import rotation_error_deg, transform_points
+from .geometry import rotated_about_center, rotation_error_deg, transform_points
 from .model import ObjectModel
 from .optimize import FitParams, PointModality, fit
 from .pnp import PnPParams, solve_pnp
@@ -312,8 +312,9 @@ class TrackerGoTrack:
         # points first (they carry the motion), then the edges join from there: an edge search
         # started at the previous pose would latch on to whatever edge lies nearest
         pose = fit([mod], self.pose, self.model.center, self.model.diameter, p.fit).pose
-        for _ in range(p.edge_iterations if edges else 0):
-            pose = gauss_newton_step([mod] + edges, pose, self.model.center, p.fit.damping)
+        if edges and p.edge_iterations > 0:  # no closing cost evaluation: one edge search less per frame
+            pose = fit([mod] + edges, pose, self.model.center, self.model.diameter,
+                       replace(p.fit, iterations=p.edge_iterations, final_cost=False)).pose
         inl = mod.errors(pose) < p.threshold
         t3 = time.perf_counter()
         st.add("f2f_flow", (t1 - t0) * 1e3)
@@ -441,7 +442,7 @@ class TrackerGoTrack:
         while (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms <= p.budget_ms:
             if not self._queue:
                 self._queue = [(self.last_good, 0)] + [
-                    (H, 0) for H in rotated_poses(self.last_good, self.model.center, p.hypotheses_deg)]
+                    (H, 0) for H in rotated_about_center(self.last_good, self.model.center, p.hypotheses_deg)]
             hyp, depth = self._queue.pop(0)
             ts = time.perf_counter()
             new, q, n_in = self._register(frame, hyp)
