@@ -175,22 +175,31 @@ def main():
              "time, all threads) does not grow with the load: similar CPU with more wall time means waiting "
              "for a core."]
     if base and n_targets:
-        per_target = base["busy"] / n_targets
-        eff = (speedup / args.workers) if speedup else None
-        workers_total = CLUSTER_NODES * (os.cpu_count() or 1)
-        hours_serial = YCBV_TARGETS * per_target / 3600
-        eff_used = eff if eff else 1.0
-        minutes = YCBV_TARGETS * per_target / (workers_total * eff_used) / 60
+        per_target, cpu_target = base["busy"] / n_targets, base["cpu"] / n_targets
+        serial_cores = base["cpu"] / base["busy"]
+        notes.append(f"The serial run kept {serial_cores:.2f} cores busy on average (task CPU / task time: OpenCV "
+                     f"and Open3D threads), so {args.workers} single-threaded workers can be at most "
+                     f"{args.workers / serial_cores:.2f}x faster on an idle {args.workers}-core machine, less "
+                     "their start-up.")
+        eff = speedup / args.workers if speedup else None
+        slots = CLUSTER_NODES * (os.cpu_count() or 1)
+        n_chunks = -(-YCBV_TARGETS // args.chunk)
+
+        def minutes(e):
+            return YCBV_TARGETS * per_target / (slots * e) / 60
+
         notes.append(
-            f"YCB-V arithmetic: {YCBV_TARGETS} BOP19 targets x {per_target:.2f} s per target (serial task time per "
-            f"target measured here, mesh set-up included) = {hours_serial:.1f} h on one worker. A {CLUSTER_NODES}-node "
-            f"cluster of machines like this one ({os.cpu_count()} cores each) runs {workers_total} tasks at once; "
-            f"at the parallel efficiency measured here ({fmt(eff)} = speed-up / workers) that is "
-            f"{YCBV_TARGETS} x {per_target:.2f} / ({workers_total} x {eff_used:.2f}) = {minutes:.1f} min, plus Ray's "
-            f"start-up and each worker's mesh set-up; with {args.chunk} targets per task there are "
-            f"{-(-YCBV_TARGETS // args.chunk)} tasks, {-(-YCBV_TARGETS // args.chunk) / workers_total:.0f} per "
-            "worker, so the last round leaves little idle time. Command: `gotrack-cv eval ycbv/test --models "
-            "ycbv/models --mode refine --ray auto` with ycbv/ at the same path on every node.")
+            f"YCB-V arithmetic: {YCBV_TARGETS} BOP19 targets x {per_target:.2f} s per target (serial task time "
+            f"per target here, {cpu_target:.2f} s CPU; mesh set-up included; YCB-V's real images and meshes "
+            f"will differ) = {YCBV_TARGETS * per_target / 3600:.2f} h serially. A {CLUSTER_NODES}-node cluster "
+            f"of machines like this one ({os.cpu_count()} cores each) runs {slots} tasks at once: "
+            f"{YCBV_TARGETS} x {per_target:.2f} / ({slots} x e) = {minutes(1.0):.1f} min at a parallel efficiency "
+            f"e = 1 (idle nodes), {minutes(eff) if eff else float('nan'):.1f} min at the efficiency measured in "
+            f"this run (e = {fmt(eff)}, speed-up / workers, under the load above), plus Ray's start-up "
+            f"(~{results['ray']['report'].run.startup_s if 'ray' in results else float('nan'):.0f} s here) and "
+            f"each worker's mesh set-up; {args.chunk} targets per task give {n_chunks} tasks, "
+            f"{n_chunks / slots:.0f} per worker. Command: `gotrack-cv eval ycbv/test --models ycbv/models "
+            "--mode refine --ray auto`, with gotrack_cv installed and ycbv/ at the same path on every node.")
     publish(args.doc, HEADING, notes, [table, "Targets:", targets])
 
 
