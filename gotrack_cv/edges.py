@@ -4,10 +4,11 @@ the tracker's drift correction and per-frame check.
 
 The cue needs no appearance match between the model and the photo, only an intensity or colour
 step where the object ends, in the direction the silhouette predicts; so it works for grey CAD
-models of textured objects and across any render-to-photo gap.  Contour samples (3D model points
-with 3D outward normals) come from the sparse viewpoint model (:mod:`gotrack_cv.viewpoints`), so a
-pose needs no render: :meth:`EdgeModality.prepare` takes the nearest view's samples, and each
-Gauss-Newton linearisation projects them (normals follow the pose), searches along each normal,
+models of textured objects and across any render-to-photo gap.  Contour samples come either from a
+render at the exact pose (``contour="render"``, the refiner's: the mask's outer contour lifted to
+3D with the rendered depth, 2D normals fixed at the prepared pose) or from the sparse viewpoint
+model (``contour="views"``, the tracker's: :mod:`gotrack_cv.viewpoints`, no render, 3D normals that
+follow the pose).  Each Gauss-Newton linearisation projects them, searches along each normal,
 over ``search`` samples spaced ``scale`` px apart, for the nearest image edge whose gradient points
 along the normal (within ``orient_deg``; either polarity) and is strong, and gives a point-to-line
 residual with a Tukey weight.  Gradients are taken once per image and scale, inside a region of
@@ -27,7 +28,8 @@ import numpy as np
 
 from .camera import Camera
 from .imgops import sample_bilinear
-from .geometry import transform_points
+from .errors import InvalidInputError
+from .geometry import invert, transform_points
 from .model import ObjectModel
 from .optimize import Modality, Residuals, projection_jacobian
 from .render import Light, RaycastRenderer
@@ -40,8 +42,12 @@ NORMAL_PROBE = 1e-3  # a normal is projected as the image step of a point moved 
 class EdgeParams:
     """Settings of :class:`EdgeModality`."""
 
-    viewpoints: int = 1000        # directions of the sparse viewpoint model (RegionParams' default: one shared build)
-    n_points: int = 200           # contour samples per view (RegionParams.n_lines' default, same reason)
+    contour: str = "render"       # "render": samples from a render at the exact pose (refinement); "views": from the
+                                  # sparse viewpoint model, no render, normals follow the pose (tracking: cheap)
+    step_px: float = 2.0          # "render": spacing of the contour samples along the contour (px) ...
+    max_points: int = 300         # ... at most this many (the spacing grows for large objects)
+    viewpoints: int = 1000        # "views": directions of the sparse viewpoint model (RegionParams' default: one build)
+    n_points: int = 200           # "views": contour samples per view (RegionParams.n_lines' default, same reason)
     orient_deg: float = 40.0      # an image edge counts when its gradient is within this angle of the normal
     min_contrast: float = 20.0    # ... and the colour step there (max over channels, grey levels) is above this
     relative_peak: float = 0.3    # ... and it is at least this share of the strongest edge on its search line
@@ -63,11 +69,16 @@ class EdgeModality(Modality):
     >>> fit([edges], pose, model.center, model.diameter)
     """
 
-    def __init__(self, model: ObjectModel, camera: Camera, params: EdgeParams | None = None):
+    def __init__(self, model: ObjectModel, camera: Camera, params: EdgeParams | None = None,
+                 renderer: RaycastRenderer | None = None):
         self.model, self.camera = model, camera
         self.params = p = params or EdgeParams()
+        if p.contour not in ("render", "views"):
+            raise InvalidInputError(f"contour: expected 'render' or 'views', got {p.contour!r}")
         self.weight = p.weight
-        self.views = sparse_views(model, p.viewpoints, p.n_points)
+        self.views = sparse_views(model, p.viewpoints, p.n_points) if p.contour == "views" else None
+        self.renderer = (renderer or RaycastRenderer(model)) if p.contour == "render" else None
+        self.normals = np.zeros((0, 2))    # "render": outward 2D normals at the prepared pose
         self._albedo: RaycastRenderer | None = None    # unshaded renderer of interior_score, built on first use
         self._grads: dict = {}
         self._image = None
@@ -117,6 +128,35 @@ class EdgeModality(Modality):
         return g
 
     # -- model side ---------------------------------------------------------------------------------
+    def _rendered_contour(self, pose: np.ndarray, scale: float = 1.0):
+        """Outer contour samples of the rendered silhouette at ``pose``: (model points (N, 3),
+        pixels (N, 2), outward unit normals (N, 2)); empty when the object is not in view.  For
+        ``scale`` > 2 the silhouette is rendered at 2 / ``scale`` of the resolution (cheaper)."""
+        f = min(1.0, 2.0 / scale)
+        cam = self.camera if f == 1.0 else self.camera.scaled(f)
+        r = self.renderer.render(pose, cam, roi=True)
+        empty = np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2))
+        if r.mask.sum() < 20:
+            return empty
+        m8 = r.mask.astype(np.uint8)
+        cs, _ = cv2.findContours(m8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        pts = np.concatenate([c[:, 0] for c in cs]).astype(np.float64)
+        step = max(self.params.step_px, len(pts) / self.params.max_points)
+        pts = pts[np.round(np.arange(0, len(pts), step)).astype(int) % len(pts)]
+        # outward normal = minus the gradient of the blurred mask
+        blur = cv2.GaussianBlur(m8.astype(np.float32), (0, 0), 2.0)
+        g = sample_bilinear(np.dstack([cv2.Sobel(blur, cv2.CV_32F, 1, 0), cv2.Sobel(blur, cv2.CV_32F, 0, 1)]),
+                            pts[:, 0], pts[:, 1])
+        nrm = np.linalg.norm(g, axis=1)
+        keep = nrm > 1e-6
+        pts, n = pts[keep], -g[keep] / nrm[keep, None]
+        xi, yi = pts[:, 0].astype(int), pts[:, 1].astype(int)
+        z = r.depth[yi, xi].astype(np.float64)
+        ok = z > 0
+        pts = pts + 0.5 * n            # the silhouette runs half a pixel outside the boundary pixels
+        P = cam.backproject(pts[ok], z[ok])
+        return transform_points(invert(pose), P), self.camera.project(P), n[ok].astype(np.float64)
+
     def contour(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Contour samples of the sparse view nearest to ``pose``: model points (N, 3) and their
         outward 3D normals (N, 3); empty when the object is behind the camera."""
@@ -137,9 +177,19 @@ class EdgeModality(Modality):
 
     def prepare(self, pose: np.ndarray, scale: float = 1.0) -> int:
         """Contour samples at ``pose`` for search lines ``scale`` px apart; returns their count."""
-        self.X, self.N = self.contour(pose)
+        if self.views is None:
+            self.X, _, self.normals = self._rendered_contour(pose, scale)
+        else:
+            self.X, self.N = self.contour(pose)
         self.scale = float(scale)
         return len(self.X)
+
+    def _samples_at(self, pose):
+        """Camera points, pixels and 2D normals of the prepared samples at ``pose``."""
+        if self.views is None:
+            P = transform_points(pose, self.X)
+            return P, np.nan_to_num(self.camera.project(P)), self.normals
+        return self._project(pose, self.X, self.N)
 
     # -- correspondence search ------------------------------------------------------------------------
     def search(self, uv: np.ndarray, normals: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -175,7 +225,7 @@ class EdgeModality(Modality):
         if not len(self.X) or self._image is None:
             return Residuals.empty()
         p = self.params
-        P, uv, n = self._project(pose, self.X, self.N)
+        P, uv, n = self._samples_at(pose)
         front = P[:, 2] > 1e-6
         d, found = self.search(uv, n, self.scale)
         sigma = p.sigma_px * self.scale
@@ -224,9 +274,14 @@ class EdgeModality(Modality):
     def score(self, pose: np.ndarray) -> float:
         """Share in [0, 1] of the silhouette's contour samples at ``pose`` that have an image edge
         within ``score_px`` along their normal (0 when the object is not in view)."""
-        X, N = self.contour(pose)
-        if not len(X) or self._image is None:
+        if self._image is None:
             return 0.0
-        _, uv, n = self._project(pose, X, N)
+        if self.views is None:
+            _, uv, n = self._rendered_contour(pose, 1.0)
+        else:
+            X, N = self.contour(pose)
+            _, uv, n = self._project(pose, X, N)
+        if not len(uv):
+            return 0.0
         d, found = self.search(uv, n, 1.0)
         return float((found & (np.abs(d) <= self.params.score_px)).mean())

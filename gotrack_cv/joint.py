@@ -61,7 +61,7 @@ class JointFit:
         renderer = renderer or RaycastRenderer(model)
         self.region = RegionModality(model, camera, p.region)
         self.region.weight = p.region_weight
-        self.edges = EdgeModality(model, camera, p.edges)
+        self.edges = EdgeModality(model, camera, p.edges, renderer=renderer)
         self.edges.weight = p.edge_weight
 
     def start(self, image: np.ndarray, pose: np.ndarray) -> None:

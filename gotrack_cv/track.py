@@ -115,7 +115,7 @@ class TrackerGoTrack:
         consistency_px: float = 8.0  # ... and the tracked points' median reprojection (px) at its pose
         edges: bool = True           # silhouette-to-edge cue in the fit and as the per-frame check (score)
         edge_params: EdgeParams = field(default_factory=lambda: EdgeParams(
-            search=6, min_contrast=12.0, normalize=False))  # that cue on grey frames, one weight unit per sample
+            contour="views", search=6, min_contrast=12.0, normalize=False))  # that cue: no renders, grey frames
         edge_every: int = 1          # the edge cue joins the fit (and re-scores) every N tracked frames
         reanchor_every: int = 3      # lift the tracked pixels onto the model again every N edge steps ...
         reanchor: bool = True        # ... when the edges agree with the pose there
