@@ -108,10 +108,16 @@ class EdgeModality(Modality):
         return uv[0] - r, uv[1] - r, uv[0] + r + 1, uv[1] + r + 1
 
     def gradients(self, scale: float) -> np.ndarray:
-        """(H, W, 2) float32 colour gradient (per pixel the channel with the largest magnitude)
-        of the image blurred for ``scale``, normalised so that a step edge of height h peaks at h."""
+        """(H, W, 2) float32 gradient (colour: per pixel the channel with the largest magnitude)
+        of the image blurred for ``scale`` (grey at scale 1: unblurred), normalised so that a step
+        edge of height h peaks at about h."""
         key = round(float(scale), 3)
         g = self._grads.get(key)
+        if g is None and self._image.ndim == 2 and scale <= 1.0:
+            # grey at full resolution (the tracker): OpenCV's fused 3x3 Sobel on uint8, no blur;
+            # a step edge of height h peaks at 4 h, hence the 1/4
+            gx, gy = cv2.spatialGradient(np.ascontiguousarray(self._image))
+            g = self._grads[key] = np.dstack([gx, gy]).astype(np.float32) * 0.25
         if g is None:
             img = self._image.astype(np.float32)
             sigma = max(0.8, 0.6 * scale)
