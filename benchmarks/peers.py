@@ -16,8 +16,8 @@ ONE_ITER = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1.0)  # 2+ itera
 # cannot pull in 15 deg.
 RAPID_SCHEDULE = ((200, 20, 3), (200, 10, 3), (200, 5, 4))
 # ... and for small objects (LM-O's, 60-150 px across at ~1 m): the wide schedule runs off in depth
-# there (0 % ADD < 0.1 d at 5 deg on LM-O dev); of (128|64 lines) x (5|10 px) x (1|2 calls) and
-# two-stage mixes, 64 lines / 5 px / 2 calls did best on the first 10 dev frames (19 / 13 % at 5 / 15 deg).
+# there; of (128|64 lines) x (5|10 px) x (1|2 calls) and two-stage mixes, 64 lines / 5 px / 2 calls
+# did best on the first 10 dev photos (refine_real.py's numbers for it are in docs/BENCHMARKS.md).
 RAPID_SCHEDULE_SMALL = ((64, 5, 2),)
 
 
