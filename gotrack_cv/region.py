@@ -48,7 +48,6 @@ class RegionParams:
     function_amplitude: float = 0.43    # smoothed step: 0.5 +- amplitude far from the contour
     function_slope: float = 0.5         # smoothed step slope, in segments
     band_px: int = 16                   # crop px on each side of the contour that train the histograms
-    learning_rate: float = 0.2          # histogram blend per update_histograms() call
     min_sigma_px: float = 0.5           # floor on a line's standard deviation (crop px)
     huber: float = 1.5                  # Huber threshold on a line's residual (in its own sigmas)
     scales: tuple = (6, 4, 2, 1)        # segment lengths (crop px) of refine(), coarse to fine
@@ -171,17 +170,6 @@ class RegionModality(Modality):
         if h is not None:
             self.hist_f, self.hist_b = h
         return h is not None
-
-    def update_histograms(self, image, pose) -> None:
-        """Blend the statistics at ``pose`` in with ``learning_rate`` (or start them)."""
-        if self.hist_f is None:
-            self.start(image, pose)
-            return
-        h = self._statistics(image, pose)
-        if h is not None:
-            a = self.params.learning_rate
-            self.hist_f = (1 - a) * self.hist_f + a * h[0]
-            self.hist_b = (1 - a) * self.hist_b + a * h[1]
 
     @staticmethod
     def _pf_lut(hf, hb) -> np.ndarray:
