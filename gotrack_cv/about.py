@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from .flow import available_flows
 from .learned import shipped_model
 from .matchers import available_matchers
+from .track import tracker_flows
 
 
 def _version(pkg: str) -> str:
@@ -32,7 +32,7 @@ def environment() -> list[str]:
             f"python {platform.python_version()}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}",
             f"opencv {cv2.__version__}, numpy {np.__version__}, onnxruntime {ort.__version__}, "
             f"open3d {_version('open3d')}, scipy {_version('scipy')}, scikit-image {_version('scikit-image')}",
-            f"flows: {', '.join(available_flows())}",
+            f"flows: {', '.join(tracker_flows())}",
             f"matchers: {', '.join(available_matchers())}",
             f"onnx providers: {', '.join(ort.get_available_providers())}",
             f"xfeat model: {xfeat} ({'found' if os.path.isfile(xfeat) else 'missing'})"]

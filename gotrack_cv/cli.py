@@ -48,10 +48,10 @@ def _check_size(img, camera, source: str, camera_path) -> None:
 def _backend_spec(kind: str, name: str, model=None):
     """(name, kwargs) of a ``--flow`` or ``--matcher`` choice (``kind``), checked against the
     registry; ``model`` is the ONNX file for the ``onnx`` backends."""
-    from .flow import available_flows
     from .matchers import available_matchers
+    from .track import tracker_flows
 
-    available = available_flows() if kind == "flow" else available_matchers()
+    available = tracker_flows() if kind == "flow" else available_matchers()
     if name not in available:
         raise CliError(f"--{kind}: unknown {kind} {name!r}; available: {', '.join(available)}")
     if model is not None:

@@ -252,8 +252,9 @@ def _estimator(model, camera, p: EvalParams):
 def _check_inputs(tasks, p: EvalParams) -> None:
     """Bad input fails before any task runs: unknown flow or matcher, a mesh that does not load."""
     import gotrack_cv
+    from .track import tracker_flows
 
-    for kind, name, available in (("flow", p.flow, gotrack_cv.available_flows()),
+    for kind, name, available in (("flow", p.flow, tracker_flows()),
                                   ("matcher", p.matcher, gotrack_cv.available_matchers())):
         if (kind == "matcher" or p.mode == "track") and name not in available:
             raise InvalidInputError(f"{kind}: unknown {kind} {name!r}; available: {', '.join(available)}")

@@ -29,7 +29,7 @@ from .camera import Camera
 from .errors import GoTrackError, InvalidInputError
 from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi,
                   occluded, pinhole_pixels, seed_tracks)
-from .flow import create_flow
+from .flow import available_flows, create_flow
 from .geometry import rotated_about_center, rotation_error_deg, transform_points
 from .model import ObjectModel
 from .optimize import FitParams, PointModality, fit
@@ -39,6 +39,12 @@ from .render import RaycastRenderer
 from .edges import EdgeModality, EdgeParams
 from .estimate import PoseEstimator
 
+
+
+def tracker_flows() -> list[str]:
+    """Names ``TrackerGoTrack.Params.flow`` accepts: ``"lk"`` (sparse pyramidal Lucas-Kanade at the
+    tracked points, the default) and every dense flow backend of :func:`gotrack_cv.available_flows`."""
+    return ["lk", *available_flows()]
 
 @dataclass
 class TrackerStats:

@@ -98,6 +98,14 @@ def test_demo_small(tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_demo_with_sparse_lk_flow(tmp_path, capsys):
+    # "lk" (the tracker's own default) is a valid --flow, though not a dense flow backend
+    rc, _, err = run_main(capsys, "demo", "--out", tmp_path / "demo", "--frames", 8, "--flow", "lk")
+    assert rc == 0, err
+    s = json.loads((tmp_path / "demo" / "poses.json").read_text())["summary"]
+    assert s["success_5cm5deg"] >= 80
+
+
 def test_demo_default_runs_fast(tmp_path):
     import time
 
