@@ -22,7 +22,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, publish  # noqa: E402
 from gotrack_cv.data import meshes, synthetic  # noqa: E402
-from gotrack_cv.data.images import background  # noqa: E402
 from gotrack_cv.metrics import cm_deg_success  # noqa: E402
 
 HEADING = "Tracking several objects (benchmarks/track_multi.py)"
@@ -31,22 +30,7 @@ OFFSETS = ([-170.0, 0.0, 150.0], [0.0, 0.0, 150.0], [170.0, 0.0, 150.0])  # mm, 
 
 def scene(models, camera, n, seed):
     """(frames (n, H, W, 3), poses per object (n, 4, 4)): the objects z-buffered over one photo."""
-    bg = background(camera.width, camera.height, seed)
-    poses = []
-    for k, (m, off) in enumerate(zip(models, OFFSETS)):
-        P = synthetic.smooth_trajectory(m, camera, n, seed + k, rot_speed_deg=1.5)
-        P[:, :3, 3] += off
-        poses.append(P)
-    rs = [gt.RaycastRenderer(m) for m in models]
-    frames = []
-    for i in range(n):
-        img, depth = bg.copy(), np.full(bg.shape[:2], np.inf)
-        for r, P in zip(rs, poses):
-            out = r.render(P[i], camera, roi=True)
-            front = out.mask & (out.depth < depth)
-            img[front], depth[front] = out.bgr[front], out.depth[front]
-        frames.append(img)
-    return frames, poses
+    return synthetic.multi_object_sequence(models, camera, n, OFFSETS, seed, rot_speed_deg=1.5)
 
 
 def main():

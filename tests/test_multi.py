@@ -5,30 +5,14 @@ import numpy as np
 import pytest
 
 import gotrack_cv as g
-from gotrack_cv.data.images import background
-from gotrack_cv.data.synthetic import smooth_trajectory
+from gotrack_cv.data.synthetic import multi_object_sequence
 from gotrack_cv.errors import GoTrackError, InvalidInputError
 from gotrack_cv.geometry import rotation_error_deg
 
 
 def _scene(models, camera, n, offsets, seed=5):
     """Frames of several objects side by side over one photo (z-buffered), and their poses."""
-    bg = background(camera.width, camera.height, seed)
-    poses = []
-    for k, (m, off) in enumerate(zip(models, offsets)):
-        P = smooth_trajectory(m, camera, n, seed + k, rot_speed_deg=1.0)
-        P[:, :3, 3] += off
-        poses.append(P)
-    renderers = [g.RaycastRenderer(m) for m in models]
-    frames = []
-    for i in range(n):
-        img, depth = bg.copy(), np.full(bg.shape[:2], np.inf)
-        for r, P in zip(renderers, poses):
-            out = r.render(P[i], camera, roi=True)
-            front = out.mask & (out.depth < depth)
-            img[front], depth[front] = out.bgr[front], out.depth[front]
-        frames.append(img)
-    return frames, poses
+    return multi_object_sequence(models, camera, n, offsets, seed, rot_speed_deg=1.0)
 
 
 @pytest.fixture(scope="module")

@@ -165,6 +165,29 @@ VARIANTS = {
 }
 
 
+def multi_object_sequence(models, camera: Camera, n_frames: int, offsets, seed: int = 0,
+                          rot_speed_deg: float = 1.0):
+    """Several objects moving side by side over one photo, z-buffered (they occlude each other):
+    (frames [n] BGR, poses per object [(n, 4, 4)]).  Object ``k`` follows
+    :func:`smooth_trajectory` (seed ``seed + k``) shifted by ``offsets[k]`` (camera frame)."""
+    bg = background(camera.width, camera.height, seed)
+    poses = []
+    for k, (m, off) in enumerate(zip(models, offsets)):
+        P = smooth_trajectory(m, camera, n_frames, seed + k, rot_speed_deg=rot_speed_deg)
+        P[:, :3, 3] += off
+        poses.append(P)
+    renderers = [RaycastRenderer(m) for m in models]
+    frames = []
+    for i in range(n_frames):
+        img, depth = bg.copy(), np.full(bg.shape[:2], np.inf)
+        for r, P in zip(renderers, poses):
+            out = r.render(P[i], camera, roi=True)
+            front = out.mask & (out.depth < depth)
+            img[front], depth[front] = out.bgr[front], out.depth[front]
+        frames.append(img)
+    return frames, poses
+
+
 def make_sequence(model, camera: Camera | None = None, n_frames: int = 100, seed: int = 0,
                   variant: str = "regular", rot_speed_deg: float = 2.0, trans_speed: float | None = None,
                   background_name: str | None = None):
