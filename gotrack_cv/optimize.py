@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from .errors import InvalidInputError
+from .pnp import reprojection_errors
 
 
 def apply_update(pose: np.ndarray, theta, center_model) -> np.ndarray:
@@ -109,10 +110,8 @@ class PointModality(Modality):
         self.center = np.zeros(3)  # set by fit(): the object centre in model coordinates
 
     def errors(self, pose) -> np.ndarray:
-        """(N,) reprojection error in px at ``pose``."""
-        P = self.X @ pose[:3, :3].T + pose[:3, 3]
-        uv = P[:, :2] / np.maximum(P[:, 2:], 1e-9) * self.K[[0, 1], [0, 1]] + self.K[:2, 2]
-        return np.linalg.norm(uv - self.x, axis=1)
+        """(N,) reprojection error in px at ``pose`` (inf behind the camera)."""
+        return reprojection_errors(pose, self.X, self.x, self.K)
 
     def residuals(self, pose) -> Residuals:
         if not len(self.X):

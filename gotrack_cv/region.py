@@ -156,20 +156,15 @@ class RegionModality(Modality):
             out.append(h / max(h.sum(), 1.0))
         return out
 
-    def _statistics(self, image, pose):
-        img = as_bgr(image, "image", self.camera)
-        ln = self._lines_at(pose)
-        if ln is None:
-            return None
-        return self._histograms(self._bins(ln.crop.warp(img)), ln)
-
     def start(self, image, pose) -> bool:
         """Learn the foreground/background histograms at ``pose`` (replaces any previous ones);
         False when the object is out of view there."""
-        h = self._statistics(image, pose)
-        if h is not None:
-            self.hist_f, self.hist_b = h
-        return h is not None
+        img = as_bgr(image, "image", self.camera)
+        ln = self._lines_at(pose)
+        if ln is None:
+            return False
+        self.hist_f, self.hist_b = self._histograms(self._bins(ln.crop.warp(img)), ln)
+        return True
 
     @staticmethod
     def _pf_lut(hf, hb) -> np.ndarray:
