@@ -4,9 +4,11 @@ import json
 import os
 import re
 import shutil
+import site
 import stat
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import cv2
@@ -212,11 +214,23 @@ def test_readme_tests_run_with_the_environments_python():
 
 
 # -- a wheel, installed elsewhere, finds its model file --------------------------------------------
+def _see_dependencies_only(py):
+    """Let the virtualenv of `py` import this interpreter's installed packages (numpy, cv2, ...) as
+    plain directories: unlike --system-site-packages, their .pth hooks do not run, so an editable
+    gotrack_cv installed there (install.sh's, pointing at some other checkout) cannot shadow the
+    copy under test."""
+    dirs = {p for p in site.getsitepackages() + [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
+            if Path(p).is_dir()}
+    venv_site = subprocess.run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                               check=True, capture_output=True, text=True, timeout=60).stdout.strip()
+    (Path(venv_site) / "zz_dependencies.pth").write_text("\n".join(sorted(dirs)) + "\n")
+
+
 @pytest.mark.slow
 def test_wheel_install_finds_the_shipped_model(tmp_path):
-    """Build a wheel from a copy of the source, install it into a fresh virtualenv (system site
-    packages for the dependencies), and run the XFeat matcher from outside the source tree; a
-    (PEP 660) editable install of the copy finds the model through importlib.resources too."""
+    """Build a wheel from a copy of the source, install it into a fresh virtualenv (that sees this
+    interpreter's packages for the dependencies), and run the XFeat matcher from outside the source
+    tree; a (PEP 660) editable install of the copy finds the model through importlib.resources too."""
     pytest.importorskip("wheel")
     src = tmp_path / "src"
     src.mkdir()
@@ -240,8 +254,9 @@ def test_wheel_install_finds_the_shipped_model(tmp_path):
              "print(importlib.util.find_spec('gotrack_cv.models') is not None)\n")
     for mode in ("wheel", "editable"):
         venv = tmp_path / f"venv_{mode}"
-        subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", venv], check=True, timeout=120)
+        subprocess.run([sys.executable, "-m", "venv", venv], check=True, timeout=120)
         py = venv / "bin" / "python"
+        _see_dependencies_only(py)
         target = ["--force-reinstall", wheel] if mode == "wheel" else ["--no-build-isolation", "--use-pep517", "-e", src]
         subprocess.run([py, *pip, "install", "--no-deps", "--no-index", *target], check=True, capture_output=True,
                        timeout=300)
