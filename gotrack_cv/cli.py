@@ -347,7 +347,7 @@ def cmd_info(args) -> int:
 # ---------------------------------------------------------------------------------------------
 def _add_backend_args(p, flow=True):
     if flow:
-        p.add_argument("--flow", default="dis", help="frame-to-frame flow backend (gotrack-cv info lists them)")
+        p.add_argument("--flow", default="lk", help="frame-to-frame flow: lk (sparse Lucas-Kanade, the tracker default) or a dense backend (gotrack-cv info lists them)")
         p.add_argument("--flow-model", help="ONNX flow model for --flow onnx")
     p.add_argument("--matcher", default="flow", help="model-to-frame matcher (gotrack-cv info lists them)")
     p.add_argument("--matcher-model", help="ONNX model for --matcher onnx")

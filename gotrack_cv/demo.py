@@ -46,7 +46,7 @@ class DemoParams:
     background: str | None = None  # scikit-image sample photo name (None: by seed)
     init_rot_deg: float = 5.0  # error of the initial pose, degrees
     init_trans: float = 5.0  # error of the initial pose, mm
-    flow: str = "dis"  # frame-to-frame flow backend
+    flow: str = "lk"  # frame-to-frame flow: "lk" (the tracker's sparse Lucas-Kanade) or a dense backend name
     flow_kwargs: dict = field(default_factory=dict)  # its options
     matcher: str = "flow"  # model-to-frame matcher
     matcher_kwargs: dict = field(default_factory=dict)  # its options

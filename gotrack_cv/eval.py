@@ -42,7 +42,7 @@ class EvalParams:
     """What to evaluate and how (one run of ``gotrack-cv eval``)."""
 
     mode: str = "track"  # "track": RBOT protocol with reset; "refine": from perturbed ground truth
-    flow: str = "dis"  # track mode: frame-to-frame flow backend (registry name)
+    flow: str = "lk"  # track mode: frame-to-frame flow ("lk" or a dense backend name, track.tracker_flows())
     flow_kwargs: dict = field(default_factory=dict)  # keyword arguments of that flow backend
     matcher: str = "flow"  # model-to-frame matcher (registry name)
     matcher_kwargs: dict = field(default_factory=dict)  # keyword arguments of that matcher
