@@ -69,6 +69,8 @@ class ObjectModel:
             warnings.warn(f"{self.name}: mesh has no vertex colours or texture; it renders mid-grey "
                           "(shading and silhouette still carry signal)", stacklevel=3)
         self.diameter = _diameter(self.vertices)
+        if not self.diameter > 0:
+            raise InvalidInputError(f"{self.name}: degenerate mesh, all its vertices coincide (diameter 0)")
         lo, hi = self.vertices.min(0), self.vertices.max(0)
         self.bbox = np.stack([lo, hi])
         self.center = (lo + hi) / 2.0

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, as_bgr
 from .errors import GoTrackError, InvalidInputError
 from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi,
                   occluded, pinhole_pixels, seed_tracks)
@@ -37,7 +37,7 @@ from .pnp import PnPParams, solve_pnp
 from .refine import Refiner
 from .render import RaycastRenderer
 from .edges import EdgeModality, EdgeParams
-from .estimate import PoseEstimator
+from .estimate import PoseEstimator, validate_box
 
 
 
@@ -185,6 +185,8 @@ class TrackerGoTrack:
         pose, object behind the camera).
         """
         if np.size(pose) == 4:
+            validate_box(pose, self.camera)  # a malformed box or image fails before any onboarding
+            as_bgr(image, "image", self.camera)
             if self.estimator is None:
                 self.estimator = PoseEstimator.create(self.model, self.camera)
             pose = self.estimator.estimate(image, pose).pose

@@ -64,6 +64,8 @@ def test_bad_meshes(tmp_path):
             ObjectModel(V, [[0, 1, 2]])
         with pytest.raises(InvalidInputError, match="no triangle faces"):
             ObjectModel(np.random.rand(4, 3), np.zeros((0, 3), int))
+        with pytest.raises(InvalidInputError, match="degenerate"):
+            ObjectModel(np.ones((3, 3)), [[0, 1, 2]])
 
 
 def test_unit_mistake_warning(box, camera):

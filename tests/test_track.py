@@ -109,6 +109,10 @@ def test_bad_input(box, camera, sequence):
     bad[1, 3] = np.nan
     with pytest.raises(InvalidInputError, match="NaN"):
         tr.init(sequence[0].bgr, bad)
+    # a malformed box is refused before the pose estimator onboards the model
+    with pytest.raises(InvalidInputError, match="box"):
+        tr.init(sequence[0].bgr, (10.0, 10.0, -5.0, 20.0))
+    assert tr.estimator is None
     tr.init(sequence[0].bgr, sequence[0].pose)
     with pytest.raises(InvalidInputError, match="does not match"):
         tr.update(cv2.resize(sequence[1].bgr, (320, 256)))
