@@ -111,7 +111,7 @@ class TrackerGoTrack:
         lk_levels: int = 3           # Lucas-Kanade pyramid levels above the frame
         fb_px: float = 1.0           # forward-backward round-trip error (px) above which a point is dropped (0: no check)
         threshold: float = 3.0       # reprojection error (px) of a fit inlier
-        fit: FitParams = field(default_factory=lambda: FitParams(iterations=3))  # the points-only fit from the previous pose
+        fit: FitParams = field(default_factory=lambda: FitParams(iterations=3, final_cost=False))  # the points-only fit from the previous pose (only its pose is used)
         edge_iterations: int = 1     # Gauss-Newton steps on the points and the silhouette edges that follow it
         crop_size: int = 160         # virtual crop (px) of the dense flow backends
         margin: float = 1.15         # padding of that crop around the bounding sphere
