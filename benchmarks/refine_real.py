@@ -94,7 +94,24 @@ def untextured(model: gt.ObjectModel) -> gt.ObjectModel:
         return gt.ObjectModel(model.vertices, model.faces, name=model.name + " (grey)")
 
 
-def evaluate(res, t0s, targets, models, camera, points):
+TERMS = ("contour", "region", "interior")
+
+
+def score_terms(refiner, image, pose) -> dict:
+    """Every candidate score term of the joint refiner at ``pose`` (its statistics are those
+    learned at the start pose of the refinement that just ran), whatever the refiner's own
+    ``score_weights``: contour orientation agreement, region score, interior edge score (None for
+    models without texture edges).  Empty for other methods."""
+    joint = getattr(refiner, "joint", None)
+    if joint is None or getattr(refiner.params, "method", "") != "joint":
+        return {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return dict(contour=joint.contour_agreement(pose), region=joint.region.score(image, pose),
+                    interior=joint.edges.interior_score(pose))
+
+
+def evaluate(res, t0s, targets, models, camera, points, terms):
     """Numbers of one (variant, level, method) cell."""
     e_add, e_mspd, e_mssd, e_rot, e_tr, diam = [], [], [], [], [], []
     for r, t in zip(res, targets):
@@ -109,7 +126,13 @@ def evaluate(res, t0s, targets, models, camera, points):
     success = np.array(e_add) < 0.1 * np.array(diam)
     ok = np.array([bool(r.ok) for r in res])
     scores = np.array([float(r.score) for r in res])
-    return dict(n=len(res), add_recall=100.0 * success.mean(), ar_mspd=mspd_recall(e_mspd, camera.width),
+    term_auroc = {}
+    for k in TERMS:
+        v = [t.get(k) for t in terms]
+        if any(x is not None for x in v):
+            a = np.array([np.nan if x is None else x for x in v], float)
+            term_auroc[k] = auroc(np.nan_to_num(a, nan=float(np.nanmedian(a))), success)
+    return dict(auroc_terms=term_auroc, auroc_ideal=auroc(-np.array(e_mspd), success), n=len(res), add_recall=100.0 * success.mean(), ar_mspd=mspd_recall(e_mspd, camera.width),
                 ar_mssd=mssd_recall(e_mssd, np.array(diam)), rot_med=float(np.median(e_rot)),
                 trans_med=float(np.median(e_tr)), ms=float(np.mean(t0s)), ok=100.0 * ok.mean(),
                 agree=100.0 * (ok == success).mean(), auroc=auroc(scores, success),
@@ -172,15 +195,16 @@ def main():
                 refiners[m][oid].refine(images[t.im_id], t.pose_gt)
         for level in levels:
             for method in methods:
-                res, ms = [], []
+                res, ms, terms = [], [], []
                 for t, p0 in zip(targets, pose0[level]):
                     ref = refiners[method][t.obj_id]
                     t0 = time.perf_counter()
                     res.append(ref.refine(images[t.im_id], p0))
                     ms.append((time.perf_counter() - t0) * 1e3)
+                    terms.append(score_terms(ref, images[t.im_id], res[-1].pose))   # untimed
                     bar.update()
                 rows.append(dict(variant=variant, level=level, method=method,
-                                 **evaluate(res, ms, targets, models, camera, points)))
+                                 **evaluate(res, ms, targets, models, camera, points, terms)))
     bar.close()
     wall = time.perf_counter() - t_start
 
@@ -206,6 +230,11 @@ def main():
                       f"{r['add_recall']:.1f} / >= {t_add:g}", f"{r['ar_mspd']:.3f} / >= {t_mspd:g}",
                       f"{fmt(r['auroc'], '.3f')} / >= {AUROC_TARGET:g}", f"{r['agree']:.0f} / >= {AGREE_TARGET:g}",
                       f"{r['ms']:.0f} / <= {MS_TARGET:g}", "yes" if all(met) else "no"])
+    term_rows = [[r["variant"], f"{r['level']} deg", r["method"], fmt(r["auroc"], ".3f")]
+                 + [fmt(r["auroc_terms"].get(k), ".3f") for k in TERMS] + [fmt(r["auroc_ideal"], ".3f")]
+                 for r in rows if r["auroc_terms"]]
+    term_table = markdown_table(["model", "error", "method", "score", "contour agreement", "region", "interior edges",
+                                 "ideal (-MSPD)"], term_rows)
     target_table = markdown_table(["model", "error", "method", "ADD(-S) %", "AR_MSPD", "AUROC", "ok=success %",
                                    "ms", "all met"], trows)
     n_frames = len({t.im_id for t in targets})
@@ -224,7 +253,12 @@ def main():
         f"ms/refine: wall clock per refinement on this machine (shared cores; see the load average), after "
         f"one warm-up refinement per object and method (one-off model preprocessing); wall {wall / 60:.1f} min.",
     ]
-    publish(args.doc, HEADING + (f", {args.section}" if args.section else ""), notes, [table, "Targets (issue 9; value / target):", target_table])
+    publish(args.doc, HEADING + (f", {args.section}" if args.section else ""), notes,
+            [table, "Score terms: AUROC for success of each term at the returned pose (`score` is the one the "
+             "refiner uses, `Refiner.Params.joint.score_weights`); `ideal (-MSPD)`: the AUROC of minus the "
+             "true MSPD (px) of the returned pose, the ranking a perfect image-alignment score would give "
+             "(it cannot see depth errors the image does not show, nor which objects are symmetric):",
+             term_table, "Targets (issue 9; value / target):", target_table])
     if args.json:
         Path(args.json).write_text(json.dumps(dict(args=vars(args), wall_s=wall, rows=rows), indent=1))
 

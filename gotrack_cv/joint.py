@@ -14,12 +14,16 @@ None of the cues compares the rendered appearance with the photo's, so a grey CA
 textured object and a render-to-photo gap cost little.
 
 :meth:`JointFit.score` is the number the refiner thresholds for ``ok`` and compares at the start
-and final poses (do no harm); see :class:`JointParams` for its definition.
+and final poses (do no harm): by default the contour orientation agreement
+(:meth:`JointFit.contour_agreement`, LINE-2D-like: the share of the rendered silhouette's boundary
+pixels that have a photo edge of the same orientation within ``score_spread_px``), measured against
+the region and interior-edge scores on LM-O (docs/METHOD.md, section Refinement on real photographs).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from .camera import Camera
@@ -46,9 +50,26 @@ class JointParams:
     point_huber_px: float = 2.0           # Huber threshold of those correspondences (px)
     step_rot: float = 1000.0              # per-step Tikhonov damping of rotation (1 / rad^2) ...
     step_trans: float = 2e4               # ... and of translation (1 / diameter^2), as ICG's
-    score_weights: tuple = (1.0, 1.0)     # score = weighted mean of (region score, interior edge score)
+    registration_min_q: float = 0.3       # refit only when a registration's q reaches this (else its matches are noise)
+    refit_tolerance: float = 0.05         # the refit is kept unless it scores this much below the best candidate
+    score_weights: tuple = (1.0, 0.0, 0.0)  # score = weighted mean of (contour agreement, region, interior edge) scores
+    score_spread_px: int = 2              # contour agreement: a photo edge within this many px counts
+    score_bins: int = 8                   # ... orientation bins over 180 deg (the edge's bin or its nearest neighbour)
     region: RegionParams = field(default_factory=RegionParams)   # region cue settings
     edges: EdgeParams = field(default_factory=EdgeParams)        # edge cue settings
+
+
+@dataclass
+class ScoreTerms:
+    """The score's terms at one pose, each in [0, 1] (None: not measured, or undefined there):
+    ``contour`` the contour orientation agreement (:meth:`JointFit.contour_agreement`), ``region``
+    the region cue's score (:meth:`gotrack_cv.region.RegionModality.score`), ``interior`` the share
+    of the model's texture edges the photo repeats (:meth:`gotrack_cv.edges.EdgeModality.interior_score`;
+    None for models without texture edges)."""
+
+    contour: float | None = None
+    region: float | None = None
+    interior: float | None = None
 
 
 class JointFit:
@@ -63,24 +84,73 @@ class JointFit:
         self.region.weight = p.region_weight
         self.edges = EdgeModality(model, camera, p.edges, renderer=renderer)
         self.edges.weight = p.edge_weight
+        self._bins: np.ndarray | None = None   # contour agreement's spread orientation maps of the current image
 
     def start(self, image: np.ndarray, pose: np.ndarray) -> None:
         """Take ``image`` (validated BGR) and learn the region cue's colour statistics at ``pose``."""
         self.edges.set_image(image, self.edges.roi_around(pose, self.params.edges.search * max(self.params.scales) + 4))
         self.region.start(image, pose)
+        self._bins = None
 
-    def score(self, image: np.ndarray, pose: np.ndarray) -> float:
-        """In [0, 1]: weighted mean of the region score (how distinct the colours inside and
-        outside the silhouette at ``pose`` are) and the interior edge score (share of the model's
-        texture edges the image repeats; left out for models without texture edges there).
-        ``start`` must have run on ``image``."""
-        wr, wi = self.params.score_weights
-        s, w = 0.0, 0.0
-        if wr:
-            s, w = wr * self.region.score(image, pose), wr
-        interior = self.edges.interior_score(pose) if wi else None
-        if interior is not None:
-            s, w = s + wi * interior, w + wi
+    def _orientation_maps(self) -> np.ndarray:
+        """(bins, H, W) bool over the edge cue's region of interest: where a photo edge (colour
+        gradient of at least ``EdgeParams.min_contrast``, no blur beyond the cue's scale 1) of each
+        orientation bin lies within ``score_spread_px`` (LINE-2D's spread)."""
+        if self._bins is None:
+            p = self.params
+            g = self.edges.gradients(1.0)
+            ang = np.mod(np.arctan2(g[..., 1], g[..., 0]), np.pi)
+            b = np.minimum((ang * (p.score_bins / np.pi)).astype(np.int32), p.score_bins - 1)
+            strong = np.hypot(g[..., 0], g[..., 1]) >= p.edges.min_contrast
+            k = np.ones((2 * p.score_spread_px + 1,) * 2, np.uint8)
+            self._bins = np.stack([cv2.dilate(((b == i) & strong).astype(np.uint8), k) > 0
+                                   for i in range(p.score_bins)])
+        return self._bins
+
+    def contour_agreement(self, pose: np.ndarray) -> float:
+        """Share in [0, 1] of the boundary pixels of the silhouette rendered at ``pose`` that have a
+        photo edge of the same orientation (the bin of the silhouette's normal or its nearest
+        neighbour bin, either polarity) within ``score_spread_px`` (0 when the object is not in
+        view).  Orientation, not colour, is compared, so a render-to-photo gap and a grey model
+        matter little; the fit aligns the contour to edges only along the normals and with a
+        robust loss, so a pose that cuts across the photo's edges keeps a low agreement."""
+        p = self.params
+        r = self.edges.renderer.render(pose, self.camera, roi=True)
+        if r.mask.sum() < 20:
+            return 0.0
+        ys, xs = np.nonzero(r.mask)
+        x0, y0 = max(xs.min() - 3, 0), max(ys.min() - 3, 0)
+        m = r.mask[y0:ys.max() + 4, x0:xs.max() + 4].astype(np.uint8)
+        border = (m - cv2.erode(m, np.ones((3, 3), np.uint8))) > 0
+        blur = cv2.GaussianBlur(m.astype(np.float32), (0, 0), 1.0)
+        yy, xx = np.nonzero(border)
+        gx, gy = cv2.Sobel(blur, cv2.CV_32F, 1, 0)[yy, xx], cv2.Sobel(blur, cv2.CV_32F, 0, 1)[yy, xx]
+        f = np.mod(np.arctan2(gy, gx), np.pi) * (p.score_bins / np.pi)
+        b = np.minimum(f.astype(np.int32), p.score_bins - 1)
+        nb = np.where(f - b >= 0.5, (b + 1) % p.score_bins, (b - 1) % p.score_bins)
+        S = self._orientation_maps()
+        X, Y = xx + x0 - int(self.edges._offset[0]), yy + y0 - int(self.edges._offset[1])
+        inside = (X >= 0) & (X < S.shape[2]) & (Y >= 0) & (Y < S.shape[1])
+        X, Y = np.clip(X, 0, S.shape[2] - 1), np.clip(Y, 0, S.shape[1] - 1)
+        return float(((S[b, Y, X] | S[nb, Y, X]) & inside).mean())
+
+    def score_terms(self, image: np.ndarray, pose: np.ndarray) -> ScoreTerms:
+        """The terms with a non-zero weight in ``score_weights`` at ``pose`` (``start`` must have run
+        on ``image``)."""
+        wc, wr, wi = self.params.score_weights
+        return ScoreTerms(self.contour_agreement(pose) if wc else None,
+                          self.region.score(image, pose) if wr else None,
+                          self.edges.interior_score(pose) if wi else None)
+
+    def score(self, image: np.ndarray, pose: np.ndarray, terms: ScoreTerms | None = None) -> float:
+        """In [0, 1]: the ``score_weights``-weighted mean of the :class:`ScoreTerms` at ``pose``
+        (``terms``: already measured there); terms that are None are left out.  ``start`` must
+        have run on ``image``."""
+        t = terms or self.score_terms(image, pose)
+        s = w = 0.0
+        for wk, v in zip(self.params.score_weights, (t.contour, t.region, t.interior)):
+            if wk and v is not None:
+                s, w = s + wk * v, w + wk
         return float(s / w) if w > 0 else 0.0
 
     def run(self, image: np.ndarray, pose: np.ndarray, points: tuple | None = None,

@@ -21,7 +21,7 @@ from .camera import Camera, as_bgr
 from .crop import VirtualCrop, make_crop
 from .errors import InvalidInputError, InvalidTypeError
 from .geometry import as_pose, invert, rotated_about_center, rotation_error_deg, transform_points
-from .joint import JointFit, JointParams
+from .joint import JointFit, JointParams, ScoreTerms
 from .matchers import Matches, Template, create_matcher, quality
 from .model import ObjectModel
 from .pnp import PnPParams, solve_pnp
@@ -75,13 +75,14 @@ class RefineResult:
     ``pose`` is that pose.  ``ok`` False means the refiner cannot vouch for any pose it found, and
     ``pose`` is then exactly the input pose (do no harm: a failed refinement never returns a pose
     worse than it was given, by its own score).  ``score`` in [0, 1] is the score at ``pose``
-    (``joint``: region + interior-edge consistency, :meth:`gotrack_cv.joint.JointFit.score`;
+    (``joint``: contour orientation agreement, :meth:`gotrack_cv.joint.JointFit.score`;
     ``pnp``: the paper's q), ``score_start`` the same score at the input pose.  ``n_matches`` / ``n_inliers`` of the
     last registration, ``iterations`` run, ``timings`` ms per stage (summed), ``correspondences``
     of the last registration (image coordinates), ``reason`` why not ok, ``registration`` the
     last :class:`Registration` (None when no registration ran), ``debug`` the last template /
     crop as a dict (for ``gotrack-cv`` drawing), ``candidates`` all results of
-    :meth:`Refiner.refine_hypotheses`.
+    :meth:`Refiner.refine_hypotheses`, ``terms`` (``joint``) the score's
+    :class:`gotrack_cv.joint.ScoreTerms` at ``pose``.
     """
 
     pose: np.ndarray
@@ -97,6 +98,7 @@ class RefineResult:
     registration: Registration | None = None
     debug: dict = field(default_factory=dict)
     candidates: list = field(default_factory=list)
+    terms: ScoreTerms | None = None
 
 
 class Refiner:
@@ -124,7 +126,7 @@ class Refiner:
         matcher: object = "flow"           # matcher name or object (registrations; joint with point_weight > 0)
         matcher_kwargs: dict = field(default_factory=dict)  # keyword arguments of the matcher
         pnp: PnPParams = field(default_factory=PnPParams)   # RANSAC-PnP settings (threshold in crop px)
-        min_score: float = 0.2             # joint: ok needs JointFit.score >= this
+        min_score: float = 0.6             # joint: ok needs JointFit.score >= this (set on LM-O dev)
         min_q: float = 0.5                 # pnp: ok needs q >= this ...
         min_inliers: int = 30              # ... and this many PnP inliers
         stop_rot_deg: float = 0.1          # pnp: stop when an update rotates less than this (deg) ...
@@ -265,27 +267,37 @@ class Refiner:
         return out
 
     def _refine_joint(self, img, T, iterations, mask) -> RefineResult:
-        """Joint fit from ``T``; then ``registrations`` model-to-frame registrations (render ->
-        match -> PnP) from the fitted pose, and (``point_weight`` > 0) a fine refit of the fitted
-        pose with their PnP inliers as a low-weight robust point cue.  The best-scoring of start,
-        fit, refit (and, with ``keep_registration``, the registration's own pose) is kept."""
+        """Joint fit from ``T``; then up to ``registrations`` model-to-frame registrations (render
+        -> match -> PnP) from the fitted pose, the second and later ones and the refit only while
+        the registration's q reaches ``registration_min_q`` (on real photos of a model that does
+        not look like them the matches are mostly wrong: no refit, less time); the refit is a fine
+        fit of the fitted pose with their PnP inliers as a low-weight robust point cue.  The
+        best-scoring of fit, refit (and, with ``keep_registration``, the registration's own pose)
+        is kept when it beats the start; the refit wins when it scores within ``refit_tolerance``
+        of the best (the score cannot rank sub-pixel differences)."""
         p, jp = self.params, self.params.joint
         out = RefineResult(T.copy())
         tm = Timings(out.timings)
         with tm.stage("score"):
             self.joint.start(img, T)
-            out.score = out.score_start = self.joint.score(img, T)
+            out.terms = self.joint.score_terms(img, T)
+            out.score = out.score_start = self.joint.score(img, T, out.terms)
         with tm.stage("fit"):
             pose = self.joint.run(img, T, iterations=iterations)
         out.iterations = len(jp.scales) * (iterations or jp.iterations_per_scale)
-        candidates = [pose]
+        candidates, refitted = [pose], False
         if jp.registrations > 0 and self.in_view(pose):
-            reg = self._iterate(img, pose, jp.registrations, mask, out.timings)
+            reg = self._iterate(img, pose, 1, mask, out.timings)
+            if reg.score >= jp.registration_min_q and jp.registrations > 1 and self.in_view(reg.pose):
+                more = self._iterate(img, reg.pose, jp.registrations - 1, mask, out.timings)
+                more.iterations += reg.iterations
+                reg = more if more.score >= reg.score else reg
             c = reg.correspondences
             out.registration, out.correspondences, out.n_matches, out.n_inliers, out.debug = \
                 reg.registration, c, reg.n_matches, reg.n_inliers, reg.debug
             out.iterations += reg.iterations
-            if reg.registration is not None and reg.registration.pose is not None:
+            if reg.registration is not None and reg.registration.pose is not None \
+                    and reg.score >= jp.registration_min_q:
                 if jp.keep_registration:
                     candidates.append(reg.pose)
                 if jp.point_weight > 0:
@@ -293,16 +305,23 @@ class Refiner:
                         pts = (c.points3d[c.inliers], c.points2d[c.inliers], c.weights[c.inliers])
                         candidates.append(self.joint.run(img, pose, pts, scales=jp.refit_scales,
                                                          iterations=jp.refit_iterations))
+                        refitted = True
         with tm.stage("score"):
-            scored = [(self.joint.score(img, P), i, P) for i, P in enumerate(candidates)
-                      if np.isfinite(P).all() and self.in_view(P)]
-        score, _, best = max(scored, key=lambda x: (x[0], x[1]), default=(0.0, 0, None))
+            scored = []
+            for i, P in enumerate(candidates):
+                if np.isfinite(P).all() and self.in_view(P):
+                    terms = self.joint.score_terms(img, P)
+                    scored.append((self.joint.score(img, P, terms), i, P, terms))
+        score, _, best, terms = max(scored, key=lambda x: (x[0], x[1]), default=(0.0, 0, None, None))
+        refit = [x for x in scored if x[1] == len(candidates) - 1 and refitted]
+        if refit and refit[0][0] >= score - jp.refit_tolerance:   # the score saturates within a px or two:
+            score, _, best, terms = refit[0]                         # a good registration's precision wins
         if best is None or score <= out.score_start:
             out.reason = "no improvement over the start pose (returned unchanged)"
         elif score < p.min_score:
             out.reason = f"score {score:.2f} below min_score {p.min_score:g} (returned unchanged)"
         else:
-            out.pose, out.score, out.ok = best, score, True
+            out.pose, out.score, out.ok, out.terms = best, score, True, terms
         return out
 
     def _refine_pnp(self, img, T, iterations, mask) -> RefineResult:
