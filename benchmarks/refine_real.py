@@ -111,13 +111,25 @@ def score_terms(refiner, image, pose) -> dict:
                     interior=joint.edges.interior_score(pose))
 
 
+def depth_corrected(pose, gt_pose, center):
+    """``pose`` with the object's centre slid along its viewing ray to the true depth: what is
+    left of the error is what the image shows (the ``ideal`` score of the benchmark)."""
+    c = pose[:3, :3] @ center + pose[:3, 3]
+    c_gt = gt_pose[:3, :3] @ center + gt_pose[:3, 3]
+    out = pose.copy()
+    out[:3, 3] = c * (c_gt[2] / c[2]) - pose[:3, :3] @ center
+    return out
+
+
 def evaluate(res, t0s, targets, models, camera, points, terms):
     """Numbers of one (variant, level, method) cell."""
-    e_add, e_mspd, e_mssd, e_rot, e_tr, diam = [], [], [], [], [], []
+    e_add, e_mspd, e_mssd, e_rot, e_tr, diam, e_ideal = [], [], [], [], [], [], []
     for r, t in zip(res, targets):
         m, P = models[t.obj_id], points[t.obj_id]
         sym = symmetries(t.obj_id, m)
-        e_add.append((adds if t.obj_id in real_data.LMO_SYMMETRIC else add)(r.pose, t.pose_gt, P))
+        metric = adds if t.obj_id in real_data.LMO_SYMMETRIC else add
+        e_add.append(metric(r.pose, t.pose_gt, P))
+        e_ideal.append(metric(depth_corrected(r.pose, t.pose_gt, m.center), t.pose_gt, P) / m.diameter)
         e_mspd.append(mspd(r.pose, t.pose_gt, P, camera.K, sym))
         e_mssd.append(mssd(r.pose, t.pose_gt, P, sym))
         e_rot.append(rotation_error_deg(r.pose, t.pose_gt))
@@ -132,7 +144,8 @@ def evaluate(res, t0s, targets, models, camera, points, terms):
         if any(x is not None for x in v):
             a = np.array([np.nan if x is None else x for x in v], float)
             term_auroc[k] = auroc(np.nan_to_num(a, nan=float(np.nanmedian(a))), success)
-    return dict(auroc_terms=term_auroc, auroc_ideal=auroc(-np.array(e_mspd), success), n=len(res), add_recall=100.0 * success.mean(), ar_mspd=mspd_recall(e_mspd, camera.width),
+    return dict(auroc_terms=term_auroc, auroc_ideal=auroc(-np.array(e_ideal), success),
+                n=len(res), add_recall=100.0 * success.mean(), ar_mspd=mspd_recall(e_mspd, camera.width),
                 ar_mssd=mssd_recall(e_mssd, np.array(diam)), rot_med=float(np.median(e_rot)),
                 trans_med=float(np.median(e_tr)), ms=float(np.mean(t0s)), ok=100.0 * ok.mean(),
                 agree=100.0 * (ok == success).mean(), auroc=auroc(scores, success),
@@ -234,7 +247,7 @@ def main():
                  + [fmt(r["auroc_terms"].get(k), ".3f") for k in TERMS] + [fmt(r["auroc_ideal"], ".3f")]
                  for r in rows if r["auroc_terms"]]
     term_table = markdown_table(["model", "error", "method", "score", "contour agreement", "region", "interior edges",
-                                 "ideal (-MSPD)"], term_rows)
+                                 "ideal"], term_rows)
     target_table = markdown_table(["model", "error", "method", "ADD(-S) %", "AR_MSPD", "AUROC", "ok=success %",
                                    "ms", "all met"], trows)
     n_frames = len({t.im_id for t in targets})
@@ -255,9 +268,9 @@ def main():
     ]
     publish(args.doc, HEADING + (f", {args.section}" if args.section else ""), notes,
             [table, "Score terms: AUROC for success of each term at the returned pose (`score` is the one the "
-             "refiner uses, `Refiner.Params.joint.score_weights`); `ideal (-MSPD)`: the AUROC of minus the "
-             "true MSPD (px) of the returned pose, the ranking a perfect image-alignment score would give "
-             "(it cannot see depth errors the image does not show, nor which objects are symmetric):",
+             "refiner uses, `Refiner.Params.joint.score_weights`); `ideal`: the AUROC of minus the true "
+             "ADD(-S) / d of the returned pose with its depth set to the true one (the object slid along its "
+             "viewing ray): the ranking of a perfect image-alignment score, blind only to depth errors:",
              term_table, "Targets (issue 9; value / target):", target_table])
     if args.json:
         Path(args.json).write_text(json.dumps(dict(args=vars(args), wall_s=wall, rows=rows), indent=1))

@@ -71,7 +71,8 @@ class RefineResult:
 
     ``pose`` 4x4 model->camera; ``ok`` True means: the refinement found a pose that scores
     better than the input pose by the refiner's own score AND scores at least
-    ``Params.min_score`` (method ``pnp``: q >= ``min_q`` with ``min_inliers`` PnP inliers), and
+    ``Params.min_score`` (``min_score_registered`` when a registration with q >= ``trust_q``
+    supports it; method ``pnp``: q >= ``min_q`` with ``min_inliers`` PnP inliers), and
     ``pose`` is that pose.  ``ok`` False means the refiner cannot vouch for any pose it found, and
     ``pose`` is then exactly the input pose (do no harm: a failed refinement never returns a pose
     worse than it was given, by its own score).  ``score`` in [0, 1] is the score at ``pose``
@@ -126,7 +127,8 @@ class Refiner:
         matcher: object = "flow"           # matcher name or object (registrations; joint with point_weight > 0)
         matcher_kwargs: dict = field(default_factory=dict)  # keyword arguments of the matcher
         pnp: PnPParams = field(default_factory=PnPParams)   # RANSAC-PnP settings (threshold in crop px)
-        min_score: float = 0.6             # joint: ok needs JointFit.score >= this (set on LM-O dev)
+        min_score: float = 0.65            # joint: ok needs JointFit.score >= this (best ok=success on LM-O dev) ...
+        min_score_registered: float = 0.4  # ... or this for the refit of a registration with q >= joint.trust_q
         min_q: float = 0.5                 # pnp: ok needs q >= this ...
         min_inliers: int = 30              # ... and this many PnP inliers
         stop_rot_deg: float = 0.1          # pnp: stop when an update rotates less than this (deg) ...
@@ -154,6 +156,13 @@ class Refiner:
         self.matcher = create_matcher(self.params.matcher, **self.params.matcher_kwargs)
         self._joint: JointFit | None = None
         self.rng = np.random.default_rng(self.params.seed)
+
+    @property
+    def textured(self) -> bool:
+        """True when the model has a texture image or vertex colours that vary (a uniformly
+        coloured model is a grey CAD model to the matchers: they can only match its shading)."""
+        m = self.model
+        return m.texture is not None or (m.vertex_colors is not None and float(np.ptp(m.vertex_colors, 0).max()) > 0.05)
 
     @property
     def joint(self) -> JointFit:
@@ -267,14 +276,16 @@ class Refiner:
         return out
 
     def _refine_joint(self, img, T, iterations, mask) -> RefineResult:
-        """Joint fit from ``T``; then up to ``registrations`` model-to-frame registrations (render
-        -> match -> PnP) from the fitted pose, the second and later ones and the refit only while
-        the registration's q reaches ``registration_min_q`` (on real photos of a model that does
-        not look like them the matches are mostly wrong: no refit, less time); the refit is a fine
-        fit of the fitted pose with their PnP inliers as a low-weight robust point cue.  The
-        best-scoring of fit, refit (and, with ``keep_registration``, the registration's own pose)
-        is kept when it beats the start; the refit wins when it scores within ``refit_tolerance``
-        of the best (the score cannot rank sub-pixel differences)."""
+        """Joint fit from ``T``; then ``registrations`` model-to-frame registrations (render ->
+        match -> PnP) from the fitted pose and, when their q reaches ``refit_min_q`` (on real
+        photos of a model that does not look like them the matches are mostly wrong: no refit,
+        less time), a fine refit of the fitted pose with their PnP inliers as a low-weight robust
+        point cue.  The best-scoring of fit, refit (and, with ``keep_registration``, the
+        registration's own pose) is kept when it beats the start (ties: the earlier one); after a
+        registration with q of at least ``trust_q`` of a :attr:`textured` model the refit wins when it
+        scores within ``refit_tolerance`` of the best (the score cannot rank sub-pixel
+        differences; such a registration can; for a grey model the matcher matches shading,
+        which pulls the refit off: the synthetic grey blob)."""
         p, jp = self.params, self.params.joint
         out = RefineResult(T.copy())
         tm = Timings(out.timings)
@@ -285,19 +296,14 @@ class Refiner:
         with tm.stage("fit"):
             pose = self.joint.run(img, T, iterations=iterations)
         out.iterations = len(jp.scales) * (iterations or jp.iterations_per_scale)
-        candidates, refitted = [pose], False
+        candidates, trusted = [pose], False
         if jp.registrations > 0 and self.in_view(pose):
-            reg = self._iterate(img, pose, 1, mask, out.timings)
-            if reg.score >= jp.registration_min_q and jp.registrations > 1 and self.in_view(reg.pose):
-                more = self._iterate(img, reg.pose, jp.registrations - 1, mask, out.timings)
-                more.iterations += reg.iterations
-                reg = more if more.score >= reg.score else reg
+            reg = self._iterate(img, pose, jp.registrations, mask, out.timings)
             c = reg.correspondences
             out.registration, out.correspondences, out.n_matches, out.n_inliers, out.debug = \
                 reg.registration, c, reg.n_matches, reg.n_inliers, reg.debug
             out.iterations += reg.iterations
-            if reg.registration is not None and reg.registration.pose is not None \
-                    and reg.score >= jp.registration_min_q:
+            if reg.registration is not None and reg.registration.pose is not None and reg.score >= jp.refit_min_q:
                 if jp.keep_registration:
                     candidates.append(reg.pose)
                 if jp.point_weight > 0:
@@ -305,21 +311,22 @@ class Refiner:
                         pts = (c.points3d[c.inliers], c.points2d[c.inliers], c.weights[c.inliers])
                         candidates.append(self.joint.run(img, pose, pts, scales=jp.refit_scales,
                                                          iterations=jp.refit_iterations))
-                        refitted = True
+                        trusted = reg.score >= jp.trust_q and self.textured
         with tm.stage("score"):
             scored = []
             for i, P in enumerate(candidates):
                 if np.isfinite(P).all() and self.in_view(P):
                     terms = self.joint.score_terms(img, P)
                     scored.append((self.joint.score(img, P, terms), i, P, terms))
-        score, _, best, terms = max(scored, key=lambda x: (x[0], x[1]), default=(0.0, 0, None, None))
-        refit = [x for x in scored if x[1] == len(candidates) - 1 and refitted]
+        score, _, best, terms = max(scored, key=lambda x: (x[0], -x[1]), default=(0.0, 0, None, None))
+        refit = [x for x in scored if x[1] == len(candidates) - 1 and trusted]
         if refit and refit[0][0] >= score - jp.refit_tolerance:   # the score saturates within a px or two:
             score, _, best, terms = refit[0]                         # a good registration's precision wins
+        min_score = p.min_score_registered if refit and best is refit[0][2] else p.min_score
         if best is None or score <= out.score_start:
             out.reason = "no improvement over the start pose (returned unchanged)"
-        elif score < p.min_score:
-            out.reason = f"score {score:.2f} below min_score {p.min_score:g} (returned unchanged)"
+        elif score < min_score:
+            out.reason = f"score {score:.2f} below min_score {min_score:g} (returned unchanged)"
         else:
             out.pose, out.score, out.ok, out.terms = best, score, True, terms
         return out

@@ -215,3 +215,19 @@ def test_pnp_recovers_known_pose(method, rng):
     assert res.ok
     assert rotation_error_deg(res.pose, T) < 0.05 and translation_error(res.pose, T) < 0.1
     assert res.inliers[150:].mean() > 0.99 and res.inliers[:150].mean() < 0.1
+
+
+def test_score_ranks_poses_by_their_error(box, grey_blob, camera):
+    """The joint score (contour orientation agreement) on a domain-gap image: close to 1 at the
+    true pose, lower the farther the pose is from it, and reported per term in ``res.terms``."""
+    from gotrack_cv.data.domain_gap import make_gap_samples
+
+    ref = g.Refiner.create(box, camera)
+    rng = np.random.default_rng(7)
+    for s in make_gap_samples(box, camera, n=2, seed=6, others=(grey_blob,)):
+        ref.joint.start(s.bgr, s.pose)
+        scores = [ref.joint.score(s.bgr, perturb_pose(s.pose, rng, deg, deg * 0.6) if deg else s.pose)
+                  for deg in (0.0, 10.0, 25.0)]
+        assert scores[0] >= 0.9 and scores[0] > scores[1] > scores[2]
+        res = ref.refine(s.bgr, perturb_pose(s.pose, rng, 8.0, 5.0))
+        assert res.terms is not None and res.terms.contour == res.score
