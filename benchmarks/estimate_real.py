@@ -3,10 +3,12 @@
 Real part: LM-O test scene 000002, development split (im_id < 600), every object with visible
 fraction >= 0.3, given (a) its visible box from the ground truth and (b) that box jittered by up to
 10 % of its size in position and 0.85-1.15 in scale (fixed seed).  ``PoseEstimator`` defaults
-(retrieval over the onboarded templates, top-k refined by the Refiner, best q wins).  Reported:
+(retrieval over the onboarded templates, top-k screened by a cheap refinement, the best
+``n_full`` of them refined fully, best q wins).  Reported:
 ADD(-S) < 0.1 d (ADD-S for eggbox 10 and glue 11), AR_MSPD, AR_MSSD, median errors, ms per
-estimate, score AUROC (success = ADD(-S) < 0.1 d), the retrieval alone (before refinement) and the
-best of the refined hypotheses (an oracle, to show how well q ranks them); onboarding seconds per
+estimate, score AUROC (success = ADD(-S) < 0.1 d), the retrieval alone (before refinement), the
+best by q after screening alone, and the best of the refined hypotheses (an oracle, to show
+how well q ranks them); onboarding seconds per
 object (built, and loaded from the cache).
 
 Synthetic part: textured and untextured meshes of ``gotrack_cv.data.meshes`` rendered at random
@@ -69,8 +71,9 @@ def summary(rows, camera, diam) -> dict:
                 ret_ar=mspd_recall(col("mspd", "retrieval"), camera.width),
                 oracle_ar=mspd_recall(col("mspd", "oracle"), camera.width),
                 q_best=100 * np.mean([r["q_picked_best"] for r in rows]),
-                k_ar=[mspd_recall([r["k_mspd"][k] for r in rows], camera.width) for k in range(len(rows[0]["k_mspd"]))],
-                k_ms=[float(np.mean([r["k_ms"][k] for r in rows])) for k in range(len(rows[0]["k_mspd"]))])
+                screen_ar=mspd_recall(col("mspd", "screen"), camera.width),
+                stage_ms={k: float(np.mean([r["timings"].get(k, 0.0) for r in rows]))
+                          for k in ("crop_ms", "retrieval_ms", "screen_ms", "refine_ms")})
 
 
 def run_real(args):
@@ -81,7 +84,7 @@ def run_real(args):
     models, camera = real_data.lmo_models(), real_data.lmo_camera()
     if args.untextured:
         models = {k: untextured(m) for k, m in models.items()}
-    params = dict(top_k=args.top_k, progress=False)
+    params = dict(top_k=args.top_k, n_full=args.n_full, progress=False)
     ests, onboard = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         for oid in sorted({t.obj_id for t in targets}):
@@ -104,12 +107,9 @@ def run_real(args):
             ms = (time.perf_counter() - t0) * 1e3
             hyp = [errors(P, t, m, camera, pts) for P, _ in res.hypotheses]
             best = min(range(len(hyp)), key=lambda i: hyp[i]["mspd"])
-            # selection by (ok, q) among the first k retrieved hypotheses, k = 1..top_k
-            by_k = [max(range(k), key=lambda i: (res.refined[i].ok, res.refined[i].score))
-                    for k in range(1, len(res.refined) + 1)]
-            e_ref = [mspd(r.pose, t.pose_gt, pts, camera.K, symmetries(t.obj_id, m)) for r in res.refined]
+            scr = max(res.screened, key=lambda r: r.score).pose if res.screened else res.pose
             out[name].append(dict(final=errors(res.pose, t, m, camera, pts), score=res.score, ms=ms,
-                                  k_mspd=[e_ref[i] for i in by_k], k_ms=np.cumsum([r.timings.get("total", 0.0) for r in res.refined]),
+                                  timings=res.timings, screen=errors(scr, t, m, camera, pts),
                                   retrieval=errors(res.retrieved[0].pose, t, m, camera, pts),
                                   oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9))
         if (k + 1) % 20 == 0:
@@ -152,7 +152,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=None, help="first N dev frames (default: all)")
     ap.add_argument("--max-targets", type=int, default=120, help="random subset of the targets (0: all)")
-    ap.add_argument("--top-k", type=int, default=gt.PoseEstimator.Params.top_k, help="hypotheses refined")
+    ap.add_argument("--top-k", type=int, default=gt.PoseEstimator.Params.top_k, help="hypotheses retrieved and screened")
+    ap.add_argument("--n-full", type=int, default=gt.PoseEstimator.Params.n_full, help="of them, refined fully")
     ap.add_argument("--untextured", action="store_true", help="grey LM-O models (the CAD case)")
     ap.add_argument("--synthetic", type=int, default=20, help="synthetic scenes per mesh (0: skip)")
     ap.add_argument("--seed", type=int, default=0)
@@ -164,9 +165,10 @@ def main():
     f = lambda x, s=".3f": "-" if x is None else format(x, s)  # noqa: E731
     t1 = markdown_table(
         ["box", "n", "ADD(-S)<0.1d %", "AR_MSPD", "AR_MSSD", "median rot deg", "median trans mm", "ms/estimate",
-         "score AUROC", "AR_MSPD retrieval only", "AR_MSPD best hypothesis (oracle)", "q picks the best hypothesis %"],
+         "score AUROC", "AR_MSPD retrieval only", "AR_MSPD screening only", "AR_MSPD best hypothesis (oracle)",
+         "q picks the best hypothesis %"],
         [[k, r["n"], f(r["add"], ".1f"), f(r["ar_mspd"]), f(r["ar_mssd"]), f(r["rot"], ".1f"), f(r["tr"], ".1f"),
-          f(r["ms"], ".0f"), f(r["auroc"]), f(r["ret_ar"]), f(r["oracle_ar"]), f(r["q_best"], ".0f")]
+          f(r["ms"], ".0f"), f(r["auroc"]), f(r["ret_ar"]), f(r["screen_ar"]), f(r["oracle_ar"]), f(r["q_best"], ".0f")]
          for k, r in real.items()])
     ob = np.array(list(onboard.values()))
     g, j = real["GT box"], real["jittered box"]
@@ -179,21 +181,22 @@ def main():
         ["<= 2 s from the cache (max)", f(ob[:, 1].max(), ".2f"), ob[:, 1].max() <= TARGETS["cache_s"]]]
         + [[f"synthetic {name} ADD<0.1d >= {TARGETS['syn_untextured' if 'untex' in name else 'syn_textured']:g} %",
             f(a, ".0f"), a >= TARGETS["syn_untextured" if "untex" in name else "syn_textured"]] for name, a, _, _ in syn])
-    tables = [t1, markdown_table(["box: AR_MSPD (refine ms) with k hypotheses"] + [f"k = {k + 1}"
-                                                                                for k in range(len(g["k_ar"]))],
-                                 [[k] + [f"{a:.3f} ({ms:.0f})" for a, ms in zip(r["k_ar"], r["k_ms"])]
-                                  for k, r in real.items()]), t2]
+    stages = ("crop_ms", "retrieval_ms", "screen_ms", "refine_ms")
+    tables = [t1, markdown_table(["box: mean ms per stage", "crop + response maps", "retrieval",
+                                  f"screening {args.top_k}", f"screening + full refinement of {args.n_full}"],
+                                 [[k] + [f(r["stage_ms"][s], ".0f") for s in stages] for k, r in real.items()]), t2]
     if syn:
         tables.append(markdown_table(["synthetic mesh (over photos, GT box)", "ADD<0.1d %", "retrieval only %",
                                       "ms/estimate"], [[a, f(b, ".0f"), f(c, ".0f"), f(d, ".0f")] for a, b, c, d in syn]))
     notes = [f"LM-O scene 000002 dev split (im_id < 600), {n} targets with visible fraction >= 0.3"
              f"{' (random subset, seed %d)' % args.seed if args.max_targets else ''};"
-             f" {'grey (untextured) models' if args.untextured else 'vertex-coloured models'}; top_k {args.top_k}",
+             f" {'grey (untextured) models' if args.untextured else 'vertex-coloured models'}; top_k {args.top_k}, n_full {args.n_full}",
              f"onboarding per object: built {ob[:, 0].mean():.1f} s (max {ob[:, 0].max():.1f}), "
              f"from the cache {ob[:, 1].mean():.2f} s (max {ob[:, 1].max():.2f})",
              "success = ADD(-S) < 0.1 d; AUROC of res.score against it; 'q picks the best hypothesis': the "
              "refined hypothesis with the best q is also the one with the lowest MSPD",
-             "k hypotheses: the best by (ok, q) among the first k retrieved, each refined (ms: their refinement time)",
+             "screening only: the best by q of the top_k retrieved after the cheap refinement (joint fit, no "
+             "registrations); final: the best q after the n_full best screened are refined fully from their retrieved poses",
              f"synthetic: {args.synthetic} random poses per mesh over real photos, rbot camera"]
     publish(args.doc, HEADING + (", untextured LM-O models" if args.untextured else ""), notes, tables)
 

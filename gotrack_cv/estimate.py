@@ -11,13 +11,15 @@
    tighter spread.
 4. Each retained template gives a pose: rotation = template rotation, turned by the ray through the
    object centre (the virtual-camera correction); distance = template distance x focal ratio / scale.
-5. The top ``top_k`` poses are refined by :class:`~gotrack_cv.refine.Refiner`; the best q wins.
+5. The top ``top_k`` poses are screened by a cheap refinement (the joint fit without
+   registrations); the best ``n_full`` of them by q are refined fully from their retrieved pose
+   by :class:`~gotrack_cv.refine.Refiner`; the best q wins.
 """
 from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -28,7 +30,7 @@ from .errors import InvalidInputError, InvalidTypeError
 from .model import ObjectModel
 from .onboarding import N_BINS, OnboardingParams, Templates, gradients, onboard
 from .refine import Refiner
-from .render import Light
+from .render import Light, RaycastRenderer
 
 
 @dataclass
@@ -51,9 +53,12 @@ class EstimateResult:
 
     ``pose`` best hypothesis after refinement (4x4 model->camera; the best retrieved pose when
     nothing refines), ``score`` its quality q in [0, 1], ``ok`` the refiner trusts it,
-    ``hypotheses`` [(pose, score), ...] best first, ``retrieved`` the retrieval candidates (before
-    refinement, best first), ``refined`` the Refiner's result for each of them (same order;
-    empty with ``top_k=0``), ``timings`` ms per stage.
+    ``hypotheses`` [(pose, score), ...] best first, one per retrieved candidate, ``retrieved`` the
+    retrieval candidates (before refinement, best first), ``screened`` the cheap refinement's
+    result for each of them and ``refined`` the final Refiner result for each of them (same
+    order; for the ``n_full`` refined fully the better-scoring of that and the screening; both
+    empty with ``top_k=0``), ``full`` the indices (into ``retrieved``) refined fully,
+    ``timings`` ms per stage.
     """
 
     pose: np.ndarray
@@ -62,6 +67,8 @@ class EstimateResult:
     hypotheses: list = field(default_factory=list)
     retrieved: list = field(default_factory=list)
     refined: list = field(default_factory=list)
+    screened: list = field(default_factory=list)
+    full: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
 
 
@@ -137,10 +144,15 @@ class PoseEstimator:
         n_rerank: int = 60                # templates re-searched over scale and shift
         scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
         shift: float = 0.06               # shift step in re-ranking, fraction of box_px (-1, 0, +1 steps)
-        top_k: int = 5                    # hypotheses refined (0: retrieval only); LM-O: 3 -> 5 gains ~0.03 AR_MSPD
+        top_k: int = 10                   # hypotheses retrieved and screened (0: retrieval only)
+        n_full: int = 1                   # of them, the best by q after screening are refined fully
         min_view_gap_deg: float = 15.0    # hypotheses kept are at least this far apart in rotation
         refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
-        refiner: object = None            # Refiner.Params for the hypotheses (None: defaults)
+        refiner: object = None            # Refiner.Params of the full refinement (None: defaults with min_score 0, every improvement kept)
+        screen: object = None             # Refiner.Params of the screening (None: `refiner`'s without registrations)
+        colour_weight: float = 0.5        # ranking of refined hypotheses: q + this x (colour agreement - colour_floor, if > 0)
+        colour_floor: float = 0.5         # ... colour NCC of render and photo that starts to count (LM-O dev: neutral)
+        min_score: float | None = None    # ok needs the winner's q >= this (None: Refiner.Params().min_score)
         light: Light = field(default_factory=Light)  # template light (part of the cache key)
 
     def __init__(self, model: ObjectModel, camera: Camera, params: "PoseEstimator.Params | None" = None,
@@ -151,8 +163,8 @@ class PoseEstimator:
             raise InvalidTypeError(f"camera: expected gotrack_cv.Camera, got {type(camera).__name__}")
         self.model, self.camera = model, camera
         self.params = p = params or PoseEstimator.Params()
-        if p.top_k < 0 or p.n_rerank < 1 or p.box_px < 16:
-            raise InvalidInputError(f"params: top_k >= 0, n_rerank >= 1, box_px >= 16 required, got {p}")
+        if p.top_k < 0 or p.n_full < 1 or p.n_rerank < 1 or p.box_px < 16:
+            raise InvalidInputError(f"params: top_k >= 0, n_full >= 1, n_rerank >= 1, box_px >= 16 required, got {p}")
         t0 = time.perf_counter()
         self.templates: Templates = onboard(model, p.onboarding, p.light, p.cache_dir, p.use_cache, p.progress)
         self.onboarding_s = time.perf_counter() - t0
@@ -164,7 +176,12 @@ class PoseEstimator:
         self._w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)  # (V, N)
         self._colour_descriptors()
         self.refiner = refiner if refiner is not None else (
-            Refiner.create(model, camera, p.refiner) if p.top_k > 0 else None)
+            Refiner.create(model, camera, p.refiner or Refiner.Params(min_score=0.0)) if p.top_k > 0 else None)
+        self.renderer = RaycastRenderer(model, light=p.light)
+        self.screener = None
+        if self.refiner is not None:
+            sp = p.screen or replace(self.refiner.params, joint=replace(self.refiner.params.joint, registrations=0))
+            self.screener = Refiner.create(model, camera, sp)
 
     @classmethod
     def create(cls, model: ObjectModel, camera: Camera, params: "PoseEstimator.Params | None" = None, **kwargs):
@@ -303,6 +320,51 @@ class PoseEstimator:
         T[:3, 3] = ray / np.linalg.norm(ray) * dist - T[:3, :3] @ self.model.center
         return crop.pose_from_crop(T)
 
+    def colour_agreement(self, crop: VirtualCrop, crop_img: np.ndarray, pose) -> float:
+        """Masked colour NCC (mean over the BGR channels, in [-1, 1]) of the model rendered at
+        ``pose`` with the photo warped into ``crop`` (``crop_img``); -1 when nothing is visible."""
+        r = self.renderer.render(crop.pose_to_crop(pose), crop.camera)
+        if r.mask.sum() < 10:
+            return -1.0
+        a, b = r.bgr[r.mask].astype(np.float64), crop_img[r.mask].astype(np.float64)
+        a, b = a - a.mean(0), b - b.mean(0)
+        return float(np.mean((a * b).sum(0) / np.sqrt((a * a).sum(0) * (b * b).sum(0) + 1e-6)))
+
+    def order(self, crop: VirtualCrop, crop_img: np.ndarray, results: list) -> list[int]:
+        """Indices of refined hypotheses, best first, by q + ``colour_weight`` x (colour agreement
+        - ``colour_floor``, where positive): q compares contours, so it cannot tell apart the poses
+        of a symmetric silhouette; a render whose colours match the photo can (a model that does
+        not look like the photo stays below the floor, and q alone ranks)."""
+        p = self.params
+        s = [r.score + p.colour_weight * max(self.colour_agreement(crop, crop_img, r.pose) - p.colour_floor, 0.0)
+             if p.colour_weight > 0 else r.score for r in results]
+        return sorted(range(len(results)), key=lambda i: s[i], reverse=True)
+
+    def _refine(self, img, box, cands: list[Candidate], tm: dict) -> EstimateResult:
+        """Screen every candidate cheaply, refine the best ``n_full`` by :meth:`order` fully from
+        their retrieved poses; per candidate the better-scoring of the two results counts, the
+        best by :meth:`order` wins (docs/METHOD.md, section "Pose from a box")."""
+        p = self.params
+        t1 = time.perf_counter()
+        crop = self.box_crop(box)
+        crop_img = crop.warp(img)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            screened = self.screener.refine_hypotheses(img, [c.pose for c in cands], p.refine_iterations).candidates
+            t2 = time.perf_counter()
+            full = self.order(crop, crop_img, screened)[:p.n_full]
+            done = self.refiner.refine_hypotheses(img, [cands[i].pose for i in full], p.refine_iterations).candidates
+        refined = list(screened)
+        for i, r in zip(full, done):
+            refined[i] = max(r, screened[i], key=lambda x: x.score)
+        ranked = [refined[i] for i in self.order(crop, crop_img, refined)]
+        best = ranked[0]
+        min_score = Refiner.Params().min_score if p.min_score is None else p.min_score
+        tm["screen_ms"] = (t2 - t1) * 1e3
+        tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
+        return EstimateResult(best.pose, float(best.score), bool(best.ok and best.score >= min_score),
+                              [(r.pose, float(r.score)) for r in ranked], cands, refined, list(screened), full, tm)
+
     # -- public API --------------------------------------------------------------------------------
     def estimate(self, image, box) -> EstimateResult:
         """Pose of the object inside ``box`` = (x, y, w, h) pixels of ``image`` (BGR/gray uint8 of the
@@ -317,15 +379,7 @@ class PoseEstimator:
             res = EstimateResult(cands[0].pose, cands[0].score, False, [(c.pose, c.score) for c in cands], cands,
                                  timings=tm)
         else:
-            t1 = time.perf_counter()
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                best = self.refiner.refine_hypotheses(img, [c.pose for c in cands], self.params.refine_iterations)
-            refined = getattr(best, "candidates", None) or [best]
-            rs = sorted(refined, key=lambda r: (r.ok, r.score), reverse=True)
-            tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
-            res = EstimateResult(best.pose, float(best.score), bool(best.ok),
-                                 [(r.pose, float(r.score)) for r in rs], cands, list(refined), tm)
+            res = self._refine(img, box, cands, tm)
         tm["total_ms"] = (time.perf_counter() - t0) * 1e3
         return res
 
