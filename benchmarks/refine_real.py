@@ -62,6 +62,8 @@ METHODS = {
     "edges": _refiner(joint=dict(region_weight=0.0)),              # joint fit, edge cue only
     "fit-only": _refiner(joint=dict(registrations=0)),             # joint fit, no registration
     "keep-reg": _refiner(joint=dict(keep_registration=True)),      # the registration's PnP pose competes too
+    "contour+interior": _refiner(joint=dict(score_weights=(1.0, 0.0, 1.0))),  # score: mean of the two terms
+    "any-gain": _refiner(min_score=0.0),                           # ok whenever the score beats the start's
 }
 
 
@@ -150,7 +152,7 @@ def evaluate(res, t0s, targets, models, camera, points, terms):
                 trans_med=float(np.median(e_tr)), ms=float(np.mean(t0s)), ok=100.0 * ok.mean(),
                 agree=100.0 * (ok == success).mean(), auroc=auroc(scores, success),
                 success=success.tolist(), ok_list=ok.tolist(), scores=scores.tolist(),
-                score_start=[float(getattr(r, 'score_start', 0.0)) for r in res])
+                score_start=[float(getattr(r, 'score_start', 0.0)) for r in res], terms=terms)
 
 
 def fmt(x, spec=".1f"):
