@@ -17,7 +17,7 @@ interest only; colour images use the strongest channel, grey images their one ch
 
 :meth:`EdgeModality.score` is the share of contour samples with such an edge within ~2 px at a pose;
 :meth:`EdgeModality.interior_score` (the share of the model's own texture edges the image repeats)
-is half of the joint refiner's score (:meth:`gotrack_cv.joint.JointFit.score`).
+is one of the joint refiner's score terms (:class:`gotrack_cv.joint.ScoreTerms`).
 """
 from __future__ import annotations
 
