@@ -12,7 +12,8 @@ how well q ranks them); onboarding seconds per
 object (built, and loaded from the cache).
 
 Synthetic part: textured and untextured meshes of ``gotrack_cv.data.meshes`` rendered at random
-poses over real photos, GT boxes, ADD < 0.1 d.
+poses over real photos, GT boxes, ADD < 0.1 d (and ADD-S: the grey box looks the same at its
+180-degree turns, so its target is counted in ADD-S, as LM-O's symmetric objects).
 
     python benchmarks/estimate_real.py --max-targets 200 --synthetic 20 --doc docs/BENCHMARKS.md
     python benchmarks/estimate_real.py --untextured --max-targets 100 --synthetic 0 --doc docs/BENCHMARKS.md
@@ -41,8 +42,13 @@ from gotrack_cv.geometry import rotation_error_deg, translation_error  # noqa: E
 from gotrack_cv.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
 
 HEADING = "Pose from a box (benchmarks/estimate_real.py)"
+SYN_METRIC = lambda name: "ADD-S" if name == "untextured box" else "ADD"  # noqa: E731  (see the docstring)
 TARGETS = dict(gt_ar=0.75, gt_add=50.0, jit_ar=0.70, ms=1000.0, onboard_s=60.0, cache_s=2.0,
                syn_textured=90.0, syn_untextured=70.0)
+
+
+def syn_target(name: str) -> float:
+    return TARGETS["syn_untextured" if "untex" in name else "syn_textured"]
 
 
 def jitter(box, rng, shift=0.10, scale=(0.85, 1.15)):
@@ -132,7 +138,7 @@ def run_synthetic(n, seed):
             rend = gt.RaycastRenderer(m)
             rng = np.random.default_rng(seed)
             pts = m.sample_points(1000)
-            ok, ok_ret, ms = [], [], []
+            ok, ok_s, ok_ret, ms = [], [], [], []
             for k in range(n):
                 T = random_pose(m, camera, rng)
                 r = rend.render(T, camera)
@@ -143,8 +149,9 @@ def run_synthetic(n, seed):
                 res = est.estimate(np.ascontiguousarray(img), box)
                 ms.append((time.perf_counter() - t0) * 1e3)
                 ok.append(add(res.pose, T, pts) < 0.1 * m.diameter)
+                ok_s.append(adds(res.pose, T, pts) < 0.1 * m.diameter)
                 ok_ret.append(add(res.retrieved[0].pose, T, pts) < 0.1 * m.diameter)
-            rows.append((name, 100 * np.mean(ok), 100 * np.mean(ok_ret), np.mean(ms)))
+            rows.append((name, 100 * np.mean(ok), 100 * np.mean(ok_s), 100 * np.mean(ok_ret), np.mean(ms)))
     return rows
 
 
@@ -179,15 +186,16 @@ def main():
         ["<= 1000 ms per estimate (2 cores, incl. refinement)", f(g["ms"], ".0f"), g["ms"] <= TARGETS["ms"]],
         ["onboarding <= 60 s per object (max)", f(ob[:, 0].max(), ".1f"), ob[:, 0].max() <= TARGETS["onboard_s"]],
         ["<= 2 s from the cache (max)", f(ob[:, 1].max(), ".2f"), ob[:, 1].max() <= TARGETS["cache_s"]]]
-        + [[f"synthetic {name} ADD<0.1d >= {TARGETS['syn_untextured' if 'untex' in name else 'syn_textured']:g} %",
-            f(a, ".0f"), a >= TARGETS["syn_untextured" if "untex" in name else "syn_textured"]] for name, a, _, _ in syn])
+        + [[f"synthetic {name} {SYN_METRIC(name)}<0.1d >= {syn_target(name):g} %", f(v, ".0f"), v >= syn_target(name)]
+           for name, a, a_s, _, _ in syn for v in [a_s if SYN_METRIC(name) == "ADD-S" else a]])
     stages = ("crop_ms", "retrieval_ms", "screen_ms", "refine_ms")
     tables = [t1, markdown_table(["box: mean ms per stage", "crop + response maps", "retrieval",
                                   f"screening {args.top_k}", f"screening + full refinement of {args.n_full}"],
                                  [[k] + [f(r["stage_ms"][s], ".0f") for s in stages] for k, r in real.items()]), t2]
     if syn:
-        tables.append(markdown_table(["synthetic mesh (over photos, GT box)", "ADD<0.1d %", "retrieval only %",
-                                      "ms/estimate"], [[a, f(b, ".0f"), f(c, ".0f"), f(d, ".0f")] for a, b, c, d in syn]))
+        tables.append(markdown_table(["synthetic mesh (over photos, GT box)", "ADD<0.1d %", "ADD-S<0.1d %",
+                                      "retrieval only (ADD) %", "ms/estimate"],
+                                     [[a, f(b, ".0f"), f(c, ".0f"), f(d, ".0f"), f(e, ".0f")] for a, b, c, d, e in syn]))
     notes = [f"LM-O scene 000002 dev split (im_id < 600), {n} targets with visible fraction >= 0.3"
              f"{' (random subset, seed %d)' % args.seed if args.max_targets else ''};"
              f" {'grey (untextured) models' if args.untextured else 'vertex-coloured models'}; top_k {args.top_k}, n_full {args.n_full}",

@@ -11,9 +11,10 @@
    tighter spread.
 4. Each retained template gives a pose: rotation = template rotation, turned by the ray through the
    object centre (the virtual-camera correction); distance = template distance x focal ratio / scale.
-5. The top ``top_k`` poses are screened by a cheap refinement (the joint fit without
-   registrations); the best ``n_full`` of them by q are refined fully from their retrieved pose
-   by :class:`~gotrack_cv.refine.Refiner`; the best q wins.
+5. The top ``top_k`` poses are screened by a cheap refinement (:class:`~gotrack_cv.refine.Refiner`,
+   the joint fit without registrations); optionally the best ``n_full`` of them are refined fully
+   from their retrieved pose; the best by :meth:`PoseEstimator.order` (q, and colour agreement
+   where the model looks like the photo) wins.
 """
 from __future__ import annotations
 
@@ -145,7 +146,7 @@ class PoseEstimator:
         scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
         shift: float = 0.06               # shift step in re-ranking, fraction of box_px (-1, 0, +1 steps)
         top_k: int = 10                   # hypotheses retrieved and screened (0: retrieval only)
-        n_full: int = 1                   # of them, the best by q after screening are refined fully
+        n_full: int = 0                   # of them, the best after screening are refined fully (0: screening only; LM-O dev: 1 adds +-0.01 AR_MSPD)
         min_view_gap_deg: float = 15.0    # hypotheses kept are at least this far apart in rotation
         refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
         refiner: object = None            # Refiner.Params of the full refinement (None: defaults with min_score 0, every improvement kept)
@@ -163,8 +164,8 @@ class PoseEstimator:
             raise InvalidTypeError(f"camera: expected gotrack_cv.Camera, got {type(camera).__name__}")
         self.model, self.camera = model, camera
         self.params = p = params or PoseEstimator.Params()
-        if p.top_k < 0 or p.n_full < 1 or p.n_rerank < 1 or p.box_px < 16:
-            raise InvalidInputError(f"params: top_k >= 0, n_full >= 1, n_rerank >= 1, box_px >= 16 required, got {p}")
+        if p.top_k < 0 or p.n_full < 0 or p.n_rerank < 1 or p.box_px < 16:
+            raise InvalidInputError(f"params: top_k >= 0, n_full >= 0, n_rerank >= 1, box_px >= 16 required, got {p}")
         t0 = time.perf_counter()
         self.templates: Templates = onboard(model, p.onboarding, p.light, p.cache_dir, p.use_cache, p.progress)
         self.onboarding_s = time.perf_counter() - t0
@@ -330,14 +331,22 @@ class PoseEstimator:
         a, b = a - a.mean(0), b - b.mean(0)
         return float(np.mean((a * b).sum(0) / np.sqrt((a * a).sum(0) * (b * b).sum(0) + 1e-6)))
 
-    def order(self, crop: VirtualCrop, crop_img: np.ndarray, results: list) -> list[int]:
+    def order(self, crop: VirtualCrop, crop_img: np.ndarray, results: list, memo: dict | None = None) -> list[int]:
         """Indices of refined hypotheses, best first, by q + ``colour_weight`` x (colour agreement
         - ``colour_floor``, where positive): q compares contours, so it cannot tell apart the poses
         of a symmetric silhouette; a render whose colours match the photo can (a model that does
-        not look like the photo stays below the floor, and q alone ranks)."""
+        not look like the photo stays below the floor, and q alone ranks).  ``memo``: colour
+        agreements by result id, reused across calls."""
         p = self.params
-        s = [r.score + p.colour_weight * max(self.colour_agreement(crop, crop_img, r.pose) - p.colour_floor, 0.0)
-             if p.colour_weight > 0 else r.score for r in results]
+        s = [r.score for r in results]
+        reach = max(s) - p.colour_weight * (1.0 - p.colour_floor)  # below it, no bonus can win
+        memo = {} if memo is None else memo
+        if p.colour_weight > 0:
+            for r in results:
+                if r.score > reach and id(r) not in memo:
+                    memo[id(r)] = self.colour_agreement(crop, crop_img, r.pose)
+            s = [q + p.colour_weight * max(memo[id(r)] - p.colour_floor, 0.0) if q > reach else q
+                 for q, r in zip(s, results)]
         return sorted(range(len(results)), key=lambda i: s[i], reverse=True)
 
     def _refine(self, img, box, cands: list[Candidate], tm: dict) -> EstimateResult:
@@ -351,13 +360,15 @@ class PoseEstimator:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             screened = self.screener.refine_hypotheses(img, [c.pose for c in cands], p.refine_iterations).candidates
+            memo: dict = {}
+            full = self.order(crop, crop_img, screened, memo)[:p.n_full]
             t2 = time.perf_counter()
-            full = self.order(crop, crop_img, screened)[:p.n_full]
-            done = self.refiner.refine_hypotheses(img, [cands[i].pose for i in full], p.refine_iterations).candidates
+            done = self.refiner.refine_hypotheses(img, [cands[i].pose for i in full], p.refine_iterations).candidates \
+                if full else []
         refined = list(screened)
         for i, r in zip(full, done):
             refined[i] = max(r, screened[i], key=lambda x: x.score)
-        ranked = [refined[i] for i in self.order(crop, crop_img, refined)]
+        ranked = [refined[i] for i in self.order(crop, crop_img, refined, memo)]
         best = ranked[0]
         min_score = Refiner.Params().min_score if p.min_score is None else p.min_score
         tm["screen_ms"] = (t2 - t1) * 1e3

@@ -4,7 +4,8 @@ Viewpoints are spread uniformly on the sphere (Fibonacci lattice); each is rende
 :class:`~gotrack_cv.render.RaycastRenderer` at a canonical distance with the object centre on the
 optical axis.  In-plane rotations about that axis are exact 2D rotations of such a view, so they
 are not rendered: the features of each view are rotated analytically.  ``n_views`` x
-``n_inplane`` templates (default 66 x 14 = 924, about 25 degrees apart, as the ~800 of the paper).
+``n_inplane`` templates (default 162 x 24 = 3888, about 15 degrees apart; the paper's ~800 are
+about 25 degrees apart).
 
 Features (docs/METHOD.md, section "Pose from a box"): gradient-orientation points as in LINE-2D —
 points on the silhouette contour (orientation = contour normal) and strong interior gradients of
