@@ -202,9 +202,10 @@ def main():
              f"onboarding per object: built {ob[:, 0].mean():.1f} s (max {ob[:, 0].max():.1f}), "
              f"from the cache {ob[:, 1].mean():.2f} s (max {ob[:, 1].max():.2f})",
              "success = ADD(-S) < 0.1 d; AUROC of res.score against it; 'q picks the best hypothesis': the "
-             "refined hypothesis with the best q is also the one with the lowest MSPD",
+             "refined hypothesis ranked first (q + the colour term, PoseEstimator.order) is also the one with the lowest MSPD",
              "screening only: the best by q of the top_k retrieved after the cheap refinement (joint fit, no "
-             "registrations); final: the best q after the n_full best screened are refined fully from their retrieved poses",
+             "registrations); final: ranked by PoseEstimator.order after the n_full best screened (if any) are "
+             "refined fully from their retrieved poses",
              f"synthetic: {args.synthetic} random poses per mesh over real photos, rbot camera"]
     publish(args.doc, HEADING + (", untextured LM-O models" if args.untextured else ""), notes, tables)
 
