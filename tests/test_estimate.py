@@ -68,6 +68,24 @@ def test_estimate_and_refine_recover_a_known_pose(estimator, box, camera):
     assert ok >= 2
 
 
+def test_ranking_tells_a_textured_box_from_its_half_turn(estimator, box, camera):
+    # a box turned by 180 deg about its own axis has the same silhouette (the same contour q):
+    # the colour agreement of the render with the photo puts the right pose first
+    from gotrack_cv.refine import RefineResult
+    T = random_pose(box, camera, np.random.default_rng(7))
+    img, bx = scene(box, camera, T, seed=7)
+    flip = T.copy()
+    flip[:3, :3] = T[:3, :3] @ np.diag([-1.0, -1.0, 1.0])
+    flip[:3, 3] = T[:3, 3] + (T[:3, :3] - flip[:3, :3]) @ box.center
+    crop = estimator.box_crop(bx)
+    results = [RefineResult(flip, score=0.9), RefineResult(T, score=0.88), RefineResult(flip, score=0.5)]
+    assert estimator.order(crop, crop.warp(img), results)[0] == 1
+    # without the colour term, q alone ranks
+    q_only = PoseEstimator(box, camera, PoseEstimator.Params(cache_dir=estimator.params.cache_dir, progress=False,
+                                                             colour_weight=0.0, top_k=0))
+    assert q_only.order(crop, crop.warp(img), results) == [0, 1, 2]
+
+
 def test_template_cache_is_reused(estimator, box, camera, cache):
     path = cache_path(box, estimator.params.onboarding, estimator.params.light, str(cache))
     assert path.exists() and not estimator.templates.from_cache
