@@ -124,7 +124,7 @@ def run_real(args):
     return {name: summary(rows, camera, diam) for name, rows in out.items()}, onboard, len(targets)
 
 
-def run_synthetic(n, seed):
+def run_synthetic(n, seed, top_k, n_full):
     camera = rbot_camera()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -134,7 +134,8 @@ def run_synthetic(n, seed):
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, m in objs.items():
-            est = gt.PoseEstimator.create(m, camera, gt.PoseEstimator.Params(cache_dir=tmp, progress=False))
+            est = gt.PoseEstimator.create(m, camera, gt.PoseEstimator.Params(cache_dir=tmp, progress=False, top_k=top_k,
+                                                                             n_full=n_full))
             rend = gt.RaycastRenderer(m)
             rng = np.random.default_rng(seed)
             pts = m.sample_points(1000)
@@ -168,7 +169,7 @@ def main():
     args = ap.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)
     real, onboard, n = run_real(args)
-    syn = run_synthetic(args.synthetic, args.seed) if args.synthetic else []
+    syn = run_synthetic(args.synthetic, args.seed, args.top_k, args.n_full) if args.synthetic else []
     f = lambda x, s=".3f": "-" if x is None else format(x, s)  # noqa: E731
     t1 = markdown_table(
         ["box", "n", "ADD(-S)<0.1d %", "AR_MSPD", "AR_MSSD", "median rot deg", "median trans mm", "ms/estimate",

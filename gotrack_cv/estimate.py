@@ -146,7 +146,7 @@ class PoseEstimator:
         scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
         shift: float = 0.06               # shift step in re-ranking, fraction of box_px (-1, 0, +1 steps)
         top_k: int = 10                   # hypotheses retrieved and screened (0: retrieval only)
-        n_full: int = 0                   # of them, the best after screening are refined fully (0: screening only; LM-O dev: 1 adds +-0.01 AR_MSPD)
+        n_full: int = 1                   # of them, the best after screening are refined fully (0: screening only)
         min_view_gap_deg: float = 15.0    # hypotheses kept are at least this far apart in rotation
         refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
         refiner: object = None            # Refiner.Params of the full refinement (None: defaults with min_score 0, every improvement kept)
