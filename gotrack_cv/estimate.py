@@ -73,9 +73,13 @@ class EstimateResult:
     timings: dict = field(default_factory=dict)
 
 
+MAX_BOX_FACTOR = 4.0  # a box side larger than this many image sides is refused
+
+
 def validate_box(box, camera: Camera) -> tuple[float, float, float, float]:
     """``box`` as (x, y, w, h) floats; raises :class:`InvalidInputError` naming ``box`` when it is
-    not 4 finite numbers, has no area, or lies entirely outside the image."""
+    not 4 finite numbers, has no area, lies entirely outside the image, or is more than
+    ``MAX_BOX_FACTOR`` times the image's size."""
     try:
         b = np.asarray(box, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as exc:
@@ -90,6 +94,9 @@ def validate_box(box, camera: Camera) -> tuple[float, float, float, float]:
     if x >= camera.width or y >= camera.height or x + w <= 0 or y + h <= 0:
         raise InvalidInputError(f"box: ({x:g}, {y:g}, {w:g}, {h:g}) lies outside the "
                                 f"{camera.width}x{camera.height} image")
+    if w > MAX_BOX_FACTOR * camera.width or h > MAX_BOX_FACTOR * camera.height:
+        raise InvalidInputError(f"box: {w:g} x {h:g} px is more than {MAX_BOX_FACTOR:g} times the "
+                                f"{camera.width}x{camera.height} image (an object that close has no usable pose)")
     return x, y, w, h
 
 

@@ -116,7 +116,7 @@ def test_corrupt_or_stale_cache_is_rebuilt_with_a_warning(box, camera, tmp_path)
 
 
 @pytest.mark.parametrize("bad", [(10, 10, 0, 20), (10, 10, 20, -5), (float("nan"), 1, 2, 3), (1, 2, 3),
-                                 (5000, 10, 20, 20), (-100, -100, 50, 50), "abc", None])
+                                 (5000, 10, 20, 20), (-100, -100, 50, 50), (10, 10, 1e9, 1e9), "abc", None])
 def test_bad_boxes_raise_naming_box(estimator, camera, bad):
     img = np.zeros((camera.height, camera.width, 3), np.uint8)
     with pytest.raises((InvalidInputError, TypeError), match="box"):
