@@ -10,7 +10,7 @@ around the object, with the outlines of the ground truth (orange), the start (re
 - ``estimate`` row: ``PoseEstimator`` defaults from the object's visible ground-truth box, no start
   pose (benchmarks/estimate_real.py measures it).
 
-    python benchmarks/sheet_real.py                          # writes docs/real_photos.png
+    python benchmarks/sheet_real.py                          # writes docs/real_photos.jpg
     python benchmarks/sheet_real.py --doc docs/BENCHMARKS.md  # and its section there
 """
 from __future__ import annotations
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=8, help="targets (tiles per row)")
     ap.add_argument("--deg", type=float, default=15.0, help="start perturbation of the refine row, deg (= mm)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="docs/real_photos.png", help="PNG path, relative to the repository")
+    ap.add_argument("--out", default="docs/real_photos.jpg", help="image path (.jpg or .png), relative to the repository")
     ap.add_argument("--doc", default=None, help="write the results section into this markdown file")
     args = ap.parse_args(argv)
 
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
     sheet = np.vstack([np.hstack(rows["refine"]), np.hstack(rows["estimate"])])
     out = ROOT / args.out
     out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    cv2.imwrite(str(out), sheet, [cv2.IMWRITE_JPEG_QUALITY, 85, cv2.IMWRITE_PNG_COMPRESSION, 9])
     rel = Path(args.out).name if Path(args.out).parent == Path("docs") else args.out
     notes = [f"LM-O scene 000002 dev split (im_id < 600), {len(pick)} targets with visible fraction >= 0.3 "
              f"(a random one of each object, seed {args.seed}): [{args.out}]({rel})",
