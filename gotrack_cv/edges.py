@@ -100,6 +100,11 @@ class EdgeModality(Modality):
         self._image, self._grads = image[y0:y1, x0:x1], {}
         self._offset = np.array([x0, y0], np.float64)
 
+    @property
+    def offset(self) -> np.ndarray:
+        """(2,) image px of the gradient images' top-left corner (the ``roi`` of :meth:`set_image`)."""
+        return self._offset
+
     def roi_around(self, pose: np.ndarray, extra_px: float) -> tuple:
         """(x0, y0, x1, y1) image box of the object's bounding sphere at ``pose`` plus ``extra_px``."""
         c = transform_points(pose, self.model.center)[0]

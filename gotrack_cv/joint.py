@@ -130,7 +130,7 @@ class JointFit:
         b = np.minimum(f.astype(np.int32), p.score_bins - 1)
         nb = np.where(f - b >= 0.5, (b + 1) % p.score_bins, (b - 1) % p.score_bins)
         S = self._orientation_maps()
-        X, Y = xx + x0 - int(self.edges._offset[0]), yy + y0 - int(self.edges._offset[1])
+        X, Y = xx + x0 - int(self.edges.offset[0]), yy + y0 - int(self.edges.offset[1])
         inside = (X >= 0) & (X < S.shape[2]) & (Y >= 0) & (Y < S.shape[1])
         X, Y = np.clip(X, 0, S.shape[2] - 1), np.clip(Y, 0, S.shape[1] - 1)
         return float(((S[b, Y, X] | S[nb, Y, X]) & inside).mean())
