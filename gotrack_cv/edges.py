@@ -46,8 +46,9 @@ class EdgeParams:
                                   # sparse viewpoint model, no render, normals follow the pose (tracking: cheap)
     step_px: float = 2.0          # "render": spacing of the contour samples along the contour (px) ...
     max_points: int = 300         # ... at most this many (the spacing grows for large objects)
-    viewpoints: int = 1000        # "views": directions of the sparse viewpoint model (RegionParams' default: one build)
-    n_points: int = 200           # "views": contour samples per view (RegionParams.n_lines' default, same reason)
+    viewpoints: int = 1000        # "views": directions of the sparse viewpoint model (as RegionParams)
+    n_points: int = 200           # "views": contour samples per view (as RegionParams.n_lines)
+    view_distance: float = 10.0   # "views": distance of the views, in object radii (gotrack_cv/viewpoints.py says why)
     orient_deg: float = 40.0      # an image edge counts when its gradient is within this angle of the normal
     min_contrast: float = 20.0    # ... and the colour step there (max over channels, grey levels) is above this
     relative_peak: float = 0.3    # ... and it is at least this share of the strongest edge on its search line
@@ -76,7 +77,7 @@ class EdgeModality(Modality):
         if p.contour not in ("render", "views"):
             raise InvalidInputError(f"contour: expected 'render' or 'views', got {p.contour!r}")
         self.weight = p.weight
-        self.views = sparse_views(model, p.viewpoints, p.n_points) if p.contour == "views" else None
+        self.views = sparse_views(model, p.viewpoints, p.n_points, p.view_distance) if p.contour == "views" else None
         self.renderer = (renderer or RaycastRenderer(model)) if p.contour == "render" else None
         self.normals = np.zeros((0, 2))    # "render": outward 2D normals at the prepared pose
         self._albedo: RaycastRenderer | None = None    # unshaded renderer of interior_score, built on first use

@@ -41,6 +41,7 @@ class RegionParams:
 
     n_lines: int = 200                  # correspondence lines sampled along the contour
     viewpoints: int = 1000              # directions of the sparse viewpoint model (~6 deg apart)
+    view_distance: float = 4.0          # distance of its views, in object radii (gotrack_cv/viewpoints.py says why)
     crop_size: int = 192                # px of the virtual crop the lines live in
     margin: float = 1.4                 # crop padding around the bounding sphere (room for the lines)
     function_length: int = 8            # segments in the smoothed-step likelihood window (SRT3D)
@@ -96,7 +97,7 @@ class RegionModality(Modality):
         if p.viewpoints < 20:
             raise InvalidInputError(f"viewpoints: expected >= 20, got {p.viewpoints}")
         self.weight = p.weight
-        self.views = sparse_views(model, p.viewpoints, p.n_lines)
+        self.views = sparse_views(model, p.viewpoints, p.n_lines, p.view_distance)
         self.hist_f = self.hist_b = None
         self.lines: _Lines | None = None
         self._step = 0.5 - p.function_amplitude * np.tanh(

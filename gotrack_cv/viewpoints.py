@@ -7,6 +7,13 @@ the object (and the background) extends along that normal.  At run time the view
 current viewing direction gives contour samples at any pose without rendering.  The contour
 generator changes slowly with the viewing direction (for a smooth surface a point ``a`` rad off the
 limb lies ``r a^2 / 2`` inside the silhouette), so views ~6 deg apart are enough.
+
+The views are rendered from ``distance`` object radii.  Seen from ``D`` radii, a sphere's contour
+generator is a circle of radius ``r sqrt(1 - 1 / D^2)``; seen from another distance it projects
+inside (nearer views) or outside (farther views) the true silhouette: from 4 radii, 2.6 % of the
+radius too small for an object 9 radii away, 1.2 px on a 45 px radius, a one-sided pull where the
+image border cuts the silhouette.  The tracker's edge cue therefore uses views from 10 radii
+(0.1 % at 9 radii); the region cue keeps the 4 radii it was measured with on LM-O.
 """
 from __future__ import annotations
 
@@ -24,7 +31,7 @@ from .model import ObjectModel
 from .render import RaycastRenderer
 
 VIEW_SIZE = 128        # px of the view renders; the object's bounding sphere spans 80 % of them
-VIEW_DISTANCE = 4.0    # view camera distance, in object radii (mild perspective)
+VIEW_DISTANCE = 4.0    # default view camera distance, in object radii (see above)
 MAX_EXTENT_PX = 64     # how far the in/out extents along a normal are searched in a view render (px)
 
 
@@ -90,10 +97,12 @@ def _extent(mask, start, n, inside: bool) -> np.ndarray:
     return first.astype(np.float64)
 
 
-def build_sparse_views(model: ObjectModel, n_views: int, n_lines: int, renderer=None) -> SparseViews:
-    """Render the silhouette from ``n_views`` directions and keep ``n_lines`` contour points each."""
+def build_sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance: float = VIEW_DISTANCE,
+                       renderer=None) -> SparseViews:
+    """Render the silhouette from ``n_views`` directions ``distance`` radii away and keep ``n_lines``
+    contour points each."""
     rend = renderer or RaycastRenderer(model)
-    dist = VIEW_DISTANCE * model.radius
+    dist = distance * model.radius
     f = 0.4 * VIEW_SIZE * dist / model.radius
     c0 = (VIEW_SIZE - 1) / 2.0
     cam = Camera([[f, 0, c0], [0, f, c0], [0, 0, 1]], VIEW_SIZE, VIEW_SIZE)
@@ -121,16 +130,18 @@ def build_sparse_views(model: ObjectModel, n_views: int, n_lines: int, renderer=
     return SparseViews(dirs, X, N, fg, bg)
 
 
-_VIEWS: dict = {}  # id(model) -> (weakref to the model, key, SparseViews): one build per mesh and process
+_VIEWS: dict = {}  # (id(model), distance) -> (weakref to the model, key, SparseViews): one build per mesh and process
 FORMAT_VERSION = 1
 
 
-def sparse_views(model: ObjectModel, n_views: int, n_lines: int, use_cache: bool = True) -> SparseViews:
-    """The sparse viewpoint model of ``model``: built once per process and model, and kept on disk
-    (gotrack_cv.cache, kind ``viewpoints``) across processes unless ``use_cache`` is False."""
-    key = dict(n_views=n_views, n_lines=n_lines, size=VIEW_SIZE, distance=VIEW_DISTANCE,
+def sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance: float = VIEW_DISTANCE,
+                 use_cache: bool = True) -> SparseViews:
+    """The sparse viewpoint model of ``model`` seen from ``distance`` radii: built once per process,
+    model and distance, and kept on disk (gotrack_cv.cache, kind ``viewpoints``) across processes
+    unless ``use_cache`` is False."""
+    key = dict(n_views=n_views, n_lines=n_lines, size=VIEW_SIZE, distance=float(distance),
                extent=MAX_EXTENT_PX, version=FORMAT_VERSION)
-    hit = _VIEWS.get(id(model))
+    hit = _VIEWS.get((id(model), float(distance)))
     if hit is not None and hit[0]() is model and hit[1] == key:
         return hit[2]
     path = cache_path("viewpoints", model, key)
@@ -144,8 +155,8 @@ def sparse_views(model: ObjectModel, n_views: int, n_lines: int, use_cache: bool
             warnings.warn(f"cache file {path} is stale ({exc}); rebuilding it", stacklevel=2)
             views = None
     if views is None:
-        views = build_sparse_views(model, n_views, n_lines)
+        views = build_sparse_views(model, n_views, n_lines, distance)
         if use_cache:
             save_arrays(path, **asdict(views))
-    _VIEWS[id(model)] = (weakref.ref(model), key, views)
+    _VIEWS[(id(model), float(distance))] = (weakref.ref(model), key, views)
     return views

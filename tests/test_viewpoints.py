@@ -5,7 +5,7 @@ from gotrack_cv.cache import cache_path
 from gotrack_cv.data import meshes
 from gotrack_cv.geometry import fibonacci_sphere
 from gotrack_cv.model import ObjectModel
-from gotrack_cv.viewpoints import sparse_views
+from gotrack_cv.viewpoints import VIEW_DISTANCE, sparse_views
 
 
 def test_fibonacci_sphere_is_unit_and_spread():
@@ -25,7 +25,7 @@ def test_views_are_cached_on_disk_and_a_corrupt_file_is_rebuilt():
                             texture=box.texture)
     b = sparse_views(same_mesh, 40, 32)           # another object, same content: from the disk
     np.testing.assert_array_equal(a.X, b.X)
-    path = cache_path("viewpoints", box, dict(n_views=40, n_lines=32, size=128, distance=4.0, extent=64,
+    path = cache_path("viewpoints", box, dict(n_views=40, n_lines=32, size=128, distance=VIEW_DISTANCE, extent=64,
                                              version=1))
     assert path.exists()
     path.write_bytes(b"not a cache file")
