@@ -40,11 +40,11 @@ from .edges import EdgeModality, EdgeParams
 from .estimate import PoseEstimator, validate_box
 
 
-
 def tracker_flows() -> list[str]:
     """Names ``TrackerGoTrack.Params.flow`` accepts: ``"lk"`` (sparse pyramidal Lucas-Kanade at the
     tracked points, the default) and every dense flow backend of :func:`gotrack_cv.available_flows`."""
     return ["lk", *available_flows()]
+
 
 @dataclass
 class TrackerStats:
@@ -186,7 +186,7 @@ class TrackerGoTrack:
         """
         if np.size(pose) == 4:
             validate_box(pose, self.camera)  # a malformed box or image fails before any onboarding
-            as_bgr(image, "image", self.camera)
+            image = as_bgr(image, "image", self.camera)  # converted once, for the estimator and below
             if self.estimator is None:
                 self.estimator = PoseEstimator.create(self.model, self.camera)
             pose = self.estimator.estimate(image, pose).pose
