@@ -122,6 +122,18 @@ def response_maps(bgr: np.ndarray, radius: int, min_gradient: float, sharpness: 
     return np.max(lut[:, :, None, None] * spread[None], axis=1).astype(np.float32)
 
 
+def far_start_params() -> Refiner.Params:
+    """The refiner settings the estimator starts from retrieved poses with: the defaults, with
+    every improvement kept (``min_score`` 0: the ranking judges) and the region statistics of a far
+    start (:class:`~gotrack_cv.region.RegionParams` ``fg_core`` 0.4, ``bg_gap_px`` 12): a template
+    tens of degrees off puts the contour's neighbourhood on the wrong side of the true contour.
+    LM-O dev, 60 GT boxes: AR_MSPD 0.427 -> 0.435, ADD(-S) 18.3 -> 23.3 % (docs/BENCHMARKS.md,
+    section Pose from a box)."""
+    p = Refiner.Params(min_score=0.0)
+    p.joint.region.fg_core, p.joint.region.bg_gap_px = 0.4, 12
+    return p
+
+
 class PoseEstimator:
     """6DoF pose of one object from an image and its 2D box (x, y, w, h).
 
@@ -156,7 +168,7 @@ class PoseEstimator:
         n_full: int = 1                   # of them, the best after screening are refined fully (0: screening only)
         min_view_gap_deg: float = 15.0    # hypotheses kept are at least this far apart in rotation
         refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
-        refiner: object = None            # Refiner.Params of the full refinement (None: defaults with min_score 0, every improvement kept)
+        refiner: object = None            # Refiner.Params of the full refinement (None: far_start_params(): defaults, min_score 0, far-start statistics)
         screen: object = None             # Refiner.Params of the screening (None: `refiner`'s without registrations)
         colour_weight: float = 0.5        # ranking of refined hypotheses: q + this x (colour agreement - colour_floor, if > 0)
         colour_floor: float = 0.5         # ... colour NCC of render and photo that starts to count (LM-O dev: neutral)
@@ -184,7 +196,7 @@ class PoseEstimator:
         self._w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)  # (V, N)
         self._colour_descriptors()
         self.refiner = refiner if refiner is not None else (
-            Refiner.create(model, camera, p.refiner or Refiner.Params(min_score=0.0)) if p.top_k > 0 else None)
+            Refiner.create(model, camera, p.refiner or far_start_params()) if p.top_k > 0 else None)
         self.renderer = RaycastRenderer(model, light=p.light)
         self.screener = None
         if self.refiner is not None:

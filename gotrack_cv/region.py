@@ -49,6 +49,8 @@ class RegionParams:
     function_amplitude: float = 0.43    # smoothed step: 0.5 +- amplitude far from the contour
     function_slope: float = 0.5         # smoothed step slope, in segments
     band_px: int = 16                   # crop px on each side of the contour that train the histograms
+    fg_core: float = 0.0                # > 0: foreground statistics only from this share of the object's extent inwards on (a far start)
+    bg_gap_px: int = 0                  # > 0: background statistics from this many crop px outside the contour on (a far start)
     min_sigma_px: float = 0.5           # floor on a line's standard deviation (crop px)
     huber: float = 1.5                  # Huber threshold on a line's residual (in its own sigmas)
     scales: tuple = (6, 4, 2, 1)        # segment lengths (crop px) of refine(), coarse to fine
@@ -145,14 +147,32 @@ class RegionModality(Modality):
 
     def _histograms(self, bins, ln: _Lines):
         """Normalised foreground / background histograms from the pixels along the lines: up to
-        ``band_px`` inwards (object side, no farther than the object extends) and outwards."""
-        band = self.params.band_px
-        offs = np.arange(band) + 0.5
+        ``band_px`` inwards (object side, no farther than the object extends) and outwards (no
+        farther than the background extends).
+
+        A start pose far from the truth (a retrieved template: tens of degrees) puts the
+        contour's neighbourhood on the wrong side of the true contour, and the statistics learned
+        there confuse object and background.  ``fg_core`` > 0 takes the foreground from that
+        share of the object's extent along each line to its far side (the part of the projected
+        object most likely still on the object), ``bg_gap_px`` > 0 the background from ``band_px``
+        px beyond a gap of that many px outside the contour (regardless of where the background's
+        own extent ends: a far pose does not know it).  Near the truth both cost precision, which
+        is why they are off by default (docs/METHOD.md, section Refinement on real photographs)."""
+        p = self.params
         n = 1 << (3 * BINS_BITS)
         out = []
         for sign, extent in ((-1.0, ln.fg), (1.0, ln.bg)):
-            v, inside = self._sample(bins, ln.c, ln.n, sign * offs)
-            keep = inside & (offs[None] < np.maximum(extent[:, None], 1.0))
+            if sign < 0 and p.fg_core > 0:
+                offs = np.arange(max(int(np.ceil(extent.max())), 1)) + 0.5
+                v, inside = self._sample(bins, ln.c, ln.n, sign * offs)
+                keep = inside & (offs[None] < extent[:, None]) & (offs[None] >= p.fg_core * extent[:, None])
+            elif sign > 0 and p.bg_gap_px > 0:
+                offs = np.arange(p.band_px) + 0.5 + p.bg_gap_px
+                v, keep = self._sample(bins, ln.c, ln.n, offs)
+            else:
+                offs = np.arange(p.band_px) + 0.5
+                v, inside = self._sample(bins, ln.c, ln.n, sign * offs)
+                keep = inside & (offs[None] < np.maximum(extent[:, None], 1.0))
             h = np.bincount(v[keep], minlength=n).astype(np.float64)
             out.append(h / max(h.sum(), 1.0))
         return out

@@ -83,3 +83,22 @@ def test_bad_params_raise():
         RegionModality(grey, CAM, RegionParams(distribution_length=12))
     with pytest.raises(InvalidInputError, match="n_lines"):
         RegionModality(grey, CAM, RegionParams(n_lines=2))
+
+
+def test_far_start_statistics_skip_the_contours_neighbourhood(scene):
+    """A far start pose puts the true contour's neighbourhood on the wrong side: with ``fg_core``
+    and ``bg_gap_px`` the statistics come from the object's core and from beyond a gap outside,
+    so a blue rim just outside the silhouette and a green rim just inside do not enter them."""
+    grey, img, pose = scene
+    mask = RaycastRenderer(grey).render(pose, CAM).mask.astype(np.uint8)
+    k = np.ones((13, 13), np.uint8)
+    img = img.copy()
+    img[(cv2.dilate(mask, k) > 0) & (mask == 0)] = (255, 0, 0)   # 6 px outside: blue
+    img[(mask > 0) & (cv2.erode(mask, k) == 0)] = (0, 255, 0)    # 6 px inside: green
+    blue, green = (int(RegionModality._bins(np.uint8([[c]]))[0, 0]) for c in ((255, 0, 0), (0, 255, 0)))
+    near = RegionModality(grey, CAM, FAST)
+    far = RegionModality(grey, CAM, RegionParams(viewpoints=300, fg_core=0.4, bg_gap_px=12))
+    assert near.start(img, pose) and far.start(img, pose)
+    assert near.hist_b[blue] > 0.2 and near.hist_f[green] > 0.2
+    assert far.hist_b[blue] < 0.02 and far.hist_f[green] < 0.25 * near.hist_f[green]  # thin parts keep a little
+    assert far.hist_f.sum() == pytest.approx(1.0) and far.hist_b.sum() == pytest.approx(1.0)
