@@ -127,8 +127,8 @@ def far_start_params() -> Refiner.Params:
     every improvement kept (``min_score`` 0: the ranking judges) and the region statistics of a far
     start (:class:`~gotrack_cv.region.RegionParams` ``fg_core`` 0.4, ``bg_gap_px`` 12): a template
     tens of degrees off puts the contour's neighbourhood on the wrong side of the true contour.
-    LM-O dev, 60 GT boxes: AR_MSPD 0.427 -> 0.435, ADD(-S) 18.3 -> 23.3 % (docs/BENCHMARKS.md,
-    section Pose from a box)."""
+    LM-O dev, 200 targets: AR_MSPD 0.397 -> 0.405 from GT boxes (ADD(-S) 15.0 -> 13.5 %), 0.316 ->
+    0.330 from jittered ones (docs/BENCHMARKS.md, section Pose from a box)."""
     p = Refiner.Params(min_score=0.0)
     p.joint.region.fg_core, p.joint.region.bg_gap_px = 0.4, 12
     return p
