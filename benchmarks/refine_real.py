@@ -36,7 +36,7 @@ from common import markdown_table, publish  # noqa: E402
 from peers import RAPID_SCHEDULE_SMALL, NoRefinement, RapidRefiner  # noqa: E402
 from gotrack_cv.geometry import perturb_pose, rotation_error_deg, translation_error  # noqa: E402
 from gotrack_cv.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
-from gotrack_cv.region import RegionParams  # noqa: E402
+from gotrack_cv.estimate import far_start_params  # noqa: E402
 
 HEADING = "Refinement on real photographs (benchmarks/refine_real.py)"
 LEVELS = (5, 15, 30)                       # degrees and mm
@@ -65,7 +65,7 @@ METHODS = {
     "keep-reg": _refiner(joint=dict(keep_registration=True)),      # the registration's PnP pose competes too
     "contour+interior": _refiner(joint=dict(score_weights=(1.0, 0.0, 1.0))),  # score: mean of the two terms
     "any-gain": _refiner(min_score=0.0),                           # ok whenever the score beats the start's
-    "far-start": _refiner(joint=dict(region=RegionParams(fg_core=0.4, bg_gap_px=12))),  # the estimator's region statistics
+    "far-start": _refiner(joint=dict(region=far_start_params().joint.region)),  # the estimator's region statistics
 }
 
 
@@ -267,8 +267,8 @@ def main():
         "10 and 11, the 180 deg turn about the model z axis. ok=success: share of targets where `ok` equals "
         "success; AUROC: of `score` for success. `none` returns the start pose; `rapid` is cv2.rapid.Rapid "
         "as a refiner (benchmarks/peers.py). `ours`: `Refiner` defaults; `far-start` (when run): the defaults with "
-        "the region statistics of a far start (`RegionParams(fg_core=0.4, bg_gap_px=12)`), the ones "
-        "`PoseEstimator` refines retrieved poses with.",
+        "the region statistics of a far start (`gotrack_cv.estimate.far_start_params`: `fg_core` 0.4, "
+        "`bg_gap_px` 12), the ones `PoseEstimator` refines retrieved poses with.",
         f"ms/refine: wall clock per refinement on this machine (shared cores; see the load average), after "
         f"one warm-up refinement per object and method (one-off model preprocessing); wall {wall / 60:.1f} min.",
     ]
