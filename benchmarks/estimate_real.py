@@ -42,6 +42,7 @@ from gotrack_cv.geometry import rotation_error_deg, translation_error  # noqa: E
 from gotrack_cv.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
 
 HEADING = "Pose from a box (benchmarks/estimate_real.py)"
+RETRIEVAL_DEG = 15.0  # a retrieved template this close to the ground truth's rotation counts as found
 SYN_METRIC = lambda name: "ADD-S" if name == "untextured box" else "ADD"  # noqa: E731  (see the docstring)
 TARGETS = dict(gt_ar=0.75, gt_add=50.0, jit_ar=0.70, ms=1000.0, onboard_s=60.0, cache_s=2.0,
                syn_textured=90.0, syn_untextured=70.0)
@@ -57,6 +58,11 @@ def jitter(box, rng, shift=0.10, scale=(0.85, 1.15)):
     s = rng.uniform(*scale)
     cx, cy = x + w / 2 + rng.uniform(-shift, shift) * w, y + h / 2 + rng.uniform(-shift, shift) * h
     return (cx - s * w / 2, cy - s * h / 2, s * w, s * h)
+
+
+def rotation_error_sym(P, t, sym) -> float:
+    """Rotation error (deg) to the ground truth, the least over the object's symmetries."""
+    return min(rotation_error_deg(P, t.pose_gt @ S) for S in sym)
 
 
 def errors(P, t, model, camera, pts):
@@ -78,6 +84,8 @@ def summary(rows, camera, diam) -> dict:
                 oracle_ar=mspd_recall(col("mspd", "oracle"), camera.width),
                 q_best=100 * np.mean([r["q_picked_best"] for r in rows]),
                 screen_ar=mspd_recall(col("mspd", "screen"), camera.width),
+                ret_first=100 * np.mean([r["retrieved_rot"][0] < RETRIEVAL_DEG for r in rows]),
+                ret_any=100 * np.mean([min(r["retrieved_rot"]) < RETRIEVAL_DEG for r in rows]),
                 stage_ms={k: float(np.mean([r["timings"].get(k, 0.0) for r in rows]))
                           for k in ("crop_ms", "retrieval_ms", "screen_ms", "refine_ms")})
 
@@ -117,7 +125,9 @@ def run_real(args):
             out[name].append(dict(final=errors(res.pose, t, m, camera, pts), score=res.score, ms=ms,
                                   timings=res.timings, screen=errors(scr, t, m, camera, pts),
                                   retrieval=errors(res.retrieved[0].pose, t, m, camera, pts),
-                                  oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9))
+                                  oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9,
+                                  retrieved_rot=[rotation_error_sym(c.pose, t, symmetries(t.obj_id, m))
+                                                 for c in res.retrieved]))
         if (k + 1) % 20 == 0:
             print(f"[estimate_real] {k + 1}/{len(targets)}", file=sys.stderr, flush=True)
     diam = np.array([models[t.obj_id].diameter for t in targets])
@@ -174,9 +184,10 @@ def main():
     t1 = markdown_table(
         ["box", "n", "ADD(-S)<0.1d %", "AR_MSPD", "AR_MSSD", "median rot deg", "median trans mm", "ms/estimate",
          "score AUROC", "AR_MSPD retrieval only", "AR_MSPD screening only", "AR_MSPD best hypothesis (oracle)",
-         "q picks the best hypothesis %"],
+         "q picks the best hypothesis %", f"retrieval within {RETRIEVAL_DEG:g} deg: first / any of top_k %"],
         [[k, r["n"], f(r["add"], ".1f"), f(r["ar_mspd"]), f(r["ar_mssd"]), f(r["rot"], ".1f"), f(r["tr"], ".1f"),
-          f(r["ms"], ".0f"), f(r["auroc"]), f(r["ret_ar"]), f(r["screen_ar"]), f(r["oracle_ar"]), f(r["q_best"], ".0f")]
+          f(r["ms"], ".0f"), f(r["auroc"]), f(r["ret_ar"]), f(r["screen_ar"]), f(r["oracle_ar"]), f(r["q_best"], ".0f"),
+          f"{r['ret_first']:.0f} / {r['ret_any']:.0f}"]
          for k, r in real.items()])
     ob = np.array(list(onboard.values()))
     g, j = real["GT box"], real["jittered box"]
@@ -207,6 +218,8 @@ def main():
              "screening only: the best by q of the top_k retrieved after the cheap refinement (joint fit, no "
              "registrations); final: ranked by PoseEstimator.order after the n_full best screened (if any) are "
              "refined fully from their retrieved poses",
+             f"retrieval within {RETRIEVAL_DEG:g} deg: the first / any of the top_k retrieved templates' rotation is "
+             f"that close to the ground truth's (the least over the object's symmetries; the templates are ~16 deg apart)",
              f"synthetic: {args.synthetic} random poses per mesh over real photos, rbot camera"]
     publish(args.doc, HEADING + (", untextured LM-O models" if args.untextured else ""), notes, tables)
 
