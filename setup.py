@@ -2,14 +2,14 @@ from setuptools import find_packages, setup
 
 setup(
     name="gotrack_cv",
-    version="0.1.0",
+    version=open("gotrack_cv/core/_version.py").read().split("\"")[1],
     description="CAD-based 6DoF object pose refinement and tracking for OpenCV apps (GoTrack on the CPU)",
     long_description=open("README.md", encoding="utf-8").read(),
     long_description_content_type="text/markdown",
     license="Apache-2.0",
     python_requires=">=3.10",
     # the top-level models/ folder ships inside the package as gotrack_cv.models (model files are
-    # found through importlib.resources: gotrack_cv.learned.shipped_model)
+    # found through importlib.resources: gotrack_cv.learned.onnx.shipped_model)
     packages=find_packages(include=["gotrack_cv", "gotrack_cv.*"]) + ["gotrack_cv.models"],
     package_dir={"gotrack_cv.models": "models"},
     package_data={"gotrack_cv": ["py.typed"], "gotrack_cv.models": ["*.onnx", "README.md"]},
@@ -30,5 +30,5 @@ setup(
         # gotrack-cv eval --ray: tasks on a Ray cluster (tested with ray 2.61)
         "ray": ["ray[default]>=2.9"],
     },
-    entry_points={"console_scripts": ["gotrack-cv=gotrack_cv.cli:main"]},
+    entry_points={"console_scripts": ["gotrack-cv=gotrack_cv.app.cli:main"]},
 )

@@ -38,8 +38,8 @@ import gotrack_cv as gt  # noqa: E402
 from gotrack_cv.data.images import background  # noqa: E402
 from gotrack_cv.data.meshes import textured_blob, textured_box  # noqa: E402
 from gotrack_cv.data.synthetic import random_pose, rbot_camera  # noqa: E402
-from gotrack_cv.geometry import rotation_error_deg, translation_error  # noqa: E402
-from gotrack_cv.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
+from gotrack_cv.core.geometry import rotation_error_deg, translation_error  # noqa: E402
+from gotrack_cv.app.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
 
 HEADING = "Pose from a box (benchmarks/estimate_real.py)"
 RETRIEVAL_DEG = 15.0  # a retrieved template this close to the ground truth's rotation counts as found

@@ -1,7 +1,7 @@
 """Dataset-scale evaluation: ``gotrack-cv eval`` serial vs ``--workers 2`` vs ``--ray`` (local).
 
 Generates a 4-object BOP dataset (one textured box per scene, ``write_bop``, RBOT camera 640x512)
-and runs the same evaluation (``gotrack_cv.eval.evaluate``, what ``gotrack-cv eval`` calls) on each
+and runs the same evaluation (``gotrack_cv.app.eval.evaluate``, what ``gotrack-cv eval`` calls) on each
 engine, each run starting cold (meshes and what is built from them are loaded again): serial, 2
 local worker processes, a local Ray with 2 CPUs; ``--repeats 2`` runs them in the order
 serial, workers, ray, ray, workers, serial and averages, so that a load that drifts during the run
@@ -56,7 +56,7 @@ def csv_rows(path: Path) -> list:
 
 
 def run(split: Path, params, engine, out: Path):
-    from gotrack_cv import eval as ev
+    from gotrack_cv.app import eval as ev
 
     ev._load_mesh_version.cache_clear()  # every run starts cold, like a fresh `gotrack-cv eval` on new nodes:
     os.environ["GOTRACK_CV_CACHE"] = str(out / "cache")  # no mesh or viewpoint cache from an earlier run
@@ -87,8 +87,8 @@ def main():
     args = ap.parse_args()
     if args.quick:
         args.objects, args.frames, args.chunk = 2, 6, 3
-    from gotrack_cv.eval import EvalParams
-    from gotrack_cv.parallel import Engine
+    from gotrack_cv.app.eval import EvalParams
+    from gotrack_cv.app.parallel import Engine
 
     tmp = None if args.data else Path(tempfile.mkdtemp(prefix="gotrack_eval_scale_"))
     root = Path(args.data) if args.data else tmp
@@ -161,7 +161,7 @@ def main():
         ["identical results to serial in every mode", "-" if same_all is None else ("yes" if same_all else "NO"),
          "-" if same_all is None else ("yes" if same_all else "no")]])
     notes = [f"Data: {args.objects} scenes x 1 textured box (obj 1..{args.objects}) x {args.frames} images, "
-             f"640x512 (`write_bop`, generated in {t_gen:.0f} s); `gotrack_cv.eval.evaluate` "
+             f"640x512 (`write_bop`, generated in {t_gen:.0f} s); `gotrack_cv.app.eval.evaluate` "
              f"(= `gotrack-cv eval`) mode {args.mode}"
              + (f", {args.chunk} images per task" if args.mode == "refine" else ", one task per (scene, object)")
              + f"; {n_targets} targets.",

@@ -19,7 +19,7 @@ import numpy as np
 import gotrack_cv as g
 from gotrack_cv.data.meshes import textured_box
 from gotrack_cv.data.synthetic import make_sequence, rbot_camera
-from gotrack_cv.geometry import invert, perturb_pose, transform_points
+from gotrack_cv.core.geometry import invert, perturb_pose, transform_points
 
 from common import markdown_table, publish
 
@@ -52,7 +52,7 @@ def main():
     V = g.make_crop(model, f0.pose, cam, 160)
     a, b = V.warp(f0.bgr), V.warp(f1.bgr)
     r = g.RaycastRenderer(model).render(V.pose_to_crop(f0.pose), V.camera)
-    v, u = np.nonzero(r.mask & (g.camera.as_gray(a) > 0))
+    v, u = np.nonzero(r.mask & (g.core.camera.as_gray(a) > 0))
     X = transform_points(invert(V.pose_to_crop(f0.pose)), V.camera.backproject(np.c_[u, v], r.depth[v, u]))
     gt = V.camera.project(transform_points(V.pose_to_crop(f1.pose), X)) - np.c_[u, v]
     rows = []

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 import gotrack_cv as gt
-from gotrack_cv.geometry import pose_from_rvec_tvec, rvec_tvec_from_pose
+from gotrack_cv.core.geometry import pose_from_rvec_tvec, rvec_tvec_from_pose
 
 ONE_ITER = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1.0)  # 2+ iterations assert in OpenCV 5.1
 # cv2.rapid as a refiner: (search lines, search radius px, calls); coarse to fine.  Tuned on 10

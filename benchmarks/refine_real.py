@@ -34,9 +34,9 @@ import gotrack_cv as gt  # noqa: E402
 import real_data  # noqa: E402
 from common import markdown_table, publish  # noqa: E402
 from peers import RAPID_SCHEDULE_SMALL, NoRefinement, RapidRefiner  # noqa: E402
-from gotrack_cv.geometry import perturb_pose, rotation_error_deg, translation_error  # noqa: E402
-from gotrack_cv.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
-from gotrack_cv.estimate import far_start_params  # noqa: E402
+from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, translation_error  # noqa: E402
+from gotrack_cv.app.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
+from gotrack_cv.pose.estimate import far_start_params  # noqa: E402
 
 HEADING = "Refinement on real photographs (benchmarks/refine_real.py)"
 LEVELS = (5, 15, 30)                       # degrees and mm
@@ -267,7 +267,7 @@ def main():
         "10 and 11, the 180 deg turn about the model z axis. ok=success: share of targets where `ok` equals "
         "success; AUROC: of `score` for success. `none` returns the start pose; `rapid` is cv2.rapid.Rapid "
         "as a refiner (benchmarks/peers.py). `ours`: `Refiner` defaults; `far-start` (when run): the defaults with "
-        "the region statistics of a far start (`gotrack_cv.estimate.far_start_params`: `fg_core` 0.4, "
+        "the region statistics of a far start (`gotrack_cv.pose.estimate.far_start_params`: `fg_core` 0.4, "
         "`bg_gap_px` 12), the ones `PoseEstimator` refines retrieved poses with.",
         f"ms/refine: wall clock per refinement on this machine (shared cores; see the load average), after "
         f"one warm-up refinement per object and method (one-off model preprocessing); wall {wall / 60:.1f} min.",

@@ -19,7 +19,7 @@ import numpy as np
 import gotrack_cv as g
 from gotrack_cv.data.meshes import textured_blob, textured_box
 from gotrack_cv.data.synthetic import rbot_camera
-from gotrack_cv.geometry import invert, look_at_pose
+from gotrack_cv.core.geometry import invert, look_at_pose
 
 from common import markdown_table, publish
 

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, publish  # noqa: E402
 from gotrack_cv.data import meshes, synthetic  # noqa: E402
-from gotrack_cv.metrics import cm_deg_success  # noqa: E402
+from gotrack_cv.app.metrics import cm_deg_success  # noqa: E402
 
 HEADING = "Tracking several objects (benchmarks/track_multi.py)"
 OFFSETS = ([-170.0, 0.0, 150.0], [0.0, 0.0, 150.0], [170.0, 0.0, 150.0])  # mm, side by side

@@ -4,7 +4,7 @@
   per frame ``ok`` and ``score`` are compared with 5 cm / 5 deg success (ok = success %, score AUROC
   where both outcomes occur).
 - The per-frame check itself: on every second frame the ground truth is perturbed (0-10 deg,
-  0-80 mm, so that both halves of the criterion matter) and the tracker's check (:class:`gotrack_cv.edges.EdgeModality` with the tracker's settings:
+  0-80 mm, so that both halves of the criterion matter) and the tracker's check (:class:`gotrack_cv.cues.edges.EdgeModality` with the tracker's settings:
   share of the silhouette contour on image edges) scores the perturbed pose; AUROC against the
   perturbed pose's success.  This is the number that says whether ``score`` ranks good poses above
   bad ones.
@@ -33,10 +33,10 @@ from refine_real import auroc  # noqa: E402
 from track_synthetic import VARIANTS, load_sequence, objects  # noqa: E402
 from gotrack_cv.data import meshes, synthetic  # noqa: E402
 from gotrack_cv.data.images import PHOTOS  # noqa: E402
-from gotrack_cv.f2f import Frame, object_roi  # noqa: E402
-from gotrack_cv.geometry import perturb_pose, rotation_error_deg  # noqa: E402
-from gotrack_cv.metrics import cm_deg_success  # noqa: E402
-from gotrack_cv.edges import EdgeModality  # noqa: E402
+from gotrack_cv.tracking.f2f import Frame, object_roi  # noqa: E402
+from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg  # noqa: E402
+from gotrack_cv.app.metrics import cm_deg_success  # noqa: E402
+from gotrack_cv.cues.edges import EdgeModality  # noqa: E402
 
 HEADING = "Tracking: ok and score against success (benchmarks/track_score.py)"
 

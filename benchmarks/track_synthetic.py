@@ -32,8 +32,8 @@ from peers import CvRapid, Static  # noqa: E402
 from gotrack_cv.data import meshes, synthetic  # noqa: E402
 from gotrack_cv.data.domain_gap import GapRenderer  # noqa: E402
 from gotrack_cv.data.images import PHOTOS, background  # noqa: E402
-from gotrack_cv.eval import rbot_step  # noqa: E402
-from gotrack_cv.metrics import add, auc  # noqa: E402
+from gotrack_cv.app.eval import rbot_step  # noqa: E402
+from gotrack_cv.app.metrics import add, auc  # noqa: E402
 
 HEADING = "Tracking (benchmarks/track_synthetic.py)"
 VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion", "domain_gap")
@@ -100,7 +100,7 @@ def run_pass(tracker, bgr, poses, reset, bar):
     fresh = True  # no reset between this frame and the previous one
     for img, T in zip(bgr[1:], poses[1:]):
         regs = tracker.stats.registrations if ours else 0
-        step = rbot_step(tracker, img, T, reset=reset)  # the RBOT rule of gotrack_cv.eval (5 cm / 5 deg)
+        step = rbot_step(tracker, img, T, reset=reset)  # the RBOT rule of gotrack_cv.app.eval (5 cm / 5 deg)
         rec["ms"].append(step.seconds * 1e3)
         rec["success"].append(step.success), rec["ok"].append(step.ok), rec["add_pose"].append(step.pose)
         rec["registered"].append(ours and tracker.stats.registrations > regs)  # init (a reset) registers nothing
@@ -292,7 +292,7 @@ def main():
         + f"; {args.sequences} sequence(s) x {args.frames} frames per object and variant, "
         "~2 deg and 1% of the diameter of motion per frame. All frames are rendered before tracking; "
         "times are wall ms per `update()` call.",
-        "- Success: translation error < 50 mm and rotation error < 5 deg (`gotrack_cv.eval.rbot_step`). With reset: "
+        "- Success: translation error < 50 mm and rotation error < 5 deg (`gotrack_cv.app.eval.rbot_step`). With reset: "
         "re-init at the failed frame's ground truth (a reset). Without reset: one run, never re-initialised; "
         "'until 1st failure' = share of frames before the first failure. ADD AUC (0-100 mm) on the "
         "without-reset run. Jitter: mean |e_i - e_(i-1)| of the pose error vector (translation t_est - t_gt "

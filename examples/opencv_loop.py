@@ -18,7 +18,7 @@ import numpy as np
 
 import gotrack_cv as gt
 from gotrack_cv import viz
-from gotrack_cv.geometry import transform_points
+from gotrack_cv.core.geometry import transform_points
 
 
 def box_from_pose(model, camera, pose):

@@ -15,7 +15,7 @@ import numpy as np
 import gotrack_cv as gt
 from gotrack_cv import viz
 from gotrack_cv.data import meshes, synthetic
-from gotrack_cv.geometry import perturb_pose, rotation_error_deg, translation_error
+from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, translation_error
 
 gt_pose = None
 if len(sys.argv) >= 5:

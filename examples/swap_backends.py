@@ -18,7 +18,7 @@ import numpy as np
 import gotrack_cv as gt
 from gotrack_cv.data.synthetic import make_sequence
 from gotrack_cv.data import meshes, synthetic
-from gotrack_cv.geometry import rotation_error_deg, translation_error
+from gotrack_cv.core.geometry import rotation_error_deg, translation_error
 from gotrack_cv.matchers import FlowMatcher
 
 

@@ -4,11 +4,11 @@ import cv2
 import numpy as np
 import pytest
 
-from gotrack_cv.camera import Camera
+from gotrack_cv.core.camera import Camera
 from gotrack_cv.data.bop import (BopSceneWriter, read_camera_json, read_models_info, read_results_csv,
                                  read_scene, write_models_info, write_results_csv, write_scene)
-from gotrack_cv.errors import InvalidInputError, ModelFileError
-from gotrack_cv.geometry import pose_from_rt, random_rotation
+from gotrack_cv.core.errors import InvalidInputError, ModelFileError
+from gotrack_cv.core.geometry import pose_from_rt, random_rotation
 
 W, H = 64, 48
 CAM = Camera(np.array([[80.0, 0, 31.5], [0, 82.0, 23.5], [0, 0, 1]]), W, H)

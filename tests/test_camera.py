@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from gotrack_cv import Camera
-from gotrack_cv.camera import as_bgr
-from gotrack_cv.errors import InvalidInputError, InvalidTypeError
+from gotrack_cv.core.camera import as_bgr
+from gotrack_cv.core.errors import InvalidInputError, InvalidTypeError
 
 K = [[600.0, 0, 320], [0, 610.0, 240], [0, 0, 1]]
 

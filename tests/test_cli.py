@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from gotrack_cv import cli, io
+from gotrack_cv.app import cli, io
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.bop import BopSceneWriter, read_results_csv
-from gotrack_cv.geometry import perturb_pose, rotation_error_deg, rvec_tvec_from_pose, translation_error
+from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, rvec_tvec_from_pose, translation_error
 
 N_FRAMES = 10
 
@@ -59,7 +59,7 @@ def run_main(capsys, *argv):
 
 def run_cli(*argv, timeout=120):
     """The installed console script's code path, in a fresh interpreter."""
-    return subprocess.run([sys.executable, "-c", "import sys; from gotrack_cv.cli import main; sys.exit(main())",
+    return subprocess.run([sys.executable, "-c", "import sys; from gotrack_cv.app.cli import main; sys.exit(main())",
                            *map(str, argv)], capture_output=True, text=True, timeout=timeout)
 
 

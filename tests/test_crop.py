@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 import gotrack_cv as g
-from gotrack_cv.errors import InvalidInputError
-from gotrack_cv.geometry import look_at_pose, transform_points
+from gotrack_cv.core.errors import InvalidInputError
+from gotrack_cv.core.geometry import look_at_pose, transform_points
 
 
 @pytest.mark.parametrize("dist", [None, [-0.2, 0.05, 0.001, -0.001, 0.0]])

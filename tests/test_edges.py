@@ -4,9 +4,9 @@ import pytest
 
 import gotrack_cv as g
 from gotrack_cv.data.domain_gap import Gap, make_gap_samples
-from gotrack_cv.edges import EdgeModality
-from gotrack_cv.geometry import perturb_pose, rotation_error_deg, translation_error
-from gotrack_cv.optimize import FitParams, fit
+from gotrack_cv.cues.edges import EdgeModality
+from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, translation_error
+from gotrack_cv.fit.optimize import FitParams, fit
 
 
 @pytest.fixture(scope="module")

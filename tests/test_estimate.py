@@ -9,10 +9,10 @@ import pytest
 import gotrack_cv as g
 from gotrack_cv.data.images import background
 from gotrack_cv.data.synthetic import random_pose
-from gotrack_cv.errors import InvalidInputError
-from gotrack_cv.estimate import PoseEstimator
-from gotrack_cv.geometry import rotation_error_deg, translation_error
-from gotrack_cv.onboarding import OnboardingParams, cache_path
+from gotrack_cv.core.errors import InvalidInputError
+from gotrack_cv.pose.estimate import PoseEstimator
+from gotrack_cv.core.geometry import rotation_error_deg, translation_error
+from gotrack_cv.pose.onboarding import OnboardingParams, cache_path
 
 
 def scene(model, camera, pose, seed=0):
@@ -71,7 +71,7 @@ def test_estimate_and_refine_recover_a_known_pose(estimator, box, camera):
 def test_ranking_tells_a_textured_box_from_its_half_turn(estimator, box, camera):
     # a box turned by 180 deg about its own axis has the same silhouette (the same contour q):
     # the colour agreement of the render with the photo puts the right pose first
-    from gotrack_cv.refine import RefineResult
+    from gotrack_cv.pose.refine import RefineResult
     T = random_pose(box, camera, np.random.default_rng(7))
     img, bx = scene(box, camera, T, seed=7)
     flip = T.copy()
@@ -150,7 +150,7 @@ def test_tracker_init_from_a_box_tracks(box, camera, cache):
 def test_cli_estimate_writes_pose_and_overlay(box, camera, tmp_path, monkeypatch):
     import json
 
-    from gotrack_cv.cli import main
+    from gotrack_cv.app.cli import main
     monkeypatch.setenv("GOTRACK_CV_CACHE", str(tmp_path / "cache"))
     T = random_pose(box, camera, np.random.default_rng(4))
     img, (x, y, w, h) = scene(box, camera, T, seed=4)
@@ -167,6 +167,6 @@ def test_cli_estimate_writes_pose_and_overlay(box, camera, tmp_path, monkeypatch
 
 
 def test_cli_estimate_rejects_a_bad_box(tmp_path, capsys):
-    from gotrack_cv.cli import main
+    from gotrack_cv.app.cli import main
     assert main(["estimate", "--mesh", "m.ply", "--camera", "c.json", "--image", __file__, "--box", "1,2,3"]) == 2
     assert "--box" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""gotrack_cv.eval and gotrack_cv.parallel: the RBOT rule, identical results serial vs parallel,
+"""gotrack_cv.app.eval and gotrack_cv.app.parallel: the RBOT rule, identical results serial vs parallel,
 retries after injected faults (an exception, a killed worker), the clear error without Ray."""
 import builtins
 import json
@@ -7,12 +7,12 @@ import sys
 import numpy as np
 import pytest
 
-from gotrack_cv import cli
+from gotrack_cv.app import cli
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.bop import read_models_info, read_results_csv, write_models_info
-from gotrack_cv.eval import EvalParams, evaluate, rbot_step
-from gotrack_cv.geometry import pose_from_rt
-from gotrack_cv.parallel import FAIL_DIR_ENV, FAIL_TASK_ENV, Engine
+from gotrack_cv.app.eval import EvalParams, evaluate, rbot_step
+from gotrack_cv.core.geometry import pose_from_rt
+from gotrack_cv.app.parallel import FAIL_DIR_ENV, FAIL_TASK_ENV, Engine
 
 N_FRAMES = 4
 
@@ -79,7 +79,7 @@ def test_rbot_step_resets_only_on_a_5cm_5deg_failure():
 
 # --- determinism and faults -----------------------------------------------------------------------
 def test_tasks_are_per_scene_object_and_chunk(dataset):
-    from gotrack_cv.eval import find_models, find_scenes, plan_tasks
+    from gotrack_cv.app.eval import find_models, find_scenes, plan_tasks
 
     scenes = find_scenes(dataset)
     track = plan_tasks(scenes, find_models(scenes), EvalParams(mode="track"))
@@ -174,7 +174,7 @@ def _slow_abs(x):
 def test_worker_killed_every_time_fails_alone(tmp_path, monkeypatch):
     """A task that kills its worker on every try is reported; the task that was running beside it
     is not charged for the broken pool (with no retries it still finishes), nor are the others."""
-    from gotrack_cv.parallel import run_tasks
+    from gotrack_cv.app.parallel import run_tasks
 
     monkeypatch.setenv(FAIL_DIR_ENV, str(tmp_path))
     monkeypatch.setenv(FAIL_TASK_ENV, "t1:99:kill")

@@ -16,15 +16,15 @@ import numpy as np
 import pytest
 
 import gotrack_cv as g
-from gotrack_cv import demo, viz
+from gotrack_cv.app import demo, viz
 from gotrack_cv.data import meshes, synthetic
-from gotrack_cv.geometry import perturb_pose
+from gotrack_cv.core.geometry import perturb_pose
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def run_cli(*argv, cwd=None, env=None, timeout=120):
-    return subprocess.run([sys.executable, "-c", "import sys; from gotrack_cv.cli import main; sys.exit(main())",
+    return subprocess.run([sys.executable, "-c", "import sys; from gotrack_cv.app.cli import main; sys.exit(main())",
                            *map(str, argv)], capture_output=True, text=True, timeout=timeout, cwd=cwd, env=env)
 
 
@@ -138,7 +138,7 @@ def test_debug_shows_traceback_and_exits_2(tmp_path):
 
 
 def test_refine_options_have_help():
-    from gotrack_cv.cli import build_parser
+    from gotrack_cv.app.cli import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     for name in ("refine", "track", "demo"):
@@ -244,7 +244,7 @@ def test_wheel_install_finds_the_shipped_model(tmp_path):
                     src], check=True, capture_output=True, timeout=300)
     wheel = next((tmp_path / "dist").glob("gotrack_cv-*.whl"))
     check = ("import sys, importlib.util, numpy as np, gotrack_cv as g\n"
-             "from gotrack_cv.learned import shipped_model\n"
+             "from gotrack_cv.learned.onnx import shipped_model\n"
              "from gotrack_cv.matchers import Template\n"
              "rng = np.random.default_rng(0)\n"
              "img = (rng.random((16, 16, 3)) * 255).astype(np.uint8).repeat(14, 0).repeat(14, 1)\n"

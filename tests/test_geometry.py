@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from gotrack_cv import geometry as G
-from gotrack_cv.errors import InvalidInputError
+from gotrack_cv.core.errors import InvalidInputError
 
 
 def test_rvec_tvec_round_trip(rng):

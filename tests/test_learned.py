@@ -1,4 +1,4 @@
-"""gotrack_cv.learned: ONNX contracts (tiny models built here), XFeat on a synthetic pair."""
+"""gotrack_cv.learned.onnx: ONNX contracts (tiny models built here), XFeat on a synthetic pair."""
 import time
 
 import cv2
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from gotrack_cv import learned
-from gotrack_cv.errors import ModelFileError
-from gotrack_cv.flow import create_flow
+from gotrack_cv.core.errors import ModelFileError
+from gotrack_cv.core.flow import create_flow
 from gotrack_cv.matchers import OnnxFlowVisibilityMatcher, Template, XFeatMatcher, create_matcher
 
 IMG = ["N", 3, "H", "W"]

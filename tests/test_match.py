@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 import gotrack_cv as g
-from gotrack_cv.crop import make_crop
+from gotrack_cv.core.crop import make_crop
 from gotrack_cv.data.images import background
-from gotrack_cv.geometry import invert, perturb_pose, pose_from_rt, transform_points
+from gotrack_cv.core.geometry import invert, perturb_pose, pose_from_rt, transform_points
 from gotrack_cv.matchers import (CombinedMatcher, ContourMatcher, FlowMatcher, Matcher, Matches, ShadingMatcher,
                                  Template, available_matchers, create_matcher, quality)
 

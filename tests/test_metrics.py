@@ -2,9 +2,9 @@ import cv2
 import numpy as np
 import pytest
 
-from gotrack_cv.errors import InvalidInputError
-from gotrack_cv.geometry import pose_from_rt
-from gotrack_cv.metrics import (MSPD_THRESHOLDS, MSSD_THRESHOLDS, add, adds, auc, average_recall,
+from gotrack_cv.core.errors import InvalidInputError
+from gotrack_cv.core.geometry import pose_from_rt
+from gotrack_cv.app.metrics import (MSPD_THRESHOLDS, MSSD_THRESHOLDS, add, adds, auc, average_recall,
                                 cm_deg_success, mspd, mspd_recall, mssd, mssd_recall,
                                 symmetries_from_models_info)
 

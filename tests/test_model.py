@@ -5,7 +5,7 @@ import open3d as o3d
 import pytest
 
 from gotrack_cv import ObjectModel
-from gotrack_cv.errors import InvalidInputError, ModelFileError
+from gotrack_cv.core.errors import InvalidInputError, ModelFileError
 
 
 def test_box_metadata(box):

@@ -6,8 +6,8 @@ import pytest
 
 import gotrack_cv as g
 from gotrack_cv.data.synthetic import multi_object_sequence
-from gotrack_cv.errors import GoTrackError, InvalidInputError
-from gotrack_cv.geometry import rotation_error_deg
+from gotrack_cv.core.errors import GoTrackError, InvalidInputError
+from gotrack_cv.core.geometry import rotation_error_deg
 
 
 def _scene(models, camera, n, offsets, seed=5):

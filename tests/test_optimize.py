@@ -1,9 +1,11 @@
 import numpy as np
 import pytest
 
-from gotrack_cv.errors import InvalidInputError
-from gotrack_cv.geometry import perturb_pose, rotation_error_deg, transform_points
-from gotrack_cv.optimize import FitParams, PointModality, apply_update, fit, projection_jacobian
+from gotrack_cv.core.errors import InvalidInputError
+from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, transform_points
+from gotrack_cv.cues.base import projection_jacobian
+from gotrack_cv.cues.points import PointModality
+from gotrack_cv.fit.optimize import FitParams, apply_update, fit
 
 K = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
 

@@ -5,9 +5,9 @@ import pytest
 
 import gotrack_cv as g
 from gotrack_cv.data.synthetic import make_refinement_samples
-from gotrack_cv.errors import InvalidInputError
-from gotrack_cv.geometry import perturb_pose, rotation_error_deg, translation_error
-from gotrack_cv.refine import Registration
+from gotrack_cv.core.errors import InvalidInputError
+from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, translation_error
+from gotrack_cv.pose.refine import Registration
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def test_fit_only_uses_region_and_edges_alone(box, camera, scenes):
     """The joint fit without registrations (region + edge cues only; the fastest configuration,
     and the safest at small errors on real photos): every 5 deg start ends within ADD 0.1 d, and
     the rotation error drops on average."""
-    from gotrack_cv.metrics import add
+    from gotrack_cv.app.metrics import add
 
     p = g.Refiner.Params()
     p.joint.registrations = 0
@@ -123,7 +123,7 @@ def test_poorly_textured_object_converges(grey_blob, camera):
     """A uniformly coloured blob over a photo, lit from the side (its shadowed rim is dark on a
     dark background): silhouette and shading carry the signal (the joint fit's region and edge
     cues; the pnp method's shading matcher)."""
-    from gotrack_cv.metrics import adds
+    from gotrack_cv.app.metrics import adds
 
     s = next(make_refinement_samples(grey_blob, camera, n=1, seed=3))
     P = perturb_pose(s.pose, np.random.default_rng(0), 5.0, 3.0)

@@ -4,14 +4,15 @@ import cv2
 import numpy as np
 import pytest
 
-from gotrack_cv.camera import Camera
+from gotrack_cv.core.camera import Camera
 from gotrack_cv.data import images, meshes
-from gotrack_cv.errors import InvalidInputError
-from gotrack_cv.geometry import look_at_pose, perturb_pose
-from gotrack_cv.metrics import add
-from gotrack_cv.model import ObjectModel
-from gotrack_cv.region import RegionModality, RegionParams
-from gotrack_cv.render import RaycastRenderer
+from gotrack_cv.core.errors import InvalidInputError
+from gotrack_cv.core.geometry import look_at_pose, perturb_pose
+from gotrack_cv.app.metrics import add
+from gotrack_cv.core.model import ObjectModel
+from gotrack_cv.cues.region import RegionModality, RegionParams
+from gotrack_cv.fit.joint import fit_region
+from gotrack_cv.core.render import RaycastRenderer
 
 CAM = Camera([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], 640, 480)
 FAST = RegionParams(viewpoints=300)  # a coarser sparse viewpoint model keeps the tests quick
@@ -41,7 +42,7 @@ def test_region_refine_pulls_a_perturbed_pose_back(scene):
         T0 = perturb_pose(pose, rng, 8.0, 8.0)
         region.start(img, T0)          # statistics learned at the wrong pose, as a refiner must
         before.append(add(T0, pose, pts))
-        after.append(add(region.refine(img, T0), pose, pts))
+        after.append(add(fit_region(region, img, T0), pose, pts))
     assert np.mean(after) < 0.5 * np.mean(before)
     assert max(after) < 0.05 * grey.diameter
 

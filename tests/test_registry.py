@@ -4,8 +4,8 @@ import time
 import pytest
 
 import gotrack_cv as g
-from gotrack_cv.registry import Registry
-from gotrack_cv.timing import Timings
+from gotrack_cv.core.registry import Registry
+from gotrack_cv.core.timing import Timings
 
 
 class Thing:
@@ -30,7 +30,7 @@ def test_registry_presets_override_and_errors():
 
 
 def test_flow_and_matcher_registries_are_registries():
-    from gotrack_cv.flow import FLOWS
+    from gotrack_cv.core.flow import FLOWS
     from gotrack_cv.matchers import MATCHERS
 
     assert g.available_flows() == FLOWS.available() and g.available_matchers() == MATCHERS.available()

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import gotrack_cv as g
-from gotrack_cv.geometry import invert, look_at_pose, transform_points
+from gotrack_cv.core.geometry import invert, look_at_pose, transform_points
 
 
 @pytest.fixture(scope="module")

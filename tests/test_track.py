@@ -5,8 +5,8 @@ import pytest
 
 import gotrack_cv as g
 from gotrack_cv.data.synthetic import make_sequence
-from gotrack_cv.errors import GoTrackError, InvalidInputError
-from gotrack_cv.geometry import perturb_pose, rotation_error_deg, transform_points, translation_error
+from gotrack_cv.core.errors import GoTrackError, InvalidInputError
+from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, transform_points, translation_error
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +93,7 @@ def test_user_flow_object(box, camera, sequence):
 
         def calc(self, a, b):
             Farneback.calls += 1
-            return cv2.calcOpticalFlowFarneback(g.camera.as_gray(a), g.camera.as_gray(b), None,
+            return cv2.calcOpticalFlowFarneback(g.core.camera.as_gray(a), g.core.camera.as_gray(b), None,
                                                 0.5, 3, 15, 3, 5, 1.2, 0)
 
     tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(flow=Farneback()))

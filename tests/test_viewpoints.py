@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from gotrack_cv.cache import cache_path
+from gotrack_cv.core.cache import cache_path
 from gotrack_cv.data import meshes
-from gotrack_cv.geometry import fibonacci_sphere
-from gotrack_cv.model import ObjectModel
-from gotrack_cv.viewpoints import VIEW_DISTANCE, sparse_views
+from gotrack_cv.core.geometry import fibonacci_sphere
+from gotrack_cv.core.model import ObjectModel
+from gotrack_cv.cues.viewpoints import VIEW_DISTANCE, sparse_views
 
 
 def test_fibonacci_sphere_is_unit_and_spread():

@@ -3,12 +3,12 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from gotrack_cv.camera import Camera
-from gotrack_cv.errors import InvalidInputError
-from gotrack_cv.geometry import look_at_pose, transform_points
+from gotrack_cv.core.camera import Camera
+from gotrack_cv.core.errors import InvalidInputError
+from gotrack_cv.core.geometry import look_at_pose, transform_points
 from gotrack_cv.matchers import Matches
-from gotrack_cv.model import ObjectModel
-from gotrack_cv.render import RaycastRenderer
+from gotrack_cv.core.model import ObjectModel
+from gotrack_cv.core.render import RaycastRenderer
 from gotrack_cv import viz
 
 K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])

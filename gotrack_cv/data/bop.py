@@ -1,8 +1,8 @@
 """BOP format I/O: cameras, scenes (rgb/gray, depth, scene_camera/gt/gt_info), models_info, results.
 
-Poses are 4x4 model->camera matrices in mm (the BOP unit), see :mod:`gotrack_cv.geometry`.
+Poses are 4x4 model->camera matrices in mm (the BOP unit), see :mod:`gotrack_cv.core.geometry`.
 Missing files raise :class:`FileNotFoundError` naming the path; malformed files raise
-:class:`~gotrack_cv.errors.ModelFileError` naming the file.
+:class:`~gotrack_cv.core.errors.ModelFileError` naming the file.
 """
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..camera import Camera, as_bgr
-from ..errors import InvalidInputError, InvalidTypeError, ModelFileError
-from ..geometry import as_pose, pose_from_rt, project_to_so3
+from ..core.camera import Camera, as_bgr
+from ..core.errors import InvalidInputError, InvalidTypeError, ModelFileError
+from ..core.geometry import as_pose, pose_from_rt, project_to_so3
 
 RESULTS_HEADER = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
 

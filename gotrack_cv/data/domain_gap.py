@@ -2,7 +2,7 @@
 gap), so that synthetic benchmarks stop flattering appearance matchers.
 
 The templates are Lambert + ambient renders of the model's albedo under a white light
-(:class:`gotrack_cv.render.RaycastRenderer`).  A gap frame instead
+(:class:`gotrack_cv.core.render.RaycastRenderer`).  A gap frame instead
 
 - jitters the albedo (per-channel gain and an HSV hue / saturation shift: the real object is not
   coloured like its model),
@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..camera import Camera
-from ..geometry import transform_points
-from ..render import Light, RaycastRenderer
+from ..core.camera import Camera
+from ..core.geometry import transform_points
+from ..core.render import Light, RaycastRenderer
 from .images import PHOTOS, background, photo
 from .synthetic import Frame, random_pose, rbot_camera
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..model import ObjectModel
+from ..core.model import ObjectModel
 from .images import photo, procedural_texture
 
 

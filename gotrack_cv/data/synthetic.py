@@ -10,9 +10,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..camera import Camera
-from ..geometry import look_at_pose, pose_from_rt
-from ..render import Light, RaycastRenderer
+from ..core.camera import Camera
+from ..core.geometry import look_at_pose, pose_from_rt
+from ..core.render import Light, RaycastRenderer
 from .images import PHOTOS, background, procedural_texture
 
 RBOT_CAMERA = dict(K=[[650.048, 0.0, 324.328], [0.0, 647.183, 257.323], [0.0, 0.0, 1.0]], width=640, height=512)

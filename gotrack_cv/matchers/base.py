@@ -15,9 +15,9 @@ from typing import Callable
 
 import numpy as np
 
-from ..camera import as_bgr
-from ..errors import InvalidInputError, InvalidTypeError
-from ..registry import Registry
+from ..core.camera import as_bgr
+from ..core.errors import InvalidInputError, InvalidTypeError
+from ..core.registry import Registry
 
 
 @dataclass
@@ -25,7 +25,7 @@ class Template:
     """A rendering of the model seen by the crop camera.
 
     ``bgr`` (H, W, 3) uint8, ``depth`` (H, W) float32 z in model units (0 off the object),
-    ``mask`` (H, W) bool, ``camera`` the crop :class:`~gotrack_cv.camera.Camera`,
+    ``mask`` (H, W) bool, ``camera`` the crop :class:`~gotrack_cv.core.camera.Camera`,
     ``pose`` the 4x4 model->crop-camera pose it was rendered at.
     """
 

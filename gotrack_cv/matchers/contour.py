@@ -6,8 +6,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..errors import InvalidInputError
-from ..imgops import grey, sample_bilinear
+from ..core.errors import InvalidInputError
+from ..core.imgops import grey, sample_bilinear
 from .base import Matcher, Matches, Template, make_params
 
 # ksize-3 Sobel sums 8 x the gradient: x 1/8 gives grey levels / px.

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..errors import InvalidInputError
-from ..flow import create_flow
-from ..imgops import PREPROCESS, grey, local_ncc, preprocess, texture_map
+from ..core.errors import InvalidInputError
+from ..core.flow import create_flow
+from ..core.imgops import PREPROCESS, grey, local_ncc, preprocess, texture_map
 from .base import Matcher, Matches, Template, make_params
 from .shading import ShadingMatcher, ShadingResult
 
@@ -41,7 +41,7 @@ class FlowMatcher(Matcher):
         flow hallucinated over a blank or unrelated image.
     Pixels below ``tau_v`` are dropped.  Template pixels without texture carry no appearance
     evidence and are not flow candidates: texture is the local std (``ncc_window``) of the detail
-    above a ``texture_sigma`` Gaussian, inside the mask only (:func:`~gotrack_cv.imgops.texture_map`;
+    above a ``texture_sigma`` Gaussian, inside the mask only (:func:`~gotrack_cv.core.imgops.texture_map`;
     smooth shading and the rim do not count), below ``min_std`` grey levels (``texture_sigma=0``:
     plain local std).  Pixels are taken on a ``stride`` grid, at most ``max_matches``.
 

@@ -1,5 +1,5 @@
 """The paper's correspondence network (flow + visibility) from a user-supplied ONNX model
-(gotrack_cv/learned.py describes the contract)."""
+(gotrack_cv/learned/onnx.py describes the contract)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..errors import InvalidInputError
-from ..learned import FitToModel, OnnxSession
+from ..core.errors import InvalidInputError
+from ..learned.onnx import FitToModel, OnnxSession
 from .base import Matcher, Matches, Template, checked_arrays, make_params
 
 IMAGENET_MEAN = np.float32([0.485, 0.456, 0.406])  # DINOv2's input normalisation
@@ -16,7 +16,7 @@ IMAGENET_STD = np.float32([0.229, 0.224, 0.225])
 
 GOTRACK_CONTRACT = ("GoTrack flow+visibility: inputs 'template', 'crop' (N,3,H,W) float32 RGB ImageNet-normalised "
                     "(DINOv2), optional 'template_mask' (N,1,H,W) in {0,1}; outputs 'flow' (N,2,H,W) template->crop "
-                    "pixels, 'visibility_logits' (N,1,H,W) (gotrack_cv/learned.py, models/README.md)")
+                    "pixels, 'visibility_logits' (N,1,H,W) (gotrack_cv/learned/onnx.py, models/README.md)")
 
 
 class OnnxFlowVisibilityMatcher(Matcher):

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..errors import InvalidInputError
-from ..imgops import grey, masked_ncc, sample_bilinear, texture_map
+from ..core.errors import InvalidInputError
+from ..core.imgops import grey, masked_ncc, sample_bilinear, texture_map
 from .base import Matcher, Matches, Template, make_params, quality
 from .contour import SOBEL3_SCALE, ContourMatcher, ContourResult
 

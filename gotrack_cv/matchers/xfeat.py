@@ -1,4 +1,4 @@
-"""XFeat sparse keypoints + mutual nearest neighbours, run by onnxruntime (gotrack_cv/learned.py
+"""XFeat sparse keypoints + mutual nearest neighbours, run by onnxruntime (gotrack_cv/learned/onnx.py
 describes the model contract)."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..learned import OnnxSession, shipped_model
+from ..learned.onnx import OnnxSession, shipped_model
 from .base import Matcher, Matches, Template, checked_arrays, make_params
 
 

@@ -15,14 +15,12 @@ nearly decoupled, so the prior's two scales mean what they say.
 """
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from .errors import InvalidInputError
-from .pnp import reprojection_errors
+from ..cues.points import PointModality
 
 
 def apply_update(pose: np.ndarray, theta, center_model) -> np.ndarray:
@@ -35,97 +33,6 @@ def apply_update(pose: np.ndarray, theta, center_model) -> np.ndarray:
     out[:3, :3] = dR @ R
     out[:3, 3] = dR @ (t - c) + c + theta[3:]
     return out
-
-
-def projection_jacobian(P_cam: np.ndarray, c_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(N, 2, 6) derivative of the pinhole projection ``(u, v)`` of camera-frame points ``P_cam``
-    with respect to ``theta`` (rotation about ``c_cam``, then translation)."""
-    P = np.asarray(P_cam, np.float64)
-    X, Y, Z = P[:, 0], P[:, 1], np.maximum(P[:, 2], 1e-9)
-    fx, fy = K[0, 0], K[1, 1]
-    # d(u, v) / dP
-    du = np.stack([fx / Z, np.zeros_like(Z), -fx * X / Z ** 2], 1)
-    dv = np.stack([np.zeros_like(Z), fy / Z, -fy * Y / Z ** 2], 1)
-    # dP / d(w, v): -[P - c]x for the rotation, identity for the translation; du . (w x q) =
-    # w . (q x du), written out (du[1] = dv[0] = 0; np.cross is several times slower on these sizes)
-    q = P - c_cam
-    J = np.empty((len(P), 2, 6))
-    J[:, 0, 0] = q[:, 1] * du[:, 2]
-    J[:, 0, 1] = q[:, 2] * du[:, 0] - q[:, 0] * du[:, 2]
-    J[:, 0, 2] = -q[:, 1] * du[:, 0]
-    J[:, 1, 0] = q[:, 1] * dv[:, 2] - q[:, 2] * dv[:, 1]
-    J[:, 1, 1] = -q[:, 0] * dv[:, 2]
-    J[:, 1, 2] = q[:, 0] * dv[:, 1]
-    J[:, 0, 3:] = du
-    J[:, 1, 3:] = dv
-    return J
-
-
-@dataclass
-class Residuals:
-    """Linearised residuals of one cue: ``r`` (N,) in units of the cue's own sigma, ``J`` (N, 6)
-    = d r / d theta, ``w`` (N,) weights >= 0 (robust weights already applied by the cue)."""
-
-    r: np.ndarray
-    J: np.ndarray
-    w: np.ndarray
-
-    @staticmethod
-    def empty() -> "Residuals":
-        return Residuals(np.zeros(0), np.zeros((0, 6)), np.zeros(0))
-
-    def __len__(self) -> int:
-        return len(self.r)
-
-
-class Modality(ABC):
-    """One cue of the joint fit.  ``weight`` scales its whole contribution."""
-
-    weight: float = 1.0
-
-    @abstractmethod
-    def residuals(self, pose: np.ndarray) -> Residuals:
-        """Residuals and Jacobian linearised at ``pose`` (4x4 model->camera)."""
-
-
-def huber_weights(r: np.ndarray, k: float) -> np.ndarray:
-    """IRLS weights of the Huber loss with threshold ``k`` (same units as ``r``)."""
-    a = np.abs(r)
-    return np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
-
-
-class PointModality(Modality):
-    """2D-3D correspondences: reprojection residuals (2 rows per point) in px / ``sigma_px``,
-    Huber-weighted beyond ``huber_px``; ``weights`` (N,) per point (default 1)."""
-
-    def __init__(self, K, points3d, points2d, weights=None, sigma_px: float = 1.0, huber_px: float = 2.0,
-                 weight: float = 1.0):
-        self.K = np.asarray(K, np.float64)
-        self.X = np.asarray(points3d, np.float64).reshape(-1, 3)
-        self.x = np.asarray(points2d, np.float64).reshape(-1, 2)
-        if len(self.X) != len(self.x):
-            raise InvalidInputError(f"points2d: expected {len(self.X)} points like points3d, got {len(self.x)}")
-        self.pw = np.ones(len(self.X)) if weights is None else np.asarray(weights, np.float64).reshape(-1)
-        self.sigma, self.huber, self.weight = float(sigma_px), float(huber_px), float(weight)
-        self.center = np.zeros(3)  # set by fit(): the object centre in model coordinates
-
-    def errors(self, pose) -> np.ndarray:
-        """(N,) reprojection error in px at ``pose`` (inf behind the camera)."""
-        return reprojection_errors(pose, self.X, self.x, self.K)
-
-    def residuals(self, pose) -> Residuals:
-        if not len(self.X):
-            return Residuals.empty()
-        P = self.X @ pose[:3, :3].T + pose[:3, 3]
-        front = P[:, 2] > 1e-9
-        Z = np.where(front, P[:, 2], 1.0)
-        uv = P[:, :2] / Z[:, None] * self.K[[0, 1], [0, 1]] + self.K[:2, 2]
-        c = pose[:3, :3] @ self.center + pose[:3, 3]
-        J = projection_jacobian(P, c, self.K) / self.sigma
-        r = (uv - self.x) / self.sigma
-        e = np.linalg.norm(r, axis=1)
-        w = huber_weights(e, self.huber / self.sigma) * self.pw * front
-        return Residuals(r.reshape(-1), J.reshape(-1, 6), np.repeat(w, 2))
 
 
 @dataclass

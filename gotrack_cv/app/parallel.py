@@ -30,7 +30,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import GoTrackError, InvalidInputError
+from ..core.errors import GoTrackError, InvalidInputError
 
 __all__ = ["Engine", "RunResult", "MissingEngineError", "run_tasks", "require_ray"]
 

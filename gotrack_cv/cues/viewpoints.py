@@ -24,11 +24,11 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from .cache import cache_path, load_arrays, save_arrays
-from .camera import Camera
-from .geometry import fibonacci_sphere, invert, look_at_pose, transform_points
-from .model import ObjectModel
-from .render import RaycastRenderer
+from ..core.cache import cache_path, load_arrays, save_arrays
+from ..core.camera import Camera
+from ..core.geometry import fibonacci_sphere, invert, look_at_pose, transform_points
+from ..core.model import ObjectModel
+from ..core.render import RaycastRenderer
 
 VIEW_SIZE = 128        # px of the view renders; the object's bounding sphere spans 80 % of them
 VIEW_DISTANCE = 4.0    # default view camera distance, in object radii (see above)
@@ -137,7 +137,7 @@ FORMAT_VERSION = 1
 def sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance: float = VIEW_DISTANCE,
                  use_cache: bool = True) -> SparseViews:
     """The sparse viewpoint model of ``model`` seen from ``distance`` radii: built once per process,
-    model and distance, and kept on disk (gotrack_cv.cache, kind ``viewpoints``) across processes
+    model and distance, and kept on disk (gotrack_cv.core.cache, kind ``viewpoints``) across processes
     unless ``use_cache`` is False."""
     key = dict(n_views=n_views, n_lines=n_lines, size=VIEW_SIZE, distance=float(distance),
                extent=MAX_EXTENT_PX, version=FORMAT_VERSION)

@@ -44,7 +44,7 @@ class Rendering:
 
 
 class Renderer(ABC):
-    """Renders one :class:`~gotrack_cv.model.ObjectModel`."""
+    """Renders one :class:`~gotrack_cv.core.model.ObjectModel`."""
 
     def __init__(self, model: ObjectModel, light: Light | None = None, background=(128, 128, 128)):
         self.model = model

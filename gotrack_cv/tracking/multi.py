@@ -15,10 +15,10 @@ import warnings
 
 import numpy as np
 
-from .camera import Camera
-from .errors import GoTrackError, InvalidInputError, InvalidTypeError
+from ..core.camera import Camera
+from ..core.errors import GoTrackError, InvalidInputError, InvalidTypeError
 from .f2f import Frame, lk_moves, object_roi, occluded
-from .model import ObjectModel
+from ..core.model import ObjectModel
 from .track import TrackerGoTrack
 
 

@@ -5,13 +5,13 @@
    section 1) with a focal length that maps the box's larger side to ``Params.box_px`` pixels.
 2. LINE-2D-style response maps of the crop: gradient orientation quantised to 8 bins over 180
    degrees, spread over a neighbourhood, cosine similarity to each bin.
-3. Every onboarded template (view x in-plane rotation, :mod:`gotrack_cv.onboarding`) is placed in
+3. Every onboarded template (view x in-plane rotation, :mod:`gotrack_cv.pose.onboarding`) is placed in
    the crop so that its 2D box matches the given box; its feature points are looked up in the
    response maps.  The best ``n_rerank`` are searched again over a few scales and shifts with a
    tighter spread.
 4. Each retained template gives a pose: rotation = template rotation, turned by the ray through the
    object centre (the virtual-camera correction); distance = template distance x focal ratio / scale.
-5. The top ``top_k`` poses are screened by a cheap refinement (:class:`~gotrack_cv.refine.Refiner`,
+5. The top ``top_k`` poses are screened by a cheap refinement (:class:`~gotrack_cv.pose.refine.Refiner`,
    the joint fit without registrations); optionally the best ``n_full`` of them are refined fully
    from their retrieved pose; the best by :meth:`PoseEstimator.order` (q, and colour agreement
    where the model looks like the photo) wins.
@@ -25,13 +25,13 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from .camera import Camera, as_bgr
-from .crop import VirtualCrop
-from .errors import InvalidInputError, InvalidTypeError
-from .model import ObjectModel
+from ..core.camera import Camera, as_bgr
+from ..core.crop import VirtualCrop
+from ..core.errors import InvalidInputError, InvalidTypeError
+from ..core.model import ObjectModel
 from .onboarding import N_BINS, OnboardingParams, Templates, gradients, onboard
 from .refine import Refiner
-from .render import Light, RaycastRenderer
+from ..core.render import Light, RaycastRenderer
 
 
 @dataclass
@@ -125,7 +125,7 @@ def response_maps(bgr: np.ndarray, radius: int, min_gradient: float, sharpness: 
 def far_start_params() -> Refiner.Params:
     """The refiner settings the estimator starts from retrieved poses with: the defaults, with
     every improvement kept (``min_score`` 0: the ranking judges) and the region statistics of a far
-    start (:class:`~gotrack_cv.region.RegionParams` ``fg_core`` 0.4, ``bg_gap_px`` 12): a template
+    start (:class:`~gotrack_cv.cues.region.RegionParams` ``fg_core`` 0.4, ``bg_gap_px`` 12): a template
     tens of degrees off puts the contour's neighbourhood on the wrong side of the true contour.
     LM-O dev, 200 targets: AR_MSPD 0.397 -> 0.405 from GT boxes (ADD(-S) 15.0 -> 13.5 %), 0.316 ->
     0.330 from jittered ones (docs/BENCHMARKS.md, section Pose from a box)."""

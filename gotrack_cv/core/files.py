@@ -1,4 +1,4 @@
-"""Reading input files with errors that name the file (:class:`~gotrack_cv.errors.InputFileError`)."""
+"""Reading input files with errors that name the file (:class:`~gotrack_cv.core.errors.InputFileError`)."""
 from __future__ import annotations
 
 import json

@@ -1,7 +1,7 @@
 """Input files of a tracking or refinement job: camera, mesh, poses, frames (video or folder).
 
 Pose files are JSON in any of these forms, model->camera, OpenCV axes, translation in mesh
-units (see :mod:`gotrack_cv.geometry`):
+units (see :mod:`gotrack_cv.core.geometry`):
 
 * a 4x4 (or 3x4) nested list, or ``{"pose": 4x4}``;
 * ``{"R": 3x3 or 9 row-major, "t": 3}`` (also BOP's ``{"cam_R_m2c", "cam_t_m2c"}``);
@@ -9,7 +9,7 @@ units (see :mod:`gotrack_cv.geometry`):
 
 Camera files: ``{"K": 3x3 or 9, "width", "height", "dist"?}`` or a BOP ``camera.json``
 (``fx, fy, cx, cy, width, height``).  Every problem raises
-:class:`~gotrack_cv.errors.InputFileError` (or :class:`~gotrack_cv.errors.ModelFileError` for
+:class:`~gotrack_cv.core.errors.InputFileError` (or :class:`~gotrack_cv.core.errors.ModelFileError` for
 meshes) with the file's path in the message.
 """
 from __future__ import annotations
@@ -20,22 +20,22 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .camera import Camera
-from .errors import InputFileError, InvalidInputError
-from .files import need_file, read_json
-from .geometry import as_pose, pose_from_rt, pose_from_rvec_tvec
-from .model import ObjectModel
+from ..core.camera import Camera
+from ..core.errors import InputFileError, InvalidInputError
+from ..core.files import need_file, read_json
+from ..core.geometry import as_pose, pose_from_rt, pose_from_rvec_tvec
+from ..core.model import ObjectModel
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 
 
 def load_camera(path) -> Camera:
-    """A :class:`~gotrack_cv.camera.Camera` from a camera JSON file (forms in the module docstring)."""
+    """A :class:`~gotrack_cv.core.camera.Camera` from a camera JSON file (forms in the module docstring)."""
     return Camera.from_json(path)
 
 
 def load_mesh(path) -> ObjectModel:
-    """An :class:`~gotrack_cv.model.ObjectModel` from a PLY, OBJ, GLB/GLTF, STL or OFF file."""
+    """An :class:`~gotrack_cv.core.model.ObjectModel` from a PLY, OBJ, GLB/GLTF, STL or OFF file."""
     need_file(path, "mesh file")
     return ObjectModel.load(path)
 

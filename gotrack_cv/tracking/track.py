@@ -4,11 +4,11 @@ Tracking).
 
 Per frame:
 1. the tracked points (model points seeded from the model at the user's pose: frame corners inside
-   the silhouette, lifted to 3D with the model's depth; :mod:`gotrack_cv.f2f`) move to the new frame
+   the silhouette, lifted to 3D with the model's depth; :mod:`gotrack_cv.tracking.f2f`) move to the new frame
    by sparse pyramidal Lucas-Kanade with a forward-backward check (``flow="lk"``, default) or by a
    dense flow backend on a virtual crop;
 2. the pose is fitted to them from the previous pose by a damped Gauss-Newton
-   (:func:`gotrack_cv.optimize.fit` with a Huber :class:`~gotrack_cv.optimize.PointModality`);
+   (:func:`gotrack_cv.fit.optimize.fit` with a Huber :class:`~gotrack_cv.cues.points.PointModality`);
 3. enough inliers (``min_points`` and ``tau_i`` of the points still facing the camera): accepted,
    the inliers move on, new points are seeded when fewer than ``replenish`` remain;
 4. every ``register_every`` frames one model-to-frame registration step runs; it replaces the
@@ -25,19 +25,20 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .camera import Camera, as_bgr
-from .errors import GoTrackError, InvalidInputError
+from ..core.camera import Camera, as_bgr
+from ..core.errors import GoTrackError, InvalidInputError
 from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi,
                   occluded, pinhole_pixels, seed_tracks)
-from .flow import available_flows, create_flow
-from .geometry import rotated_about_center, rotation_error_deg, transform_points
-from .model import ObjectModel
-from .optimize import FitParams, PointModality, fit
-from .pnp import PnPParams, solve_pnp
-from .refine import Refiner
-from .render import RaycastRenderer
-from .edges import EdgeModality, EdgeParams
-from .estimate import PoseEstimator, validate_box
+from ..core.flow import available_flows, create_flow
+from ..core.geometry import rotated_about_center, rotation_error_deg, transform_points
+from ..core.model import ObjectModel
+from ..cues.points import PointModality
+from ..fit.optimize import FitParams, fit
+from ..core.pnp import PnPParams, solve_pnp
+from ..pose.refine import Refiner
+from ..core.render import RaycastRenderer
+from ..cues.edges import EdgeModality, EdgeParams
+from ..pose.estimate import PoseEstimator, validate_box
 
 
 def tracker_flows() -> list[str]:
@@ -173,7 +174,7 @@ class TrackerGoTrack:
     def init(self, image, pose) -> bool:
         """Start tracking at ``pose`` (4x4 model->camera, model units), or from a 2D box
         ``(x, y, w, h)`` in pixels as cv2 trackers take it: the box goes to :attr:`estimator` (a
-        :class:`~gotrack_cv.estimate.PoseEstimator`, created on first use) and tracking starts at
+        :class:`~gotrack_cv.pose.estimate.PoseEstimator`, created on first use) and tracking starts at
         its best pose.
 
         The pose is trusted: points are seeded from the model rendered at it, so tracking runs
@@ -235,9 +236,9 @@ class TrackerGoTrack:
         return self.step(self._frame(image))
 
     def step(self, frame: Frame, occluders=(), moves=None) -> tuple[bool, np.ndarray]:
-        """``update`` on a prepared :class:`~gotrack_cv.f2f.Frame`; ``occluders``: (scene, pose) of
+        """``update`` on a prepared :class:`~gotrack_cv.tracking.f2f.Frame`; ``occluders``: (scene, pose) of
         other objects in front of which this one's points are hidden; ``moves``: this object's
-        point moves already computed (by :class:`~gotrack_cv.multi.MultiTracker`)."""
+        point moves already computed (by :class:`~gotrack_cv.tracking.multi.MultiTracker`)."""
         t0 = time.perf_counter()
         was_tracking = self._tracking
         self._registered_now = False

@@ -6,7 +6,7 @@ was seen in the last frame and its surface normal.  They are seeded from the mod
 one ray per corner into the mesh, so a grey CAD model of a textured object works), moved to the next
 frame by sparse pyramidal Lucas-Kanade with a forward-backward check (:func:`lk_moves`) or by a
 dense flow backend on a virtual crop (:func:`dense_moves`), and fitted with
-:func:`gotrack_cv.optimize.fit`.
+:func:`gotrack_cv.fit.optimize.fit`.
 """
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import Camera, as_bgr, as_gray
-from .imgops import sample_bilinear
-from .crop import make_crop
-from .geometry import invert
+from ..core.camera import Camera, as_bgr, as_gray
+from ..core.imgops import sample_bilinear
+from ..core.crop import make_crop
+from ..core.geometry import invert
 
 # a corner's surface must face the camera by at least this cosine (grazing points are unstable)
 MIN_FACING = 0.15

@@ -7,7 +7,7 @@
     gotrack-cv eval   SCENE_OR_SPLIT_DIR (--mesh M | --models DIR) [--mode track|refine] [--workers N | --ray [ADDRESS]]
     gotrack-cv info
 
-Pose and camera files: the forms of :mod:`gotrack_cv.io` (docs/USAGE.md, section Inputs).
+Pose and camera files: the forms of :mod:`gotrack_cv.app.io` (docs/USAGE.md, section Inputs).
 
 Bad input (missing or malformed files, a camera that does not match the frames, an unreadable
 video) prints one line ``gotrack-cv: error: <file>: <problem>`` on stderr and exits with status 2;
@@ -24,7 +24,7 @@ import traceback
 import warnings
 from pathlib import Path
 
-from .files import need_file
+from ..core.files import need_file
 from .io import FrameSource, load_camera, load_mesh, load_pose, pose_to_json
 
 EXIT_BAD_INPUT = 2
@@ -48,8 +48,8 @@ def _check_size(img, camera, source: str, camera_path) -> None:
 def _backend_spec(kind: str, name: str, model=None):
     """(name, kwargs) of a ``--flow`` or ``--matcher`` choice (``kind``), checked against the
     registry; ``model`` is the ONNX file for the ``onnx`` backends."""
-    from .matchers import available_matchers
-    from .track import tracker_flows
+    from ..matchers import available_matchers
+    from ..tracking.track import tracker_flows
 
     available = tracker_flows() if kind == "flow" else available_matchers()
     if name not in available:
@@ -63,8 +63,8 @@ def _backend_spec(kind: str, name: str, model=None):
 
 
 def _tracker(model, camera, args):
-    from .refine import Refiner
-    from .track import TrackerGoTrack
+    from ..pose.refine import Refiner
+    from ..tracking.track import TrackerGoTrack
 
     flow, fkw = _backend_spec("flow", args.flow, getattr(args, "flow_model", None))
     matcher, mkw = _backend_spec("matcher", args.matcher, getattr(args, "matcher_model", None))
@@ -74,7 +74,7 @@ def _tracker(model, camera, args):
 
 
 def _refiner(model, camera, args, **kw):
-    from .refine import Refiner
+    from ..pose.refine import Refiner
 
     matcher, mkw = _backend_spec("matcher", args.matcher, getattr(args, "matcher_model", None))
     return Refiner.create(model, camera, Refiner.Params(matcher=matcher, matcher_kwargs=mkw, **kw))
@@ -117,7 +117,7 @@ def cmd_demo(args) -> int:
 # ---------------------------------------------------------------------------------------------
 def cmd_track(args) -> int:
     from . import viz
-    from .render import RaycastRenderer
+    from ..core.render import RaycastRenderer
 
     source = FrameSource(args.video, args.frames)
     camera = load_camera(args.camera)
@@ -200,8 +200,8 @@ def cmd_refine(args) -> int:
     import cv2
 
     from . import viz
-    from .geometry import rotation_error_deg, translation_error
-    from .render import RaycastRenderer
+    from ..core.geometry import rotation_error_deg, translation_error
+    from ..core.render import RaycastRenderer
 
     img, camera, model = _image_job(args)
     pose0 = load_pose(args.pose)
@@ -242,7 +242,7 @@ def _parse_box(text, name: str = "--box") -> tuple:
 
 
 def _estimate_from_box(model, camera, img, box):
-    from .estimate import PoseEstimator
+    from ..pose.estimate import PoseEstimator
 
     res = PoseEstimator.create(model, camera).estimate(img, box)
     print(f"estimated the pose from box {box}: ok={res.ok} q={res.score:.3f} ({res.timings['total_ms']:.0f} ms, "
@@ -254,7 +254,7 @@ def cmd_estimate(args) -> int:
     import cv2
 
     from . import viz
-    from .render import RaycastRenderer
+    from ..core.render import RaycastRenderer
 
     box = _parse_box(args.box)
     img, camera, model = _image_job(args)
@@ -280,7 +280,7 @@ def cmd_estimate(args) -> int:
 # eval
 # ---------------------------------------------------------------------------------------------
 def cmd_eval(args) -> int:
-    """Parse the eval options, run :func:`gotrack_cv.eval.evaluate`, print its table, write its files."""
+    """Parse the eval options, run :func:`gotrack_cv.app.eval.evaluate`, print its table, write its files."""
     from .eval import EvalParams, evaluate
     from .parallel import Engine, require_ray
 
@@ -317,7 +317,7 @@ def cmd_eval(args) -> int:
 # generate
 # ---------------------------------------------------------------------------------------------
 def cmd_generate(args) -> int:
-    from .data import meshes, synthetic
+    from ..data import meshes, synthetic
 
     if args.frames < 1:
         raise CliError(f"--frames: need at least 1 frame, got {args.frames}")
@@ -452,7 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _bad_input_types():
-    from .errors import GoTrackError
+    from ..core.errors import GoTrackError
 
     return (CliError, GoTrackError, ValueError, TypeError, OSError, KeyError)
 

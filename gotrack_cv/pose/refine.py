@@ -2,7 +2,7 @@
 Refinement on real photographs).
 
 Method ``joint`` (default): one robust fit over region, edge (and optionally point) cues,
-:mod:`gotrack_cv.joint`.  Method ``pnp``: GoTrack's model-to-frame registration, each iteration a
+:mod:`gotrack_cv.fit.joint`.  Method ``pnp``: GoTrack's model-to-frame registration, each iteration a
 virtual-camera crop at the current pose -> render a template in that crop -> matcher (flow +
 visibility) template -> crop -> lift template pixels to 3D with the template depth -> RANSAC PnP +
 LM in the crop camera -> quality q = inlier weight / total weight.  Both do no harm: the score is
@@ -17,16 +17,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .camera import Camera, as_bgr
-from .crop import VirtualCrop, make_crop
-from .errors import InvalidInputError, InvalidTypeError
-from .geometry import as_pose, invert, rotated_about_center, rotation_error_deg, transform_points
-from .joint import JointFit, JointParams, ScoreTerms
-from .matchers import Matches, Template, create_matcher, quality
-from .model import ObjectModel
-from .pnp import PnPParams, solve_pnp
-from .render import Light, RaycastRenderer
-from .timing import Timings
+from ..core.camera import Camera, as_bgr
+from ..core.crop import VirtualCrop, make_crop
+from ..core.errors import InvalidInputError, InvalidTypeError
+from ..core.geometry import as_pose, invert, rotated_about_center, rotation_error_deg, transform_points
+from ..fit.joint import JointFit, JointParams, ScoreTerms
+from ..matchers import Matches, Template, create_matcher, quality
+from ..core.model import ObjectModel
+from ..core.pnp import PnPParams, solve_pnp
+from ..core.render import Light, RaycastRenderer
+from ..core.timing import Timings
 
 
 @dataclass
@@ -76,14 +76,14 @@ class RefineResult:
     ``pose`` is that pose.  ``ok`` False means the refiner cannot vouch for any pose it found, and
     ``pose`` is then exactly the input pose (do no harm: a failed refinement never returns a pose
     worse than it was given, by its own score).  ``score`` in [0, 1] is the score at ``pose``
-    (``joint``: contour orientation agreement, :meth:`gotrack_cv.joint.JointFit.score`;
+    (``joint``: contour orientation agreement, :meth:`gotrack_cv.fit.joint.JointFit.score`;
     ``pnp``: the paper's q), ``score_start`` the same score at the input pose.  ``n_matches`` / ``n_inliers`` of the
     last registration, ``iterations`` run, ``timings`` ms per stage (summed), ``correspondences``
     of the last registration (image coordinates), ``reason`` why not ok, ``registration`` the
     last :class:`Registration` (None when no registration ran), ``debug`` the last template /
     crop as a dict (for ``gotrack-cv`` drawing), ``candidates`` all results of
     :meth:`Refiner.refine_hypotheses`, ``terms`` (``joint``) the score's
-    :class:`gotrack_cv.joint.ScoreTerms` at ``pose``.
+    :class:`gotrack_cv.fit.joint.ScoreTerms` at ``pose``.
     """
 
     pose: np.ndarray
@@ -106,7 +106,7 @@ class Refiner:
     """Refines a coarse pose of one object in one image.
 
     Two methods (``Params.method``): ``"joint"`` (default) - one robust fit over the region and
-    edge cues (and optionally the matcher's correspondences), :mod:`gotrack_cv.joint`, which needs
+    edge cues (and optionally the matcher's correspondences), :mod:`gotrack_cv.fit.joint`, which needs
     no appearance match and so survives the render-to-photo gap; ``"pnp"`` - GoTrack's
     model-to-frame registration (render a template, match it to the crop, lift, RANSAC-PnP, q).
     Both measure their score at the start pose too and never return a worse-scoring pose.

@@ -32,12 +32,12 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from .camera import as_bgr
-from .errors import InvalidInputError, ModelFileError
-from .flow import FlowBackend, register_flow
+from ..core.camera import as_bgr
+from ..core.errors import InvalidInputError, ModelFileError
+from ..core.flow import FlowBackend, register_flow
 
 # a source checkout that is not installed keeps the shipped models in the top-level models/
-SOURCE_MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
+SOURCE_MODELS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "models")
 _PROVIDERS = {"cpu": ["CPUExecutionProvider"],
               "cuda": ["CUDAExecutionProvider", "CPUExecutionProvider"],
               "tensorrt": ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]}
@@ -141,7 +141,7 @@ class FitToModel:
 
 
 FLOW_CONTRACT = ("optical flow: inputs 'image0', 'image1' (N,3,H,W) float32 RGB in [0,1], H,W multiples of 8; "
-                 "output 'flow' (N,2,H,W) float32 pixels image0->image1 (gotrack_cv/learned.py, models/README.md)")
+                 "output 'flow' (N,2,H,W) float32 pixels image0->image1 (gotrack_cv/learned/onnx.py, models/README.md)")
 
 
 class OnnxFlow(FlowBackend):

@@ -1,7 +1,7 @@
 """Pictures: pose overlays, flow colours, template panels, contact sheets, error plots, videos.
 
 Every function returns a new BGR uint8 image and never modifies its inputs.  Everything is
-drawn with OpenCV (no matplotlib).  Pixel convention as in :mod:`gotrack_cv.camera`.
+drawn with OpenCV (no matplotlib).  Pixel convention as in :mod:`gotrack_cv.core.camera`.
 """
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from collections.abc import Iterable, Mapping, Sequence
 import cv2
 import numpy as np
 
-from .camera import Camera, as_bgr
-from .errors import InvalidInputError, InvalidTypeError
-from .geometry import as_pose, transform_points
+from ..core.camera import Camera, as_bgr
+from ..core.errors import InvalidInputError, InvalidTypeError
+from ..core.geometry import as_pose, transform_points
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 AXIS_COLORS = ((0, 0, 255), (0, 255, 0), (255, 0, 0))  # x red, y green, z blue (BGR)
@@ -357,7 +357,7 @@ def browser_fourcc() -> str | None:
     messages about unavailable encoders are captured, not printed)."""
     import tempfile
 
-    from .native import captured_native_output
+    from ..core.native import captured_native_output
 
     if not _BROWSER_FOURCC:
         found = None

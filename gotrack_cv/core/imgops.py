@@ -2,7 +2,7 @@
 
 Grey conversion, appearance normalisation before flow (:func:`preprocess`), the texture map,
 local (masked) normalised cross-correlation and bilinear sampling.  Inputs are assumed valid
-(callers validate user images with :func:`gotrack_cv.camera.as_bgr`).
+(callers validate user images with :func:`gotrack_cv.core.camera.as_bgr`).
 """
 from __future__ import annotations
 

@@ -3,7 +3,7 @@ benchmarks and the tests call them).
 
 * Tracking, RBOT protocol (:func:`rbot_step`): the tracker starts at the ground truth of the first
   image; after every update a frame succeeds when the pose is within 5 cm and 5 deg of the ground
-  truth (:func:`gotrack_cv.metrics.cm_deg_success`); a failure counts, and the tracker restarts at
+  truth (:func:`gotrack_cv.app.metrics.cm_deg_success`); a failure counts, and the tracker restarts at
   that frame's ground truth (a reset).  The first image is not counted.
 * Refinement: the refiner starts from the ground truth perturbed by ``rot_deg`` degrees and
   ``trans`` mesh units in random directions, drawn from a generator seeded by
@@ -12,7 +12,7 @@ benchmarks and the tests call them).
 Work is split into tasks that share nothing (:func:`plan_tasks`): one per (scene, object
 instance) for tracking, one per ``chunk`` consecutive images of a (scene, object instance) for
 refinement.  Each task loads its mesh and builds its own tracker or refiner once.  Tasks carry
-paths (see :mod:`gotrack_cv.parallel`), and the split does not depend on the engine, so a run on
+paths (see :mod:`gotrack_cv.app.parallel`), and the split does not depend on the engine, so a run on
 local processes or on Ray gives the same records, in the same order, as a serial run; only the
 timings differ.
 """
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InvalidInputError, ModelFileError
+from ..core.errors import InvalidInputError, ModelFileError
 from .metrics import cm_deg_success
 from .parallel import Engine, RunResult, run_tasks
 
@@ -142,7 +142,7 @@ def find_models(scenes, mesh=None, models=None, obj_id=None) -> dict:
     """obj_id -> (mesh path, models_info entry or {}).  ``mesh``: one file, for ``obj_id`` or (key
     None) the first object of each scene; else the BOP ``models`` folder (default: ``models/``
     next to the split, the dataset or its parent)."""
-    from .data.bop import read_models_info
+    from ..data.bop import read_models_info
 
     if mesh is not None:
         return {obj_id: (Path(mesh), {})}
@@ -187,7 +187,7 @@ def _load_mesh(path):
 
 @functools.lru_cache(maxsize=8)
 def _load_mesh_version(path, version):
-    from .model import ObjectModel
+    from ..core.model import ObjectModel
 
     try:
         return ObjectModel.load(path)
@@ -199,7 +199,7 @@ def _load_mesh_version(path, version):
 def plan_tasks(scenes, objs, params: EvalParams) -> list[EvalTask]:
     """The tasks of a run over ``scenes`` (:func:`find_scenes`) with the models ``objs``
     (:func:`find_models`): instances are those of each scene's first image that have a model."""
-    from .data.bop import read_scene
+    from ..data.bop import read_scene
 
     tasks = []
     for si, sdir in enumerate(scenes):
@@ -239,8 +239,8 @@ def plan_tasks(scenes, objs, params: EvalParams) -> list[EvalTask]:
 # one task
 # ---------------------------------------------------------------------------------------------
 def _estimator(model, camera, p: EvalParams):
-    from .refine import Refiner
-    from .track import TrackerGoTrack
+    from ..pose.refine import Refiner
+    from ..tracking.track import TrackerGoTrack
 
     rp = Refiner.Params(matcher=p.matcher, matcher_kwargs=dict(p.matcher_kwargs))
     if p.mode == "refine":
@@ -252,7 +252,7 @@ def _estimator(model, camera, p: EvalParams):
 def _check_inputs(tasks, p: EvalParams) -> None:
     """Bad input fails before any task runs: unknown flow or matcher, a mesh that does not load."""
     import gotrack_cv
-    from .track import tracker_flows
+    from ..tracking.track import tracker_flows
 
     for kind, name, available in (("flow", p.flow, tracker_flows()),
                                   ("matcher", p.matcher, gotrack_cv.available_matchers())):
@@ -264,8 +264,8 @@ def _check_inputs(tasks, p: EvalParams) -> None:
 
 def run_task(task: EvalTask) -> TaskResult:
     """Evaluate one task: load the scene and mesh, build the tracker/refiner, score every image."""
-    from .data.bop import read_scene
-    from .geometry import perturb_pose, rotation_error_deg, translation_error
+    from ..data.bop import read_scene
+    from ..core.geometry import perturb_pose, rotation_error_deg, translation_error
     from .metrics import add, adds, mspd, mssd, symmetries_from_models_info
 
     t_start, cpu_start = time.perf_counter(), time.process_time()
@@ -353,7 +353,7 @@ class EvalReport:
         import cv2
 
         from . import viz
-        from .data.bop import write_results_csv
+        from ..data.bop import write_results_csv
 
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)

@@ -11,9 +11,10 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from .learned import shipped_model
-from .matchers import available_matchers
-from .track import tracker_flows
+from ..core._version import __version__
+from ..learned.onnx import shipped_model
+from ..matchers import available_matchers
+from ..tracking.track import tracker_flows
 
 
 def _version(pkg: str) -> str:
@@ -25,10 +26,9 @@ def _version(pkg: str) -> str:
 
 def environment() -> list[str]:
     """One line per fact about this installation."""
-    import gotrack_cv
 
     xfeat = shipped_model("xfeat.onnx")
-    return [f"gotrack_cv {gotrack_cv.__version__} ({Path(gotrack_cv.__file__).parent})",
+    return [f"gotrack_cv {__version__} ({Path(__file__).parents[1]})",
             f"python {platform.python_version()}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}",
             f"opencv {cv2.__version__}, numpy {np.__version__}, onnxruntime {ort.__version__}, "
             f"open3d {_version('open3d')}, scipy {_version('scipy')}, scikit-image {_version('scikit-image')}",

@@ -7,7 +7,7 @@ step where the object ends, in the direction the silhouette predicts; so it work
 models of textured objects and across any render-to-photo gap.  Contour samples come either from a
 render at the exact pose (``contour="render"``, the refiner's: the mask's outer contour lifted to
 3D with the rendered depth, 2D normals fixed at the prepared pose) or from the sparse viewpoint
-model (``contour="views"``, the tracker's: :mod:`gotrack_cv.viewpoints`, no render, 3D normals that
+model (``contour="views"``, the tracker's: :mod:`gotrack_cv.cues.viewpoints`, no render, 3D normals that
 follow the pose).  Each Gauss-Newton linearisation projects them, searches along each normal,
 over ``search`` samples spaced ``scale`` px apart, for the nearest image edge whose gradient points
 along the normal (within ``orient_deg``; either polarity) and is strong, and gives a point-to-line
@@ -17,7 +17,7 @@ interest only; colour images use the strongest channel, grey images their one ch
 
 :meth:`EdgeModality.score` is the share of contour samples with such an edge within ~2 px at a pose;
 :meth:`EdgeModality.interior_score` (the share of the model's own texture edges the image repeats)
-is one of the joint refiner's score terms (:class:`gotrack_cv.joint.ScoreTerms`).
+is one of the joint refiner's score terms (:class:`gotrack_cv.fit.joint.ScoreTerms`).
 """
 from __future__ import annotations
 
@@ -26,13 +26,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import Camera
-from .imgops import sample_bilinear
-from .errors import InvalidInputError
-from .geometry import invert, transform_points
-from .model import ObjectModel
-from .optimize import Modality, Residuals, projection_jacobian
-from .render import Light, RaycastRenderer
+from ..core.camera import Camera
+from ..core.imgops import sample_bilinear
+from ..core.errors import InvalidInputError
+from ..core.geometry import invert, transform_points
+from ..core.model import ObjectModel
+from .base import Modality, Residuals, projection_jacobian
+from ..core.render import Light, RaycastRenderer
 from .viewpoints import sparse_views
 
 NORMAL_PROBE = 1e-3  # a normal is projected as the image step of a point moved this share of the diameter
@@ -48,7 +48,7 @@ class EdgeParams:
     max_points: int = 300         # ... at most this many (the spacing grows for large objects)
     viewpoints: int = 1000        # "views": directions of the sparse viewpoint model (as RegionParams)
     n_points: int = 200           # "views": contour samples per view (as RegionParams.n_lines)
-    view_distance: float = 10.0   # "views": distance of the views, in object radii (gotrack_cv/viewpoints.py says why)
+    view_distance: float = 10.0   # "views": distance of the views, in object radii (gotrack_cv/cues/viewpoints.py says why)
     orient_deg: float = 40.0      # an image edge counts when its gradient is within this angle of the normal
     min_contrast: float = 20.0    # ... and the colour step there (max over channels, grey levels) is above this
     relative_peak: float = 0.3    # ... and it is at least this share of the strongest edge on its search line
@@ -62,7 +62,7 @@ class EdgeParams:
 
 
 class EdgeModality(Modality):
-    """Silhouette-contour-to-image-edge residuals for :func:`gotrack_cv.optimize.fit`.
+    """Silhouette-contour-to-image-edge residuals for :func:`gotrack_cv.fit.optimize.fit`.
 
     >>> edges = EdgeModality(model, camera)
     >>> edges.set_image(image, edges.roi_around(pose, 40))   # BGR or grey

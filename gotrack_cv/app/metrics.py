@@ -1,6 +1,6 @@
 """Standard 6DoF pose metrics: ADD, ADD-S, AUC, 5cm-5deg, and BOP's MSSD / MSPD recalls.
 
-Poses follow :mod:`gotrack_cv.geometry` (4x4 model->camera, translation in mesh units, e.g. mm).
+Poses follow :mod:`gotrack_cv.core.geometry` (4x4 model->camera, translation in mesh units, e.g. mm).
 Distances are returned in mesh units, reprojection errors in pixels, angles in degrees.
 """
 from __future__ import annotations
@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .camera import Camera
-from .errors import InvalidInputError, InvalidTypeError
-from .geometry import as_pose, rotation_error_deg, transform_points, translation_error
+from ..core.camera import Camera
+from ..core.errors import InvalidInputError, InvalidTypeError
+from ..core.geometry import as_pose, rotation_error_deg, transform_points, translation_error
 
 __all__ = ["add", "adds", "auc", "cm_deg_success", "mssd", "mspd", "average_recall", "mssd_recall",
            "mspd_recall", "symmetries_from_models_info", "rotation_error_deg", "translation_error",
@@ -133,7 +133,7 @@ def mspd(pose_est, pose_gt, points, K, symmetries=None) -> float:
     """BOP Maximum Symmetry-Aware Projection Distance (pixels).
 
     ``min_S max_x || proj(T_est x) - proj(T_gt S x) ||`` with ``K`` a 3x3 intrinsic matrix or a
-    :class:`~gotrack_cv.camera.Camera` (whose distortion is then applied).
+    :class:`~gotrack_cv.core.camera.Camera` (whose distortion is then applied).
     """
     P, Pg = _sym_gt_points(pose_gt, points, symmetries)
     cam = K if isinstance(K, Camera) else Camera(K, 1, 1)

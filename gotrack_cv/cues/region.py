@@ -15,7 +15,7 @@ object's size.  Along each normal (a *correspondence line*), pixels are classifi
 foreground/background colour histograms; segments of ``scale`` pixels give a discrete posterior of
 where the contour lies on the line (smoothed-step likelihood, as in SRT3D).  Its mean and variance
 become one Gaussian residual per line: ``(n . (u(theta) - c) - mean) / sigma``, which
-:func:`gotrack_cv.optimize.fit` combines with any other cue.  Coarse scales give a wide basin, fine
+:func:`gotrack_cv.fit.optimize.fit` combines with any other cue.  Coarse scales give a wide basin, fine
 scales precision.
 """
 from __future__ import annotations
@@ -24,12 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import Camera, as_bgr
-from .crop import VirtualCrop, make_crop
-from .errors import InvalidInputError
-from .geometry import transform_points
-from .model import ObjectModel
-from .optimize import FitParams, Modality, Residuals, fit, huber_weights, projection_jacobian
+from ..core.camera import Camera, as_bgr
+from ..core.crop import VirtualCrop, make_crop
+from ..core.errors import InvalidInputError
+from ..core.geometry import transform_points
+from ..core.model import ObjectModel
+from .base import Modality, Residuals, huber_weights, projection_jacobian
 from .viewpoints import sparse_views
 
 BINS_BITS = 4          # 16 bins per colour channel (ICG's default): 4096-bin joint BGR histograms
@@ -41,7 +41,7 @@ class RegionParams:
 
     n_lines: int = 200                  # correspondence lines sampled along the contour
     viewpoints: int = 1000              # directions of the sparse viewpoint model (~6 deg apart)
-    view_distance: float = 4.0          # distance of its views, in object radii (gotrack_cv/viewpoints.py says why)
+    view_distance: float = 4.0          # distance of its views, in object radii (gotrack_cv/cues/viewpoints.py says why)
     crop_size: int = 192                # px of the virtual crop the lines live in
     margin: float = 1.4                 # crop padding around the bounding sphere (room for the lines)
     function_length: int = 8            # segments in the smoothed-step likelihood window (SRT3D)
@@ -80,7 +80,7 @@ class RegionModality(Modality):
 
     >>> region = RegionModality(model, camera)
     >>> region.start(image, pose)              # learn colour statistics at a trusted pose
-    >>> pose = region.refine(image, pose0)     # or: prepare() + optimize.fit([region, ...])
+    >>> pose = fit_region(region, image, pose0)  # gotrack_cv.fit.joint; or prepare() + fit([region, ...])
     >>> region.score(image, pose)              # in [0, 1]: how well inside and outside differ
     """
 
@@ -250,19 +250,6 @@ class RegionModality(Modality):
         J = np.concatenate([J[:, :3] @ Rv, J[:, 3:] @ Rv], 1)    # to the original camera's axes
         r = (delta - ln.mean) / ln.sigma
         return Residuals(r, J / ln.sigma[:, None], huber_weights(r, self.params.huber))
-
-    # -- convenience ----------------------------------------------------------------------------------
-    def refine(self, image, pose, scales=None, iterations_per_scale: int | None = None,
-               fit_params: FitParams | None = None) -> np.ndarray:
-        """Multi-scale region-only refinement from ``pose``; returns the new 4x4 pose."""
-        p = self.params
-        fp = fit_params or FitParams(iterations=iterations_per_scale or p.iterations_per_scale,
-                                     step_rot=p.step_rot, step_trans=p.step_trans)
-        for s in scales or p.scales:
-            if not self.prepare(image, pose, s):
-                break
-            pose = fit([self], pose, self.model.center, self.model.diameter, fp).pose
-        return pose
 
     def score(self, image, pose) -> float:
         """Mean over contour lines of (foreground probability inside - outside), ``score_px``

@@ -64,7 +64,7 @@ class Camera:
     def from_json(cls, path) -> "Camera":
         """Read ``{"K": 3x3 or 9, "width", "height", "dist"?}`` or a BOP ``camera.json``
         (``fx, fy, cx, cy, width, height``); a missing or invalid file raises
-        :class:`~gotrack_cv.errors.InputFileError` naming it."""
+        :class:`~gotrack_cv.core.errors.InputFileError` naming it."""
         d = read_json(path, "camera file")
         if not isinstance(d, dict):
             raise InputFileError(f"{path}: expected a JSON object with K/width/height (or BOP fx/fy/cx/cy), "

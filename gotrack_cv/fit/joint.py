@@ -1,12 +1,12 @@
 """The refiner's joint fit for real photographs (docs/METHOD.md, section Refinement on real
-photographs): ONE robust Gauss-Newton optimisation (:func:`gotrack_cv.optimize.fit`) over
+photographs): ONE robust Gauss-Newton optimisation (:func:`gotrack_cv.fit.optimize.fit`) over
 
-- the region cue (:class:`gotrack_cv.region.RegionModality`: foreground/background colour
+- the region cue (:class:`gotrack_cv.cues.region.RegionModality`: foreground/background colour
   statistics along lines normal to the projected contour, learned at the start pose),
-- the edge cue (:class:`gotrack_cv.edges.EdgeModality`: the projected silhouette against image
+- the edge cue (:class:`gotrack_cv.cues.edges.EdgeModality`: the projected silhouette against image
   edges of the predicted orientation),
 - optionally the matcher's 2D-3D correspondences of one model-to-frame registration as a
-  :class:`gotrack_cv.optimize.PointModality` with a low weight and a Huber loss,
+  :class:`gotrack_cv.cues.points.PointModality` with a low weight and a Huber loss,
 
 coarse to fine over ``scales`` (wide basin first, precision last), with ICG-style per-step
 Tikhonov damping so that weakly observed directions (depth, rotation of round objects) move little.
@@ -26,12 +26,13 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .camera import Camera
-from .edges import EdgeModality, EdgeParams
-from .model import ObjectModel
-from .optimize import FitParams, PointModality, fit
-from .region import RegionModality, RegionParams
-from .render import RaycastRenderer
+from ..core.camera import Camera
+from ..cues.edges import EdgeModality, EdgeParams
+from ..core.model import ObjectModel
+from ..cues.points import PointModality
+from .optimize import FitParams, fit
+from ..cues.region import RegionModality, RegionParams
+from ..core.render import RaycastRenderer
 
 
 @dataclass
@@ -64,8 +65,8 @@ class JointParams:
 class ScoreTerms:
     """The score's terms at one pose, each in [0, 1] (None: not measured, or undefined there):
     ``contour`` the contour orientation agreement (:meth:`JointFit.contour_agreement`), ``region``
-    the region cue's score (:meth:`gotrack_cv.region.RegionModality.score`), ``interior`` the share
-    of the model's texture edges the photo repeats (:meth:`gotrack_cv.edges.EdgeModality.interior_score`;
+    the region cue's score (:meth:`gotrack_cv.cues.region.RegionModality.score`), ``interior`` the share
+    of the model's texture edges the photo repeats (:meth:`gotrack_cv.cues.edges.EdgeModality.interior_score`;
     None for models without texture edges)."""
 
     contour: float | None = None
@@ -176,3 +177,17 @@ class JointFit:
                 break
             pose = fit(mods, pose, self.model.center, self.model.diameter, fp).pose
         return pose
+
+
+def fit_region(region: RegionModality, image, pose, scales=None, iterations_per_scale: int | None = None,
+               fit_params: FitParams | None = None) -> np.ndarray:
+    """Multi-scale region-only fit of ``region`` from ``pose`` (its ``Params.scales`` and
+    ``iterations_per_scale`` unless given); returns the new 4x4 pose."""
+    p = region.params
+    fp = fit_params or FitParams(iterations=iterations_per_scale or p.iterations_per_scale,
+                                 step_rot=p.step_rot, step_trans=p.step_trans)
+    for s in scales or p.scales:
+        if not region.prepare(image, pose, s):
+            break
+        pose = fit([region], pose, region.model.center, region.model.diameter, fp).pose
+    return pose

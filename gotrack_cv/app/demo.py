@@ -18,16 +18,16 @@ import cv2
 import numpy as np
 
 from . import viz
-from .crop import make_crop
-from .data import meshes, synthetic
-from .geometry import perturb_pose, rotation_error_deg, translation_error
+from ..core.crop import make_crop
+from ..data import meshes, synthetic
+from ..core.geometry import perturb_pose, rotation_error_deg, translation_error
 from .io import pose_to_json
-from .matchers import Template, create_matcher
+from ..matchers import Template, create_matcher
 from .metrics import add, auc, cm_deg_success
-from .refine import Refiner
-from .render import RaycastRenderer
-from .timing import Timings
-from .track import TrackerGoTrack
+from ..pose.refine import Refiner
+from ..core.render import RaycastRenderer
+from ..core.timing import Timings
+from ..tracking.track import TrackerGoTrack
 
 ESTIMATE_BGR, LOST_BGR, GROUND_TRUTH_BGR = (0, 255, 0), (0, 0, 255), (0, 165, 255)  # green, red, orange
 LEGEND = "green: estimate  orange: ground truth"
@@ -56,7 +56,7 @@ class DemoParams:
 @dataclass
 class DemoResult:
     """What :func:`run_demo` did: ``summary`` (also in poses.json), ``stats`` the tracker's
-    :class:`~gotrack_cv.track.TrackerStats`, ``files`` written (names in ``out``), ``video_codec``
+    :class:`~gotrack_cv.tracking.track.TrackerStats`, ``files`` written (names in ``out``), ``video_codec``
     the fourcc of demo.mp4 (``"mp4v"`` unless ``browser_video``), ``seconds`` wall time per phase
     (generate, init, track, write)."""
 

@@ -1,7 +1,7 @@
 """Onboarding: templates of one object over SO(3), with their retrieval features, cached on disk.
 
 Viewpoints are spread uniformly on the sphere (Fibonacci lattice); each is rendered once with
-:class:`~gotrack_cv.render.RaycastRenderer` at a canonical distance with the object centre on the
+:class:`~gotrack_cv.core.render.RaycastRenderer` at a canonical distance with the object centre on the
 optical axis.  In-plane rotations about that axis are exact 2D rotations of such a view, so they
 are not rendered: the features of each view are rotated analytically.  ``n_views`` x
 ``n_inplane`` templates (default 162 x 24 = 3888, about 15 degrees apart; the paper's ~800 are
@@ -27,12 +27,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import cache
-from .camera import Camera
-from .errors import InvalidInputError
-from .geometry import fibonacci_sphere
-from .model import ObjectModel
-from .render import Light, RaycastRenderer
+from ..core import cache
+from ..core.camera import Camera
+from ..core.errors import InvalidInputError
+from ..core.geometry import fibonacci_sphere
+from ..core.model import ObjectModel
+from ..core.render import Light, RaycastRenderer
 
 FORMAT_VERSION = 2
 N_BINS = 8  # orientation bins over 180 degrees, as LINE-2D
@@ -202,7 +202,7 @@ def describe_view(bgr: np.ndarray, mask: np.ndarray, p: OnboardingParams, n_cont
 
 
 def cache_path(model: ObjectModel, p: OnboardingParams, light: Light, cache_dir=None) -> Path:
-    """The template cache file of ``model`` under these parameters (gotrack_cv.cache, kind "templates")."""
+    """The template cache file of ``model`` under these parameters (gotrack_cv.core.cache, kind "templates")."""
     return cache.cache_path("templates", model, dict(asdict(p), light=asdict(light), version=FORMAT_VERSION),
                             cache_dir)
 

@@ -1,0 +1,2 @@
+"""Front door: command line, demo, evaluation (and its parallel engines), metrics, drawing, file
+I/O, and the environment report."""
