@@ -58,8 +58,11 @@ class SceneRenderer:
         self._occ_tex = procedural_texture(256, seed=seed + 99, photo_share=0.6)
 
     def frame(self, pose, bg: np.ndarray, light: Light | None = None, corruption: Corruption | None = None,
-              occluder_center=None, index: int = 0) -> Frame:
-        """Render ``pose`` over ``bg`` (H, W, 3); ``occluder_center`` (x, y) px places the occluder."""
+              occluder_center=None, index: int = 0, occluder=None) -> Frame:
+        """Render ``pose`` over ``bg`` (H, W, 3); ``occluder_center`` (x, y) px places the textured
+        ellipse of ``corruption.occlusion``; ``occluder`` (a callable ``(image, mask) -> (image,
+        visible mask)``, e.g. a :class:`gotrack_cv.data.motion.HandOccluder` bound to a frame) draws
+        another occluder in front of the object."""
         c = corruption or Corruption()
         r = self.renderer.render(pose, self.camera, light=light, roi=True)
         img = np.where(r.mask[..., None], r.bgr, bg).astype(np.uint8)
@@ -70,6 +73,8 @@ class SceneRenderer:
         visible = r.mask.copy()
         if c.occlusion > 0 and r.mask.any():
             img, visible = self._occlude(img, r.mask, c.occlusion, occluder_center)
+        if occluder is not None:
+            img, visible = occluder(img, visible)
         if c.blur > 0:
             img = cv2.GaussianBlur(img, (0, 0), c.blur)
         if c.noise > 0:
