@@ -6,10 +6,12 @@ Where the examples write: the folder named by the environment variable GOTRACK_C
 """
 from __future__ import annotations
 
+import argparse
 import atexit
 import json
 import os
 import shutil
+import sys
 import tempfile
 
 import cv2
@@ -19,6 +21,36 @@ from gotrack_cv.data import meshes, synthetic
 
 
 OUT_ENV = "GOTRACK_CV_EXAMPLES_OUT"
+
+
+def parse_inputs(doc: str, inputs: list, out_default: str, argv=None) -> argparse.Namespace:
+    """The example's command line: all of ``inputs`` (positional names) and an optional OUT, or none
+    of them (then the example runs on generated inputs).  ``--help`` prints ``doc`` and exits; any
+    other number of arguments is an error (status 2)."""
+    ap = argparse.ArgumentParser(usage=f"%(prog)s [-h] [{' '.join(inputs)} [OUT]]", description=doc,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog="Poses: any form of gotrack_cv.load_pose (4x4 list, {'pose': 4x4}, "
+                                        "{'R', 't'}, BOP {'cam_R_m2c', 'cam_t_m2c'}, {'rvec', 'tvec'}), "
+                                        "model->camera in the mesh's units.")
+    ap.add_argument("files", nargs="*", metavar="FILE",
+                    help=f"{' '.join(inputs)}, then optionally OUT (default {out_default}); none: a generated clip")
+    args = ap.parse_args(argv)
+    if args.files and not len(inputs) <= len(args.files) <= len(inputs) + 1:
+        ap.error(f"expected {len(inputs)} inputs ({' '.join(inputs)}) and optionally OUT, or none to run on "
+                 f"generated data; got {len(args.files)}: {' '.join(args.files)}")
+    args.generated = not args.files
+    args.out = args.files[len(inputs)] if len(args.files) > len(inputs) else out_default
+    for name, value in zip(inputs, args.files):
+        setattr(args, name.split(".")[0].lower(), value)
+    args.parser = ap
+    if args.generated:
+        print("no inputs given: running on a generated clip (--help shows how to run it on your files)")
+    return args
+
+
+def fail(args, exc) -> None:
+    """One line naming the bad input, exit status 2 (as gotrack-cv does)."""
+    args.parser.exit(2, f"{os.path.basename(sys.argv[0])}: error: {' '.join(str(exc).split())}\n")
 
 
 def output_folder() -> str:

@@ -1,6 +1,6 @@
 """Swap optical-flow backends and matchers: by name, by object, and with your own class.
 
-    python examples/swap_backends.py
+    python examples/swap_backends.py [--frames N]
 
 * Frame-to-frame flow of the tracker: ``TrackerGoTrack.Params(flow=...)``, a name from
   ``gotrack_cv.available_flows()`` or any object with ``calc(img0, img1) -> (H, W, 2) flow``
@@ -10,6 +10,7 @@
   on another flow backend.
 Each variant tracks the same generated clip; the table shows accuracy and speed.
 """
+import argparse
 import time
 
 import cv2
@@ -37,6 +38,12 @@ class HalfResDIS(gt.FlowBackend):
         return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR) * 2.0
 
 
+ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+ap.add_argument("--frames", type=int, default=20, help="length of the generated clip (default 20)")
+args = ap.parse_args()
+if args.frames < 2:
+    ap.error(f"--frames: need at least 2, got {args.frames}")
+
 gt.register_flow("half_res_dis", lambda **kw: HalfResDIS())   # now also selectable by name
 
 print("flow backends:", ", ".join(gt.available_flows()))
@@ -44,18 +51,20 @@ print("matchers:     ", ", ".join(gt.available_matchers()))
 
 model = meshes.textured_box()
 camera = synthetic.rbot_camera().scaled(0.5)
-frames = list(make_sequence(model, camera, 20, seed=2))
+frames = list(make_sequence(model, camera, args.frames, seed=2))
+default = gt.TrackerGoTrack.Params()
 
 variants = {
     # name -> (flow, flow_kwargs, matcher)
-    "default (dis + flow)": ("dis", {}, "flow"),
+    f"default ({default.flow} + {default.refiner.matcher})": (default.flow, {}, default.refiner.matcher),
+    "flow by name: dis": ("dis", {}, "flow"),
     "flow by name: farneback": ("farneback", {}, "flow"),
     "flow by object: HalfResDIS()": (HalfResDIS(), {}, "flow"),
     "flow registered: 'half_res_dis'": ("half_res_dis", {}, "flow"),
     "matcher by name: xfeat+flow (ONNX)": ("dis", {}, "xfeat+flow"),
     "matcher by object: FlowMatcher(dis_fast)": ("dis", {}, FlowMatcher(flow="dis_fast")),
 }
-print(f"\n{'variant':44s} {'rot deg':>8s} {'trans mm':>9s} {'ms/frame':>9s} {'registr.':>9s}")
+print(f"\n{'variant':44s} {'rot deg':>8s} {'trans mm':>9s} {'ms/frame':>9s} {'registrations':>13s}")
 for name, (flow, flow_kwargs, matcher) in variants.items():
     params = gt.TrackerGoTrack.Params(flow=flow, flow_kwargs=flow_kwargs, refiner=gt.Refiner.Params(matcher=matcher))
     tracker = gt.TrackerGoTrack.create(model, camera, params)
@@ -66,10 +75,10 @@ for name, (flow, flow_kwargs, matcher) in variants.items():
         err.append((rotation_error_deg(pose, f.pose), translation_error(pose, f.pose)))
     e = np.mean(err, axis=0)
     st = tracker.stats
-    print(f"{name:44s} {e[0]:8.2f} {e[1]:9.2f} {st.mean_ms:9.1f} {100 * st.registration_share:8.0f}%")
+    print(f"{name:44s} {e[0]:8.2f} {e[1]:9.2f} {st.mean_ms:9.1f} {st.registrations:6d} in {st.frames:3d}")
 
 # the refiner alone, matcher by name or object
-f = frames[10]
+f = frames[len(frames) // 2]
 pose0 = gt.geometry.perturb_pose(f.pose, np.random.default_rng(0), 10.0, 10.0)
 for matcher in ("flow", "xfeat+flow", FlowMatcher(flow="farneback")):
     refiner = gt.Refiner.create(model, camera, gt.Refiner.Params(matcher=matcher))

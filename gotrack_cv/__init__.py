@@ -5,6 +5,7 @@ translation in the mesh's own units. See :mod:`gotrack_cv.core.geometry`.
 """
 from .core import geometry
 from .app import metrics, viz
+from .core.boxes import box_from_pose
 from .core.camera import Camera
 from .core.crop import VirtualCrop, make_crop
 from .core.errors import GoTrackError, InputFileError, InvalidInputError, InvalidTypeError, ModelFileError

@@ -10,6 +10,7 @@ from gotrack_cv.matchers import Matches
 from gotrack_cv.core.model import ObjectModel
 from gotrack_cv.core.render import RaycastRenderer
 from gotrack_cv import viz
+import gotrack_cv as g
 
 K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
 
@@ -165,3 +166,17 @@ def test_write_video_roundtrip(tmp_path):
         viz.write_video(tmp_path / "missing" / "v.mp4", frames, fps=10)
     with pytest.raises(InvalidInputError, match="frames"):
         viz.write_video(path, [frames[0], frames[0][:10]], fps=10)
+
+
+def test_draw_pose_takes_the_model_itself(box, camera):
+    """draw_pose(frame, model, camera, pose), the natural call, draws what a renderer draws."""
+    from gotrack_cv.data.synthetic import random_pose
+
+    T = random_pose(box, camera, np.random.default_rng(0))
+    img = np.full((camera.height, camera.width, 3), 90, np.uint8)
+    by_model = viz.draw_pose(img, box, camera, T)
+    assert np.array_equal(by_model, viz.draw_pose(img, g.RaycastRenderer(box), camera, T))
+    assert np.count_nonzero((by_model != img).any(2)) > 500
+    assert viz.as_renderer(box) is viz.as_renderer(box)  # built once per model
+    with pytest.raises(g.InvalidTypeError, match="ObjectModel or a renderer"):
+        viz.draw_pose(img, "box.obj", camera, T)

@@ -71,9 +71,9 @@ def parse_pose(d, where: str = "pose") -> np.ndarray:
         except (TypeError, ValueError):
             raise InputFileError(f"{where}: expected a 4x4 list of numbers or an object with R/t or rvec/tvec") from None
     try:
-        return as_pose(T, "pose")
+        return as_pose(T, where)  # its messages start with "<where>: "
     except (ValueError, TypeError) as exc:
-        raise InputFileError(f"{where}: {exc}") from None
+        raise InputFileError(str(exc)) from None
 
 
 def load_pose(path) -> np.ndarray:

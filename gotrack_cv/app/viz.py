@@ -6,6 +6,7 @@ drawn with OpenCV (no matplotlib).  Pixel convention as in :mod:`gotrack_cv.core
 from __future__ import annotations
 
 import os
+import weakref
 from collections.abc import Iterable, Mapping, Sequence
 
 import cv2
@@ -14,6 +15,8 @@ import numpy as np
 from ..core.camera import Camera, as_bgr
 from ..core.errors import InvalidInputError, InvalidTypeError
 from ..core.geometry import as_pose, transform_points
+from ..core.model import ObjectModel
+from ..core.render import RaycastRenderer
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 AXIS_COLORS = ((0, 0, 255), (0, 255, 0), (255, 0, 0))  # x red, y green, z blue (BGR)
@@ -94,21 +97,45 @@ def draw_axes(image, camera: Camera, pose, length: float, thickness: int = 2) ->
     return img
 
 
-def render_mask(renderer, camera: Camera, pose) -> np.ndarray:
-    """(H, W) bool silhouette of ``renderer.model`` at ``pose``, full frame (only the object's
-    image box is ray-cast)."""
-    return renderer.render(as_pose(pose), camera, roi=True).mask
+_RENDERERS: dict = {}  # id(model) -> (weakref to the model, its RaycastRenderer): one per model and process
 
 
-def draw_pose(image, renderer, camera: Camera, pose, color=(0, 255, 0), axes: bool = True,
+def as_renderer(model_or_renderer):
+    """A renderer for drawing: an :class:`~gotrack_cv.core.model.ObjectModel` gets a
+    :class:`~gotrack_cv.core.render.RaycastRenderer`, built once per model and reused; a renderer
+    (anything with ``.model`` and ``.render``) is returned as it is."""
+    if isinstance(model_or_renderer, ObjectModel):
+        hit = _RENDERERS.get(id(model_or_renderer))
+        if hit is None or hit[0]() is not model_or_renderer:
+            for key in [k for k, (ref, _) in _RENDERERS.items() if ref() is None]:
+                del _RENDERERS[key]
+            hit = (weakref.ref(model_or_renderer), RaycastRenderer(model_or_renderer))
+            _RENDERERS[id(model_or_renderer)] = hit
+        return hit[1]
+    if callable(getattr(model_or_renderer, "render", None)) and hasattr(model_or_renderer, "model"):
+        return model_or_renderer
+    raise InvalidTypeError(f"model: expected a gotrack_cv.ObjectModel or a renderer (e.g. gotrack_cv.RaycastRenderer), "
+                           f"got {type(model_or_renderer).__name__}")
+
+
+def render_mask(model, camera: Camera, pose) -> np.ndarray:
+    """(H, W) bool silhouette of ``model`` (an ObjectModel or a renderer) at ``pose``, full frame
+    (only the object's image box is ray-cast)."""
+    return as_renderer(model).render(as_pose(pose), camera, roi=True).mask
+
+
+def draw_pose(image, model, camera: Camera, pose, color=(0, 255, 0), axes: bool = True,
               fill_alpha: float = 0.0, thickness: int = 2) -> np.ndarray:
-    """Silhouette contour of ``renderer.model`` at 4x4 ``pose`` (+ axes of half the model
-    diameter, + a translucent fill of opacity ``fill_alpha`` in [0, 1]).
+    """Silhouette contour of ``model`` at 4x4 ``pose`` (+ axes of half the model diameter, + a
+    translucent fill of opacity ``fill_alpha`` in [0, 1]).  ``model``: the
+    :class:`~gotrack_cv.core.model.ObjectModel` (its ray-casting renderer is built on the first
+    call and reused), or a renderer of it, e.g. :class:`~gotrack_cv.core.render.RaycastRenderer`.
 
     ``pose`` None, non-finite, or with the model centre behind the camera: the image is returned
     with a small red "no pose" note instead.
     """
     img = _canvas(image, camera=camera)
+    renderer = as_renderer(model)
     color = _color(color)
     if not 0.0 <= fill_alpha <= 1.0:
         raise InvalidInputError(f"fill_alpha: expected a value in [0, 1], got {fill_alpha!r}")

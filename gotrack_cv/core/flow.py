@@ -4,9 +4,10 @@
 (H, W, 3) uint8 BGR of equal size, ``flow`` (H, W, 2) float32 such that pixel ``(x, y)`` of
 ``img0`` moves to ``(x + flow[y, x, 0], y + flow[y, x, 1])`` in ``img1``.
 
-Select by name with :func:`create_flow` (``"dis"``, ``"dis_ultrafast"``, ``"dis_fast"``, ``"dis_medium"``,
-``"farneback"``, ``"rlof"``, ``"deepflow"``, ``"tvl1"``, ``"onnx"``) or pass any object
-with a ``calc`` method.
+Select by name with :func:`create_flow` (``"lk"``, ``"dis"``, ``"dis_ultrafast"``, ``"dis_fast"``,
+``"dis_medium"``, ``"farneback"``, ``"rlof"``, ``"deepflow"``, ``"tvl1"``, ``"onnx"``) or pass any object
+with a ``calc`` method.  ``"lk"`` is the tracker's default: ``TrackerGoTrack`` runs pyramidal Lucas-Kanade
+sparsely at its tracked points; as a dense backend it is Lucas-Kanade on a grid, interpolated.
 """
 from __future__ import annotations
 
@@ -74,6 +75,21 @@ class FarnebackFlow(FlowBackend):
         return cv2.calcOpticalFlowFarneback(g0, g1, None, *self.args)
 
 
+class SparseToDenseLK(FlowBackend):
+    """Pyramidal Lucas-Kanade on a grid of points, interpolated to a dense field
+    (``cv2.optflow.calcOpticalFlowSparseToDense``, contrib): the dense form of the tracker's ``"lk"``."""
+
+    name = "lk"
+
+    def __init__(self, grid_step: int = 8, k: int = 128, sigma: float = 0.05):
+        self.args = (int(grid_step), int(k), float(sigma))
+
+    def calc(self, img0, img1):
+        g0, g1 = as_gray(img0, "img0"), as_gray(img1, "img1")
+        _check_pair(g0, g1)
+        return cv2.optflow.calcOpticalFlowSparseToDense(g0, g1, None, *self.args)
+
+
 class _OptflowBackend(FlowBackend):
     """Wraps a ``cv2.optflow`` DenseOpticalFlow object (contrib), made by ``cv2.optflow.<create>()``."""
 
@@ -94,6 +110,7 @@ FLOWS = Registry("flow", "backend", lambda obj: callable(getattr(obj, "calc", No
 # "dis": tuned for frame-to-frame tracking on ~160 px crops: the ultrafast preset at the
 # finest scale 0 (benchmarks/flow_match.py: 0.10 px median error vs 0.19 at scale 1 and 0.69
 # at the preset's own scale 2, for ~2.4 ms; tracking drift drops ~2x)
+FLOWS.register("lk", SparseToDenseLK)  # the tracker runs "lk" sparsely, at its points (tracking.track)
 FLOWS.register("dis", DISFlow, preset="ultrafast", finest_scale=0)
 FLOWS.register("dis_ultrafast", DISFlow, preset="ultrafast")
 FLOWS.register("dis_fast", DISFlow, preset="fast")

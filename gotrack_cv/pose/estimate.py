@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from ..core.boxes import inside_fraction
 from ..core.camera import Camera, as_bgr
 from ..core.crop import VirtualCrop
 from ..core.errors import InvalidInputError, InvalidTypeError
@@ -74,12 +75,15 @@ class EstimateResult:
 
 
 MAX_BOX_FACTOR = 4.0  # a box side larger than this many image sides is refused
+MIN_BOX_PX = 4.0  # a box side smaller than this (px) is refused: no pose can be read from it
+MIN_BOX_INSIDE = 0.5  # a box with less than this share of its area inside the image is refused
 
 
 def validate_box(box, camera: Camera) -> tuple[float, float, float, float]:
     """``box`` as (x, y, w, h) floats; raises :class:`InvalidInputError` naming ``box`` when it is
     not 4 finite numbers, has no area, lies entirely outside the image, or is more than
-    ``MAX_BOX_FACTOR`` times the image's size."""
+    ``MAX_BOX_FACTOR`` times the image's size, has a side under ``MIN_BOX_PX``, or has less than
+    ``MIN_BOX_INSIDE`` of its area inside the image."""
     try:
         b = np.asarray(box, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as exc:
@@ -97,6 +101,14 @@ def validate_box(box, camera: Camera) -> tuple[float, float, float, float]:
     if w > MAX_BOX_FACTOR * camera.width or h > MAX_BOX_FACTOR * camera.height:
         raise InvalidInputError(f"box: {w:g} x {h:g} px is more than {MAX_BOX_FACTOR:g} times the "
                                 f"{camera.width}x{camera.height} image (an object that close has no usable pose)")
+    if min(w, h) < MIN_BOX_PX:
+        raise InvalidInputError(f"box: {w:g} x {h:g} px is too small to estimate a pose from (need at least "
+                                f"{MIN_BOX_PX:g} px a side)")
+    inside = inside_fraction((x, y, w, h), camera.width, camera.height)
+    if inside < MIN_BOX_INSIDE:
+        raise InvalidInputError(f"box: only {100 * inside:.0f} % of ({x:g}, {y:g}, {w:g}, {h:g}) lies inside the "
+                                f"{camera.width}x{camera.height} image (need {100 * MIN_BOX_INSIDE:.0f} %): give the "
+                                "object's box in this image")
     return x, y, w, h
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..core.boxes import box_from_pose
 from ..core.camera import Camera, as_bgr
 from ..core.errors import GoTrackError, InvalidInputError
 from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi,
@@ -42,9 +43,9 @@ from ..pose.estimate import PoseEstimator, validate_box
 
 
 def tracker_flows() -> list[str]:
-    """Names ``TrackerGoTrack.Params.flow`` accepts: ``"lk"`` (sparse pyramidal Lucas-Kanade at the
-    tracked points, the default) and every dense flow backend of :func:`gotrack_cv.available_flows`."""
-    return ["lk", *available_flows()]
+    """Names ``TrackerGoTrack.Params.flow`` accepts: those of :func:`gotrack_cv.available_flows`; ``"lk"``
+    (the default) runs pyramidal Lucas-Kanade sparsely at the tracked points, the others on a crop."""
+    return available_flows()
 
 
 @dataclass
@@ -170,6 +171,13 @@ class TrackerGoTrack:
     def reset_stats(self):
         self.stats = TrackerStats()
 
+    @property
+    def box(self) -> tuple[int, int, int, int] | None:
+        """The object's 2D box (x, y, w, h) at :attr:`pose` (the last good pose while lost), cut to the
+        image, as a cv2 2D tracker returns it (:func:`gotrack_cv.box_from_pose`); None before ``init``
+        or while the object is outside the image."""
+        return box_from_pose(self.model, self.camera, self.pose) if self._initialized else None
+
     # -- public API --------------------------------------------------------------------------------
     def init(self, image, pose) -> bool:
         """Start tracking at ``pose`` (4x4 model->camera, model units), or from a 2D box
@@ -185,14 +193,16 @@ class TrackerGoTrack:
         ``ok`` until the first update).  Raises for malformed input (image of the wrong size, NaN
         pose, object behind the camera).
         """
-        if np.size(pose) == 4:
+        from_box = np.size(pose) == 4
+        if from_box:
             validate_box(pose, self.camera)  # a malformed box or image fails before any onboarding
             image = as_bgr(image, "image", self.camera)  # converted once, for the estimator and below
             if self.estimator is None:
                 self.estimator = PoseEstimator.create(self.model, self.camera)
             pose = self.estimator.estimate(image, pose).pose
         img, T = self.refiner.validate(image, pose, "pose")
-        self.model.check_units(T, self.camera)
+        if not from_box:  # the estimator's pose is in the mesh's units: no m-vs-mm question about a box
+            self.model.check_units(T, self.camera)
         self._initialized = True
         self._queue = []
         self._step_ms = 0.0

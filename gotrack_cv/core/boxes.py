@@ -1,0 +1,51 @@
+"""2D boxes ``(x, y, w, h)`` in pixels, as OpenCV's 2D trackers, ``cv2.selectROI`` and detectors
+use them: the box of an object at a pose, and how much of a box lies inside the image.
+
+Pixel convention as in :mod:`gotrack_cv.core.camera` (the centre of the top-left pixel is
+(0, 0)); a box ``(x, y, w, h)`` covers pixels ``x .. x + w - 1`` and ``y .. y + h - 1``, as a
+``cv2.Rect`` does.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .geometry import as_pose, transform_points
+
+
+def box_from_pose(model, camera, pose, clip: bool = True) -> tuple[int, int, int, int] | None:
+    """The object's 2D box ``(x, y, w, h)`` (ints, as ``cv2.boundingRect``) at ``pose``: the pixels
+    its mesh vertices in front of the camera project to (``camera.project``, distortion included).
+
+    ``clip``: the box of the part inside the image (the projection's convex hull cut by the image).  ``None`` when no vertex is in front of the camera, or
+    (``clip``) when the object lies entirely outside the image."""
+    T = as_pose(pose)
+    P = transform_points(T, np.asarray(model.vertices, dtype=np.float64))
+    P = P[P[:, 2] > 1e-9 * max(float(model.diameter), 1e-12)]
+    if len(P) == 0:
+        return None
+    uv = camera.project(P)
+    uv = uv[np.isfinite(uv).all(1)]
+    if len(uv) == 0:
+        return None
+    W, H = camera.width - 1.0, camera.height - 1.0  # centres of the last column and row
+    if clip and ((uv.min(0) < -0.5).any() or (uv.max(0) > [W + 0.5, H + 0.5]).any()):
+        # the part inside the image: the projected points' convex hull cut by the image rectangle
+        image = np.array([[-0.5, -0.5], [W + 0.5, -0.5], [W + 0.5, H + 0.5], [-0.5, H + 0.5]], np.float32)
+        hull = cv2.convexHull(uv.astype(np.float32))
+        area, inside = cv2.intersectConvexConvex(hull, image)
+        if area <= 0 or inside is None:
+            return None
+        uv = inside.reshape(-1, 2).astype(np.float64)
+    (x0, y0), (x1, y1) = np.floor(uv.min(0) + 0.5), np.floor(uv.max(0) + 0.5)  # first and last pixel covered
+    if clip:
+        x0, y0, x1, y1 = max(x0, 0.0), max(y0, 0.0), min(x1, W), min(y1, H)
+    return int(x0), int(y0), int(x1 - x0 + 1), int(y1 - y0 + 1)
+
+
+def inside_fraction(box, width: int, height: int) -> float:
+    """Share of the area of ``box`` (x, y, w, h; w, h > 0) that lies inside a ``width`` x ``height`` image."""
+    x, y, w, h = (float(v) for v in box)
+    iw = max(0.0, min(x + w, float(width)) - max(x, 0.0))
+    ih = max(0.0, min(y + h, float(height)) - max(y, 0.0))
+    return iw * ih / max(w * h, 1e-12)
