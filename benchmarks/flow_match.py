@@ -20,6 +20,7 @@ import gotrack_cv as g
 from gotrack_cv.data.meshes import textured_box
 from gotrack_cv.data.synthetic import make_sequence, rbot_camera
 from gotrack_cv.core.geometry import invert, perturb_pose, transform_points
+from gotrack_cv.pose.register import lift
 
 from common import markdown_table, publish
 
@@ -77,7 +78,7 @@ def main():
         m, ms = timed(lambda: matcher.match(tmpl, crop), 5)
         err = "-"
         if len(m):
-            Xm = g.Refiner.lift(m, tmpl)
+            Xm = lift(m, tmpl)
             ok = np.isfinite(Xm).all(1)
             true = C.camera.project(transform_points(C.pose_to_crop(f0.pose), Xm[ok]))
             err = f"{np.median(np.linalg.norm(true - m.crop_xy[ok], axis=1)):.2f}"

@@ -57,8 +57,8 @@ def _refiner(joint=None, **params):
 METHODS = {
     "none": lambda model, camera: NoRefinement(),
     "rapid": lambda model, camera: RapidRefiner(model, camera, RAPID_SCHEDULE_SMALL),
-    "ours": _refiner(),                                            # Refiner defaults (method joint)
-    "pnp": _refiner(method="pnp"),                                 # the paper's render -> match -> PnP loop
+    "ours": _refiner(),                                            # Refiner defaults (the joint refiner)
+    "pnp": lambda model, camera: gt.RegistrationRefiner.create(model, camera),  # the paper's render -> match -> PnP loop
     "region": _refiner(joint=dict(edge_weight=0.0)),               # joint fit, region cue only
     "edges": _refiner(joint=dict(region_weight=0.0)),              # joint fit, edge cue only
     "fit-only": _refiner(joint=dict(registrations=0)),             # joint fit, no registration
@@ -106,9 +106,9 @@ def score_terms(refiner, image, pose) -> dict:
     learned at the start pose of the refinement that just ran), whatever the refiner's own
     ``score_weights``: contour orientation agreement, region score, interior edge score (None for
     models without texture edges).  Empty for other methods."""
-    joint = getattr(refiner, "joint", None)
-    if joint is None or getattr(refiner.params, "method", "") != "joint":
+    if not isinstance(refiner, gt.Refiner):
         return {}
+    joint = refiner.joint
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return dict(contour=joint.contour_agreement(pose), region=joint.region.score(image, pose),

@@ -6,7 +6,8 @@ look-alike clutter, blur, noise).  ``--data plain``: drawn like the templates (L
 check only - it flatters appearance matchers.
 
 For each object x perturbation level, the same perturbed poses go to every method: no refinement
-(pose0 itself), gotrack_cv's Refiner with each method in ``--refiners`` and each matcher in
+(pose0 itself), each gotrack_cv refiner in ``--refiners`` (joint: ``Refiner``, pnp:
+``RegistrationRefiner``) with each matcher in
 ``--matchers``, and ``cv2.rapid.Rapid`` used as a refiner.  Prints a markdown table (ADD / ADD-S <
 0.1 d recall, median errors, ok-rate, timings), a speed line (one 224 px registration on the
 50k-triangle mesh) and the issue's targets.
@@ -66,10 +67,14 @@ def summarize(res, model, frames, points, ours):
                 iterations=iters / len(res))
 
 
+#: --refiners name -> refiner class (each called with its own Params(matcher=..., seed=...))
+REFINERS = {"joint": gt.Refiner, "pnp": gt.RegistrationRefiner}
+
+
 def speed(model, camera, frames, matcher, n):
     """Median ms per stage of one 224 px iteration (no hypotheses) from a 5 deg error."""
-    ref = gt.Refiner.create(model, camera, gt.Refiner.Params(method="pnp", matcher=matcher, crop_size=224,
-                                                             iterations=1, hypotheses_deg=0))
+    ref = gt.RegistrationRefiner.create(model, camera, gt.RegistrationRefiner.Params(
+        matcher=matcher, crop_size=224, iterations=1, hypotheses_deg=0))
     rng = np.random.default_rng(1)
     ref.refine(frames[0].bgr, frames[0].pose)  # warm-up
     tms = [ref.refine(f.bgr, perturb_pose(f.pose, rng, 5, 5 * model.diameter / REF_DIAMETER)).timings
@@ -85,7 +90,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=int, default=30, help="frames per object (each is tried at every level)")
     ap.add_argument("--matchers", default="flow", help=f"comma list of {gt.available_matchers()}")
-    ap.add_argument("--refiners", default="joint,pnp", help="comma list of Refiner methods: joint, pnp")
+    ap.add_argument("--refiners", default="joint,pnp", help=f"comma list of {list(REFINERS)}")
     ap.add_argument("--data", default="gap", choices=("gap", "plain"),
                     help="gap: test images drawn differently from the templates (main); plain: drawn alike")
     ap.add_argument("--slow-samples", type=int, help="frames for the matchers after the first one (slower)")
@@ -116,8 +121,8 @@ def main():
         else:
             frames = list(synthetic.make_refinement_samples(model, camera, args.samples, args.seed + k))
         points = model.sample_points(1000)
-        refiners = dict(zip(methods, [NoRefinement()] + [gt.Refiner.create(model, camera, gt.Refiner.Params(
-            method=r, matcher=m, seed=args.seed)) for r, m in ours] + [RapidRefiner(model, camera)]))
+        refiners = dict(zip(methods, [NoRefinement()] + [REFINERS[r].create(model, camera, REFINERS[r].Params(
+            matcher=m, seed=args.seed)) for r, m in ours] + [RapidRefiner(model, camera)]))
         for ref in refiners.values():  # warm-up (one-off model preprocessing is not a refinement's cost)
             ref.refine(frames[0].bgr, frames[0].pose)
         for j, level in enumerate(LEVELS):
@@ -171,8 +176,8 @@ def main():
         "once per level by exactly the stated rotation (random axis, about the object origin) and translation "
         f"(random direction). Translation = level mm x diameter / {REF_DIAMETER:g} mm (diameters: "
         + ", ".join(f"{n} {m.diameter:.0f} mm" for n, (m, _) in objs.items()) + ").",
-        "- Ours: `Refiner` defaults with `method` joint (region + edge fit, 2 registrations, point refit; "
-        "docs/METHOD.md, section Refinement on real photographs) or pnp (224 px crop, 5 iterations, hypotheses "
+        "- Ours: joint = `Refiner` defaults (region + edge fit, 2 registrations, point refit; "
+        "docs/METHOD.md, section Refinement on real photographs); pnp = `RegistrationRefiner` defaults (224 px crop, 5 iterations, hypotheses "
         "at 20 deg when not ok); both return the start pose when not ok. "
         "ok=success: share of samples where `ok` equals ADD < 0.1 d. iters counts hypothesis iterations too.",
         "- Timings are wall-clock and grow with the machine's load (other jobs share the cores; see the load "

@@ -19,7 +19,8 @@ from .core.flow import FlowBackend, available_flows, create_flow, register_flow
 from .core.pnp import PnPParams, solve_pnp
 from .core.registry import Registry
 from .core.timing import Timings
-from .pose.refine import Refiner, RefineResult, Registration
+from .pose.refine import Refiner, RefineResult
+from .pose.register import Registration, RegistrationRefiner, RegistrationResult
 from . import learned  # registers the "onnx" flow backend
 from .tracking.track import TrackerGoTrack, TrackerStats
 from .tracking.multi import MultiTracker

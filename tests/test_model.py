@@ -13,8 +13,8 @@ def test_box_metadata(box):
     np.testing.assert_allclose(box.center, 0, atol=1e-12)
     pts = box.sample_points(500)
     assert pts.shape == (500, 3)
-    # all samples lie on the surface of the box
-    assert np.allclose(np.abs(pts).max(1) / 1.0, np.abs(pts).max(1))
+    # all samples lie on the surface of the box: inside it, and on one of its faces
+    assert (np.abs(pts) <= np.array([50, 35, 25]) + 1e-6).all()
     on_face = np.isclose(np.abs(pts), [50, 35, 25], atol=1e-6).any(1)
     assert on_face.all()
     np.testing.assert_array_equal(pts, box.sample_points(500))  # deterministic
@@ -76,3 +76,37 @@ def test_unit_mistake_warning(box, camera):
     T[2, 3] = 10.0
     with pytest.warns(UserWarning, match="units"):
         box.check_units(T, camera)
+
+
+def test_pose_checks_in_model_and_camera_terms(box, camera):
+    """``check_pose`` refuses a malformed pose or an object behind the camera by name;
+    ``in_view`` is True while the bounding sphere overlaps the image, whatever the side."""
+    from gotrack_cv.core.geometry import pose_from_rvec_tvec
+
+    T = pose_from_rvec_tvec([0.2, 0.1, 0.0], [0, 0, 600.0])
+    np.testing.assert_array_equal(box.check_pose(T), T)
+    assert box.check_pose(T[:3]).shape == (4, 4)
+    with pytest.raises(InvalidInputError, match="pose0: the object is behind the camera"):
+        box.check_pose(pose_from_rvec_tvec([0, 0, 0], [0, 0, -600.0]), "pose0")
+    with pytest.raises(InvalidInputError, match="init_pose"):
+        box.check_pose(np.full((4, 4), np.nan), "init_pose")
+    assert box.in_view(T, camera)
+    f, w = camera.K[0, 0], camera.width
+    r_px = box.radius * f / 600.0
+    for x_px, seen in ((w + 0.9 * r_px, True), (w + 1.1 * r_px, False), (-0.9 * r_px, True), (-1.1 * r_px, False)):
+        P = T.copy()
+        P[0, 3] = (x_px - camera.K[0, 2]) * 600.0 / f   # the centre projects to column x_px
+        assert box.in_view(P, camera) is seen, x_px
+    near = pose_from_rvec_tvec([0, 0, 0], [0, 0, 0.5 * box.radius])   # the camera inside the sphere
+    assert box.in_view(near, camera)
+    assert not box.in_view(pose_from_rvec_tvec([0, 0, 0], [0, 0, -0.5 * box.radius]), camera)
+
+
+def test_textured_means_colour_that_varies(box):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        grey = ObjectModel(box.vertices, box.faces)
+        flat = ObjectModel(box.vertices, box.faces, vertex_colors=np.full((len(box.vertices), 3), 0.3))
+        spotty = ObjectModel(box.vertices, box.faces, vertex_colors=np.random.default_rng(0).random((len(box.vertices), 3)))
+    assert box.textured and spotty.textured
+    assert not grey.textured and not flat.textured

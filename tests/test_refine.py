@@ -1,5 +1,5 @@
-"""Refiner: convergence from known perturbations on rendered scenes (also drawn with a domain gap),
-do no harm, failure as a state."""
+"""Refiner (joint) and RegistrationRefiner (GoTrack's PnP registrations): convergence from known
+perturbations on rendered scenes (also drawn with a domain gap), do no harm, failure as a state."""
 import numpy as np
 import pytest
 
@@ -7,7 +7,7 @@ import gotrack_cv as g
 from gotrack_cv.data.synthetic import make_refinement_samples
 from gotrack_cv.core.errors import InvalidInputError
 from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, translation_error
-from gotrack_cv.pose.refine import Registration
+from gotrack_cv.pose.register import Registration
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +44,7 @@ def test_fit_only_uses_region_and_edges_alone(box, camera, scenes):
 
 @pytest.fixture(scope="module")
 def pnp_refiner(box, camera):
-    return g.Refiner.create(box, camera, g.Refiner.Params(method="pnp"))
+    return g.RegistrationRefiner.create(box, camera)
 
 
 @pytest.mark.parametrize("deg", [5.0, 15.0])
@@ -82,12 +82,16 @@ def test_register_returns_a_typed_registration(pnp_refiner, scenes):
     assert c.points3d.shape[1] == 3 and c.points2d.shape == (len(c), 2) and c.inliers.sum() >= 30
 
 
-@pytest.mark.parametrize("method", ["joint", "pnp"])
+REFINERS = {"joint": lambda m, c: g.Refiner.create(m, c),
+            "pnp": lambda m, c: g.RegistrationRefiner.create(m, c, g.RegistrationRefiner.Params(hypotheses_deg=0))}
+
+
+@pytest.mark.parametrize("method", list(REFINERS))
 def test_do_no_harm_on_an_unrelated_image(method, box, camera, scenes):
     """Started on a photo the object is not in, the refiner returns its start pose, not ok."""
     from gotrack_cv.data.images import background
 
-    ref = g.Refiner.create(box, camera, g.Refiner.Params(method=method, hypotheses_deg=0))
+    ref = REFINERS[method](box, camera)
     img = background(camera.width, camera.height, seed=5, name="coffee")
     for s in scenes[:2]:
         res = ref.refine(img, s.pose)
@@ -129,14 +133,14 @@ def test_poorly_textured_object_converges(grey_blob, camera):
     P = perturb_pose(s.pose, np.random.default_rng(0), 5.0, 3.0)
     pts = grey_blob.sample_points(500)
     for method, max_rot in (("joint", 3.5), ("pnp", 2.0)):
-        res = g.Refiner.create(grey_blob, camera, g.Refiner.Params(method=method)).refine(s.bgr, P)
+        res = (g.Refiner if method == "joint" else g.RegistrationRefiner).create(grey_blob, camera).refine(s.bgr, P)
         assert rotation_error_deg(res.pose, s.pose) < min(max_rot, rotation_error_deg(P, s.pose))
         assert translation_error(res.pose, s.pose) < translation_error(P, s.pose)
         assert adds(res.pose, s.pose, pts) < min(0.02 * grey_blob.diameter, adds(P, s.pose, pts))
         assert res.ok and res.score > res.score_start
     # flow alone (brightness constancy on shading) cannot do it: that is what the shading part adds
-    flow_only = g.Refiner.create(grey_blob, camera, g.Refiner.Params(method="pnp", matcher_kwargs=dict(shading=False),
-                                                                      hypotheses_deg=0))
+    flow_only = g.RegistrationRefiner.create(grey_blob, camera, g.RegistrationRefiner.Params(
+        matcher_kwargs=dict(shading=False), hypotheses_deg=0))
     assert not flow_only.refine(s.bgr, P).ok
 
 
@@ -231,3 +235,38 @@ def test_score_ranks_poses_by_their_error(box, grey_blob, camera):
         assert scores[0] >= 0.9 and scores[0] > scores[1] > scores[2]
         res = ref.refine(s.bgr, perturb_pose(s.pose, rng, 8.0, 5.0))
         assert res.terms is not None and res.terms.contour == res.score
+
+
+def test_each_refiner_takes_only_its_own_params(box, camera):
+    """The two refiners' settings do not mix: the wrong Params is refused by name, and the
+    registrations of the joint refiner use its matcher and crop."""
+    with pytest.raises(TypeError, match="RegistrationRefiner"):
+        g.Refiner.create(box, camera, g.RegistrationRefiner.Params())
+    with pytest.raises(TypeError, match="Refiner"):
+        g.RegistrationRefiner.create(box, camera, g.Refiner.Params())
+    ref = g.Refiner.create(box, camera, g.Refiner.Params(matcher="shading", crop_size=160))
+    assert ref.registrar.params.matcher == "shading" and ref.registrar.params.crop_size == 160
+
+
+def test_registration_refiner_runs_one_registration_per_iteration(pnp_refiner, scenes, monkeypatch):
+    """``iterations`` registrations at most, the first at the start pose (its q there is
+    ``score_start``), no extra registration to score the start."""
+    s = scenes[0]
+    calls = []
+    real = pnp_refiner.register
+    monkeypatch.setattr(pnp_refiner, "register", lambda img, pose, *a, **k: calls.append(pose) or real(img, pose, *a, **k))
+    P = perturb_pose(s.pose, np.random.default_rng(4), 6.0, 4.0)
+    res = pnp_refiner.refine(s.bgr, P, iterations=3)
+    assert len(calls) == res.iterations <= 3
+    np.testing.assert_array_equal(calls[0], P)
+    assert res.ok and 0.0 <= res.score_start < res.score
+
+
+def test_tracker_registers_whatever_refiner_params_it_is_given(box, camera):
+    """``TrackerGoTrack.Params(refiner=Refiner.Params(matcher=...))`` (the README's form) keeps the
+    tracker on GoTrack's registrations with that matcher; it no longer switches its method."""
+    for rp in (g.Refiner.Params(matcher="shading"), g.RegistrationRefiner.Params(matcher="shading")):
+        t = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(refiner=rp))
+        assert type(t.refiner) is g.RegistrationRefiner and t.refiner.params.matcher == "shading"
+    assert g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(
+        refiner=g.Refiner.Params())).refiner.params.hypotheses_deg == 0

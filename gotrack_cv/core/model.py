@@ -14,6 +14,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
 from .errors import InvalidInputError, ModelFileError
+from .geometry import as_pose, transform_points
 from .native import captured_native_output
 
 GREY = 0.5
@@ -80,6 +81,34 @@ class ObjectModel:
     @property
     def has_color(self) -> bool:
         return self.vertex_colors is not None or self.texture is not None
+
+    @property
+    def textured(self) -> bool:
+        """True when the model has a texture image or vertex colours that vary (a uniformly
+        coloured model is a grey CAD model to the matchers: they can only match its shading)."""
+        return self.texture is not None or (self.vertex_colors is not None
+                                            and float(np.ptp(self.vertex_colors, 0).max()) > 0.05)
+
+    def check_pose(self, pose, name: str = "pose") -> np.ndarray:
+        """``pose`` as a validated 4x4 float64 model->camera transform
+        (:func:`~gotrack_cv.core.geometry.as_pose`); raises :class:`InvalidInputError` naming
+        ``name`` also when the object's centre is behind the camera."""
+        T = as_pose(pose, name)
+        z = transform_points(T, self.center)[0, 2]
+        if z <= 0:
+            raise InvalidInputError(f"{name}: the object is behind the camera (z = {z:.4g})")
+        return T
+
+    def in_view(self, pose, camera) -> bool:
+        """True when the object's bounding sphere at ``pose`` overlaps the image of ``camera``
+        (a :class:`~gotrack_cv.core.camera.Camera`); an object around the camera's centre counts
+        when its centre is in front."""
+        c = transform_points(pose, self.center)[0]
+        if c[2] <= self.radius:
+            return bool(c[2] > 0)
+        uv = camera.project(c[None])[0]
+        r = self.radius * camera.K[0, 0] / c[2]
+        return bool(-r < uv[0] < camera.width + r and -r < uv[1] < camera.height + r)
 
     @classmethod
     def load(cls, path, name: str | None = None) -> "ObjectModel":

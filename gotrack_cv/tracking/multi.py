@@ -15,7 +15,7 @@ import warnings
 
 import numpy as np
 
-from ..core.camera import Camera
+from ..core.camera import Camera, as_bgr
 from ..core.errors import GoTrackError, InvalidInputError, InvalidTypeError
 from .f2f import Frame, lk_moves, object_roi, occluded
 from ..core.model import ObjectModel
@@ -56,7 +56,7 @@ class MultiTracker:
         if not isinstance(model, ObjectModel):
             raise InvalidTypeError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
         tracker = TrackerGoTrack(model, self.camera, params or self.params)
-        img, T = tracker.refiner.validate(frame, pose, "pose")
+        img, T = as_bgr(frame, "image", tracker.camera), tracker.model.check_pose(pose)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             model.check_units(T, self.camera)

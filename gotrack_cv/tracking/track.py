@@ -36,7 +36,7 @@ from ..core.model import ObjectModel
 from ..cues.points import PointModality
 from ..fit.optimize import FitParams, fit
 from ..core.pnp import PnPParams, solve_pnp
-from ..pose.refine import Refiner
+from ..pose.register import RegistrationRefiner
 from ..core.render import RaycastRenderer
 from ..cues.edges import EdgeModality, EdgeParams
 from ..pose.estimate import PoseEstimator, validate_box
@@ -83,11 +83,11 @@ class TrackerStats:
                     stage_ms={k: round(v / max(self.frames, 1), 3) for k, v in self.stage_ms.items()})
 
 
-def _default_refiner() -> Refiner.Params:
+def _default_refiner() -> RegistrationRefiner.Params:
     # GoTrack's registration (render -> match -> PnP): measured on the demo's init (5 deg off, textured
     # box), "pnp" refines to 0.3 deg where the joint region + edge fit leaves 7.6; no rotated
     # hypotheses inside a refinement: the tracker spreads its own over lost frames
-    return Refiner.Params(method="pnp", hypotheses_deg=0.0)
+    return RegistrationRefiner.Params(hypotheses_deg=0.0)
 
 
 class TrackerGoTrack:
@@ -130,7 +130,7 @@ class TrackerGoTrack:
         edge_weight: float = 3.0     # weight of the edge cue against the points in the joint fit
         min_score: float = 0.4       # score (edge cue: share of the contour on image edges) for ok
         mode: str = "f2f"            # "f2f" (point tracking) or "refine" (full refinement every frame)
-        refiner: Refiner.Params = field(default_factory=_default_refiner)  # registration settings
+        refiner: RegistrationRefiner.Params = field(default_factory=_default_refiner)  # registration settings (a joint Refiner.Params lends its matcher, crop, PnP)
         init_iterations: int = 5     # registration iterations of init's own refinement
         registration_iterations: int = 2  # refinement iterations per frame in mode "refine"
         budget_ms: float = 30.0      # time budget of an update while lost (re-acquisition is spread over frames)
@@ -138,7 +138,7 @@ class TrackerGoTrack:
         seed: int = 0                # random seed (RANSAC)
 
     def __init__(self, model: ObjectModel, camera: Camera, params: "TrackerGoTrack.Params | None" = None,
-                 refiner: Refiner | None = None):
+                 refiner: RegistrationRefiner | None = None):
         self.params = p = params or TrackerGoTrack.Params()
         if p.mode not in ("f2f", "refine"):
             raise InvalidInputError(f"mode: expected 'f2f' or 'refine', got {p.mode!r}")
@@ -149,7 +149,9 @@ class TrackerGoTrack:
                                     f"{p.n_points}/{p.min_points}")
         if p.budget_ms <= 0:
             raise InvalidInputError(f"budget_ms: expected a positive time budget, got {p.budget_ms}")
-        self.refiner = refiner or Refiner(model, camera, p.refiner)
+        rp = p.refiner if isinstance(p.refiner, RegistrationRefiner.Params) else replace(
+            _default_refiner(), **p.refiner.registration_settings())  # the method stays GoTrack's registration
+        self.refiner = refiner or RegistrationRefiner(model, camera, rp)
         self.model, self.camera = self.refiner.model, self.refiner.camera
         rr = self.refiner.renderer
         self.caster = rr if isinstance(rr, RaycastRenderer) else RaycastRenderer(self.model)
@@ -200,7 +202,7 @@ class TrackerGoTrack:
             if self.estimator is None:
                 self.estimator = PoseEstimator.create(self.model, self.camera)
             pose = self.estimator.estimate(image, pose).pose
-        img, T = self.refiner.validate(image, pose, "pose")
+        img, T = as_bgr(image, "image", self.camera), self.model.check_pose(pose)
         if not from_box:  # the estimator's pose is in the mesh's units: no m-vs-mm question about a box
             self.model.check_units(T, self.camera)
         self._initialized = True
@@ -221,14 +223,14 @@ class TrackerGoTrack:
 
     def _init_registration(self, frame: Frame, T):
         """Up to ``init_iterations`` registration steps from ``T`` (GoTrack's render -> match -> PnP,
-        whatever ``Refiner.Params.method`` says): (best trusted pose or None, its q)."""
+        the tracker's :class:`~gotrack_cv.pose.register.RegistrationRefiner`): (best trusted pose or None, its q)."""
         best, best_q, cur = None, 0.0, T
         for _ in range(self.params.init_iterations):
             try:
                 reg = self.refiner.register(frame.bgr, cur)
             except InvalidInputError:  # the estimate went behind the camera
                 break
-            if reg.pose is None or not self.refiner.in_view(reg.pose):
+            if reg.pose is None or not self.model.in_view(reg.pose, self.camera):
                 break
             if reg.q > best_q and self._trusted(reg.q, int(reg.correspondences.inliers.sum())):
                 best, best_q = reg.pose, float(reg.q)
@@ -340,7 +342,7 @@ class TrackerGoTrack:
         st.add("edges", (t2 - t1) * 1e3)
         st.add("f2f_fit", (t3 - t2) * 1e3)
         ratio = float(inl.sum() / max(n_vis, 1))
-        if inl.sum() < p.min_points or ratio < p.tau_i or not self.refiner.in_view(pose):
+        if inl.sum() < p.min_points or ratio < p.tau_i or not self.model.in_view(pose, self.camera):
             return self._lose(ratio)
         keep = np.flatnonzero(use)[inl]
         self.tracks = tr.moved(keep, moved)
@@ -410,7 +412,7 @@ class TrackerGoTrack:
         tr = self.tracks
         err = PointModality(self.camera.K, tr.X, pinhole_pixels(self.camera, tr.x)).errors(new) \
             if new is not None and len(tr) else np.zeros(0)
-        if (new is None or not self._trusted(q, n_in) or not self.refiner.in_view(new) or not len(err)
+        if (new is None or not self._trusted(q, n_in) or not self.model.in_view(new, self.camera) or not len(err)
                 or np.median(err) > p.consistency_px):
             # an object the registration cannot see (e.g. a grey model of a textured object) is
             # asked less and less often: the interval doubles, up to 8 x register_every
@@ -428,7 +430,7 @@ class TrackerGoTrack:
         self.stats.registrations += 1
         self.stats.add("refine", (time.perf_counter() - t0) * 1e3)
         self._registered_now = True
-        if res.score >= self.refiner.params.min_score and self.refiner.in_view(res.pose):
+        if res.score >= self.refiner.params.min_q and self.model.in_view(res.pose, self.camera):
             self.pose = self.last_good = res.pose
             self.score = float(res.score)
         else:
@@ -446,7 +448,7 @@ class TrackerGoTrack:
             if good.sum() >= need:
                 fit_ = solve_pnp(tr.X[good], pinhole_pixels(self.camera, moved[good]), self.camera.K,
                                  PnPParams(threshold=p.threshold), self.rng)
-                if fit_.ok and fit_.inliers.sum() >= need and self.refiner.in_view(fit_.pose):
+                if fit_.ok and fit_.inliers.sum() >= need and self.model.in_view(fit_.pose, self.camera):
                     keep = np.flatnonzero(good)[fit_.inliers]
                     self.stats.reacquisitions += 1
                     self._restart(frame, fit_.pose, tr.moved(keep, moved))
@@ -468,7 +470,7 @@ class TrackerGoTrack:
             ms = (time.perf_counter() - ts) * 1e3
             self._step_ms = ms if not self._step_ms else 0.5 * (self._step_ms + ms)
             self.score = max(self.score, q) if new is not None else self.score
-            if new is None or not self.refiner.in_view(new):
+            if new is None or not self.model.in_view(new, self.camera):
                 continue
             if self._trusted(q, n_in) and rotation_error_deg(new, hyp) < 2.0:
                 self.stats.reacquisitions += 1
