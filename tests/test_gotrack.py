@@ -1,0 +1,80 @@
+"""The GoTrack network (issue 20): training pairs with exact flow, the decoder's contract, the matcher
+and its use as the refiner's registration."""
+import numpy as np
+import pytest
+
+from gotrack_cv.core.camera import Camera
+from gotrack_cv.core.errors import ModelFileError
+from gotrack_cv.core.render import RaycastRenderer
+from gotrack_cv.data.domain_gap import Gap
+from gotrack_cv.data.meshes import textured_box
+from gotrack_cv.data.pairs import PairGenerator, PairParams
+from gotrack_cv.learned import dinov2
+from gotrack_cv.learned.gotrack import DECODER_CONTRACT, DECODER_FILE, GoTrackNet
+from gotrack_cv.learned.onnx import shipped_model
+from test_learned import node, save_model
+
+DINO = dinov2.model_path()  # resolved before conftest redirects the cache (see test_dinov2.py)
+DECODER = shipped_model(DECODER_FILE)
+needs_net = pytest.mark.skipif(not DINO.is_file(), reason=f"DINOv2 not fetched: run `{dinov2.FETCH_COMMAND}`")
+
+
+@pytest.fixture(scope="module")
+def box():
+    return textured_box(seed=3)
+
+
+def easy_params(**kw):
+    """Pairs without occluders, clutter or camera effects beyond the albedo / light gap."""
+    return PairParams(occlusion=0.0, clutter=0, grey_camera=0.0, jpeg=(95, 95), max_rot_deg=12.0,
+                      diameter_px=(150.0, 160.0), gap=Gap(clutter=0, blur=0, noise=0, hue_deg=0, saturation=0,
+                                                          albedo_gain=0, specular=0, light_color=0,
+                                                          white_balance=0), **kw)
+
+
+def test_pairs_are_deterministic_and_their_flow_is_exact(box):
+    """A pair is a function of (seed, index); following the flow from a visible template pixel
+    lands on the same surface point: the model rendered (like the template) at the true pose
+    shows the template's colour there, which it does not without the flow."""
+    gen = PairGenerator([box], easy_params(), seed=5)
+    k = next(i for i in range(20) if gen.pair(i).rot_deg > 9)
+    a, b = gen.pair(k), gen.pair(k)
+    assert np.array_equal(a.crop, b.crop) and np.array_equal(a.flow, b.flow)
+    assert not np.array_equal(gen.pair(k + 1).crop, a.crop)
+    cam = Camera(a.K, a.crop.shape[1], a.crop.shape[0])
+    gt = RaycastRenderer(box).render(a.pose_gt, cam)
+    ys, xs = np.nonzero(a.visible)
+    assert len(ys) > 0.5 * a.template_mask.sum()
+    uc = np.stack([xs, ys], 1) + a.flow[ys, xs]
+    xi, yi = np.round(uc).astype(int).T
+    diff_flow = np.abs(a.template[ys, xs].astype(int) - gt.bgr[yi, xi].astype(int)).mean(1)
+    diff_none = np.abs(a.template[ys, xs].astype(int) - gt.bgr[ys, xs].astype(int)).mean(1)
+    assert diff_flow.mean() < 4 and diff_none.mean() > 2.5 * diff_flow.mean()
+    assert np.abs(a.flow).max() > 3  # the start pose is off
+
+
+def _decoder(path, inputs, outputs):
+    """A graph with these (name, shape) float32 inputs and outputs (outputs copy the last input)."""
+    save_model(path, [node("Identity", [inputs[-1][0]], n) for n, _ in outputs], inputs, outputs)
+
+
+def test_decoder_contract_errors_name_the_file_and_the_contract(tmp_path):
+    with pytest.raises(ModelFileError) as e:
+        GoTrackNet(tmp_path / "missing.onnx", encoder=object())
+    assert "missing.onnx" in str(e.value) and DECODER_CONTRACT in str(e.value)
+    bad = tmp_path / "bad.onnx"
+    _decoder(bad, [("template", ["N", 384, 12, 12]), ("crop_tokens", ["N", 384, 12, 12]),
+                   ("template_mask", ["N", 1, 168, 168])],
+             [("flow", ["N", 1, 168, 168]), ("visibility_logits", ["N", 1, 168, 168]),
+              ("certainty_logits", ["N", 1, 168, 168])])
+    with pytest.raises(ModelFileError) as e:
+        GoTrackNet(bad, encoder=object())
+    assert "bad.onnx" in str(e.value) and "template_tokens" in str(e.value)
+    wrong_channels = tmp_path / "channels.onnx"
+    _decoder(wrong_channels, [("template_tokens", ["N", 768, 12, 12]), ("crop_tokens", ["N", 384, 12, 12]),
+                              ("template_mask", ["N", 1, 168, 168])],
+             [("flow", ["N", 2, 168, 168]), ("visibility_logits", ["N", 1, 168, 168]),
+              ("certainty_logits", ["N", 1, 168, 168])])
+    with pytest.raises(ModelFileError) as e:
+        GoTrackNet(wrong_channels, encoder=object())
+    assert "'template_tokens' has shape" in str(e.value)
