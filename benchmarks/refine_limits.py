@@ -87,12 +87,12 @@ def main():
             res = ref.refine(img, T0)
             j = ref.joint                                 # its statistics: learned at T0 by refine()
             row = dict(deg=d, start=success(T0), final=success(res.pose), ok=res.ok, reason=res.reason, q=res.score,
-                       region=j.region.score(img, res.pose), interior=j.edges.interior_score(res.pose) or 0.0,
+                       region=j.region.score(j.frame, res.pose), interior=j.edges.interior_score(j.frame, res.pose) or 0.0,
                        chamfer=chamfer_score(renderers[t.obj_id], camera, dts[t.im_id], res.pose),
-                       fit=success(j.run(img, T0)))
-            j.start(img, T0)
-            j.region.start(img, t.pose_gt)                # the oracle: only the colour statistics change
-            row["fit_oracle"] = success(j.run(img, T0))
+                       fit=success(j.run(T0)))
+            frame = j.start(img, T0)
+            j.region.start(frame, t.pose_gt)              # the oracle: only the colour statistics change
+            row["fit_oracle"] = success(j.run(T0))
             rows.append(row)
     pct = lambda v: f"{100 * np.mean(v):.1f}"  # noqa: E731
     fa = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731

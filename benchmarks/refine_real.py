@@ -101,9 +101,9 @@ def untextured(model: gt.ObjectModel) -> gt.ObjectModel:
 TERMS = ("contour", "region", "interior")
 
 
-def score_terms(refiner, image, pose) -> dict:
-    """Every candidate score term of the joint refiner at ``pose`` (its statistics are those
-    learned at the start pose of the refinement that just ran), whatever the refiner's own
+def score_terms(refiner, pose) -> dict:
+    """Every candidate score term of the joint refiner at ``pose`` in the image of its last refinement (statistics
+    learned at its start pose), whatever the refiner's own
     ``score_weights``: contour orientation agreement, region score, interior edge score (None for
     models without texture edges).  Empty for other methods."""
     if not isinstance(refiner, gt.Refiner):
@@ -111,8 +111,8 @@ def score_terms(refiner, image, pose) -> dict:
     joint = refiner.joint
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return dict(contour=joint.contour_agreement(pose), region=joint.region.score(image, pose),
-                    interior=joint.edges.interior_score(pose))
+        return dict(contour=joint.contour_agreement(pose), region=joint.region.score(joint.frame, pose),
+                    interior=joint.edges.interior_score(joint.frame, pose))
 
 
 def depth_corrected(pose, gt_pose, center):
@@ -218,7 +218,7 @@ def main():
                     t0 = time.perf_counter()
                     res.append(ref.refine(images[t.im_id], p0))
                     ms.append((time.perf_counter() - t0) * 1e3)
-                    terms.append(score_terms(ref, images[t.im_id], res[-1].pose))   # untimed
+                    terms.append(score_terms(ref, res[-1].pose))   # untimed
                     bar.update()
                 rows.append(dict(variant=variant, level=level, method=method,
                                  **evaluate(res, ms, targets, models, camera, points, terms)))

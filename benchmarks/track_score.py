@@ -64,8 +64,7 @@ def perturbed(model, camera, bgr, poses, seed):
         if roi is None:
             out.append((0.0, cm_deg_success(P, T)))
             continue
-        check.set_image(Frame(img, camera).grey, roi)
-        out.append((check.score(P), cm_deg_success(P, T)))
+        out.append((check.score(Frame(Frame(img, camera).grey, camera, roi=roi), P), cm_deg_success(P, T)))
     return np.array(out, float)
 
 

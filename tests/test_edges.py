@@ -4,6 +4,7 @@ import pytest
 
 import gotrack_cv as g
 from gotrack_cv.data.domain_gap import Gap, make_gap_samples
+from gotrack_cv.cues.base import Frame
 from gotrack_cv.cues.edges import EdgeModality
 from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, translation_error
 from gotrack_cv.fit.optimize import FitParams, fit
@@ -30,10 +31,10 @@ def test_edge_fit_converges_across_the_gap(gap_frames, box, camera):
     rng = np.random.default_rng(4)
     for f in gap_frames:
         P = perturb_pose(f.pose, rng, 4.0, 4.0)
-        edges.set_image(f.bgr)
+        frame = Frame(f.bgr, camera)
         pose = P
         for s in (4, 2, 1):
-            assert edges.prepare(pose, s) > 50
+            assert edges.prepare(frame, pose, s) > 50
             pose = fit([edges], pose, box.center, box.diameter,
                        FitParams(iterations=3, step_rot=1000.0, step_trans=2e4)).pose
         assert rotation_error_deg(pose, f.pose) < 0.6 * rotation_error_deg(P, f.pose)
@@ -43,10 +44,34 @@ def test_edge_fit_converges_across_the_gap(gap_frames, box, camera):
 def test_scores_peak_at_the_true_pose(gap_frames, box, grey_blob, camera):
     edges = EdgeModality(box, camera)
     f = gap_frames[1]
-    edges.set_image(f.bgr)
+    frame = Frame(f.bgr, camera)
     off = perturb_pose(f.pose, np.random.default_rng(2), 10.0, 8.0)
-    assert edges.score(f.pose) > edges.score(off) + 0.2
-    assert edges.interior_score(f.pose) > edges.interior_score(off)
+    assert edges.score(frame, f.pose) > edges.score(frame, off) + 0.2
+    assert edges.interior_score(frame, f.pose) > edges.interior_score(frame, off)
     grey = EdgeModality(grey_blob, camera)
-    grey.set_image(f.bgr)
-    assert grey.interior_score(f.pose) is None  # no texture edges: no interior evidence either way
+    assert grey.interior_score(frame, f.pose) is None  # no texture edges: no interior evidence either way
+
+
+def test_every_cue_takes_the_same_calls(gap_frames, box, camera):
+    """Region, edges and points behind one interface: ``prepare(frame, pose, scale)`` -> how many
+    residuals, ``residuals(pose)``, ``score(frame, pose)`` in [0, 1] and higher at the true pose;
+    one :class:`Frame` validates the image once for all of them."""
+    from gotrack_cv.core.geometry import transform_points
+    from gotrack_cv.cues.points import PointModality
+    from gotrack_cv.cues.region import RegionModality, RegionParams
+
+    f = gap_frames[0]
+    frame = Frame(f.bgr, camera)
+    assert frame.bgr is frame.image and frame.grey.shape == f.bgr.shape[:2]
+    off = perturb_pose(f.pose, np.random.default_rng(3), 8.0, 6.0)
+    X = box.sample_points(200)
+    region = RegionModality(box, camera, RegionParams(viewpoints=300))
+    region.start(frame, f.pose)
+    cues = [region, EdgeModality(box, camera), PointModality(camera.K, X, camera.project(transform_points(f.pose, X)))]
+    for cue in cues:
+        assert cue.prepare(frame, off, 2) > 20, type(cue).__name__
+        r = cue.residuals(off)
+        assert len(r) and np.isfinite(r.J).all() and (r.w >= 0).all()
+        assert 0.0 <= cue.score(frame, off) < cue.score(frame, f.pose) <= 1.0, type(cue).__name__
+    grey = Frame(frame.grey, camera)
+    assert grey.image is frame.grey and grey.bgr.shape == f.bgr.shape

@@ -230,7 +230,7 @@ def test_score_ranks_poses_by_their_error(box, grey_blob, camera):
     rng = np.random.default_rng(7)
     for s in make_gap_samples(box, camera, n=2, seed=6, others=(grey_blob,)):
         ref.joint.start(s.bgr, s.pose)
-        scores = [ref.joint.score(s.bgr, perturb_pose(s.pose, rng, deg, deg * 0.6) if deg else s.pose)
+        scores = [ref.joint.score(perturb_pose(s.pose, rng, deg, deg * 0.6) if deg else s.pose)
                   for deg in (0.0, 10.0, 25.0)]
         assert scores[0] >= 0.9 and scores[0] > scores[1] > scores[2]
         res = ref.refine(s.bgr, perturb_pose(s.pose, rng, 8.0, 5.0))

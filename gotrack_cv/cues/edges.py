@@ -31,7 +31,7 @@ from ..core.imgops import sample_bilinear
 from ..core.errors import InvalidInputError
 from ..core.geometry import invert, transform_points
 from ..core.model import ObjectModel
-from .base import Modality, Residuals, projection_jacobian
+from .base import Frame, Modality, Residuals, as_frame, projection_jacobian
 from ..core.render import Light, RaycastRenderer
 from .viewpoints import sparse_views
 
@@ -65,9 +65,10 @@ class EdgeModality(Modality):
     """Silhouette-contour-to-image-edge residuals for :func:`gotrack_cv.fit.optimize.fit`.
 
     >>> edges = EdgeModality(model, camera)
-    >>> edges.set_image(image, edges.roi_around(pose, 40))   # BGR or grey
-    >>> edges.prepare(pose, scale=4)     # contour samples at pose, search lines 4 px apart
+    >>> frame = Frame(image, camera, roi=edges.roi_around(pose, 40))   # BGR or grey; gradients in the roi
+    >>> edges.prepare(frame, pose, scale=4)   # contour samples at pose, search lines 4 px apart
     >>> fit([edges], pose, model.center, model.diameter)
+    >>> edges.score(frame, pose)
     """
 
     def __init__(self, model: ObjectModel, camera: Camera, params: EdgeParams | None = None,
@@ -81,30 +82,30 @@ class EdgeModality(Modality):
         self.renderer = (renderer or RaycastRenderer(model)) if p.contour == "render" else None
         self.normals = np.zeros((0, 2))    # "render": outward 2D normals at the prepared pose
         self._albedo: RaycastRenderer | None = None    # unshaded renderer of interior_score, built on first use
-        self._grads: dict = {}
-        self._image = None
-        self._offset = np.zeros(2)         # image px of the gradient images' top-left corner
+        self.frame: Frame | None = None    # the frame of the last prepare (residuals search its edges)
         self.X = np.zeros((0, 3))          # contour samples, model coordinates
         self.N = np.zeros((0, 3))          # their outward 3D normals, model coordinates
         self.scale = 1.0
 
     # -- image side ---------------------------------------------------------------------------------
-    def set_image(self, image: np.ndarray, roi=None) -> None:
-        """Use ``image`` (validated BGR or grey uint8 of the camera's size) for the next fits;
-        ``roi`` (x0, y0, x1, y1) limits the gradient images to that box (lookups outside it see no
-        edge)."""
-        H, W = image.shape[:2]
-        x0, y0, x1, y1 = (0, 0, W, H) if roi is None else (int(max(0, roi[0])), int(max(0, roi[1])),
-                                                              int(min(W, roi[2])), int(min(H, roi[3])))
-        if x1 - x0 < 4 or y1 - y0 < 4:
-            x0, y0, x1, y1 = 0, 0, W, H
-        self._image, self._grads = image[y0:y1, x0:x1], {}
-        self._offset = np.array([x0, y0], np.float64)
+    @staticmethod
+    def _roi_image(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """``frame.image`` (BGR or grey, as given) cut to ``frame.roi`` (lookups outside it see no
+        edge; a box under 4 px: the whole image), and (2,) image px of its top-left corner."""
+        got = frame.cache.get("edges_roi")
+        if got is None:
+            H, W = frame.image.shape[:2]
+            roi = frame.roi
+            x0, y0, x1, y1 = (0, 0, W, H) if roi is None else (int(max(0, roi[0])), int(max(0, roi[1])),
+                                                                  int(min(W, roi[2])), int(min(H, roi[3])))
+            if x1 - x0 < 4 or y1 - y0 < 4:
+                x0, y0, x1, y1 = 0, 0, W, H
+            got = frame.cache["edges_roi"] = frame.image[y0:y1, x0:x1], np.array([x0, y0], np.float64)
+        return got
 
-    @property
-    def offset(self) -> np.ndarray:
-        """(2,) image px of the gradient images' top-left corner (the ``roi`` of :meth:`set_image`)."""
-        return self._offset
+    def offset(self, frame: Frame) -> np.ndarray:
+        """(2,) image px of the top-left corner of ``frame``'s gradient images (its ``roi``)."""
+        return self._roi_image(frame)[1]
 
     def roi_around(self, pose: np.ndarray, extra_px: float) -> tuple:
         """(x0, y0, x1, y1) image box of the object's bounding sphere at ``pose`` plus ``extra_px``."""
@@ -113,29 +114,30 @@ class EdgeModality(Modality):
         r = self.model.radius * self.camera.K[0, 0] / max(c[2], 1e-9) * 1.2 + extra_px
         return uv[0] - r, uv[1] - r, uv[0] + r + 1, uv[1] + r + 1
 
-    def gradients(self, scale: float) -> np.ndarray:
-        """(H, W, 2) float32 gradient (colour: per pixel the channel with the largest magnitude)
-        of the image blurred for ``scale`` (grey at scale 1: unblurred), normalised so that a step
-        edge of height h peaks at about h."""
-        key = round(float(scale), 3)
-        g = self._grads.get(key)
-        if g is None and self._image.ndim == 2 and scale <= 1.0:
+    def gradients(self, frame: Frame, scale: float) -> np.ndarray:
+        """(H, W, 2) float32 gradient over ``frame``'s roi (colour: per pixel the channel with the
+        largest magnitude) of the image blurred for ``scale`` (grey at scale 1: unblurred),
+        normalised so that a step edge of height h peaks at about h; kept in ``frame.cache``."""
+        key = ("edges_grad", round(float(scale), 3))
+        g = frame.cache.get(key)
+        image = self._roi_image(frame)[0]
+        if g is None and image.ndim == 2 and scale <= 1.0:
             # grey at full resolution (the tracker): OpenCV's fused 3x3 Sobel on uint8, no blur;
             # a step edge of height h peaks at 4 h, hence the 1/4
-            gx, gy = cv2.spatialGradient(np.ascontiguousarray(self._image))
-            g = self._grads[key] = np.dstack([gx, gy]).astype(np.float32) * 0.25
+            gx, gy = cv2.spatialGradient(np.ascontiguousarray(image))
+            g = frame.cache[key] = np.dstack([gx, gy]).astype(np.float32) * 0.25
         if g is None:
-            img = self._image.astype(np.float32)
+            img = image.astype(np.float32)
             sigma = max(0.8, 0.6 * scale)
             img = cv2.GaussianBlur(img, (0, 0), sigma)
             norm = np.sqrt(2 * np.pi * (sigma ** 2 + 0.5)) / 8.0   # Sobel /8 = derivative; peak of a blurred step
             gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3) * norm
             gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3) * norm
             if gx.ndim == 2:
-                g = self._grads[key] = np.dstack([gx, gy])
+                g = frame.cache[key] = np.dstack([gx, gy])
                 return g
             best = np.argmax(gx * gx + gy * gy, axis=2)[..., None]
-            g = self._grads[key] = np.concatenate([np.take_along_axis(gx, best, 2),
+            g = frame.cache[key] = np.concatenate([np.take_along_axis(gx, best, 2),
                                                    np.take_along_axis(gy, best, 2)], axis=2)
         return g
 
@@ -187,8 +189,10 @@ class EdgeModality(Modality):
         n = step / np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-12)
         return P, np.nan_to_num(uv), np.nan_to_num(n)
 
-    def prepare(self, pose: np.ndarray, scale: float = 1.0) -> int:
-        """Contour samples at ``pose`` for search lines ``scale`` px apart; returns their count."""
+    def prepare(self, frame: Frame, pose: np.ndarray, scale: float = 1.0) -> int:
+        """Contour samples at ``pose`` for search lines ``scale`` px apart in ``frame`` (a
+        :class:`~gotrack_cv.cues.base.Frame`; an image: whole-image gradients); returns their count."""
+        self.frame = as_frame(frame, self.camera)
         if self.views is None:
             self.X, _, self.normals = self._rendered_contour(pose, scale)
         else:
@@ -204,15 +208,15 @@ class EdgeModality(Modality):
         return self._project(pose, self.X, self.N)
 
     # -- correspondence search ------------------------------------------------------------------------
-    def search(self, uv: np.ndarray, normals: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    def search(self, frame: Frame, uv: np.ndarray, normals: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance (px, along the normal) from each of ``uv`` (N, 2) to the nearest
-        qualifying image edge on its search line, and whether one was found (N,) bool."""
+        qualifying edge of ``frame`` on its search line, and whether one was found (N,) bool."""
         p = self.params
         if not len(uv):
             return np.zeros(0), np.zeros(0, bool)
-        g = self.gradients(scale)
+        g = self.gradients(frame, scale)
         offs = np.arange(-p.search, p.search + 1) * scale                       # (S,)
-        q = uv[:, None, :] - self._offset + offs[None, :, None] * normals[:, None, :]   # (N, S, 2)
+        q = uv[:, None, :] - self.offset(frame) + offs[None, :, None] * normals[:, None, :]   # (N, S, 2)
         s = sample_bilinear(g, q[..., 0].ravel(), q[..., 1].ravel(), cv2.BORDER_CONSTANT).reshape(
             len(uv), len(offs), 2)
         along = np.abs((s * normals[:, None, :]).sum(2))                         # |g . n|
@@ -234,12 +238,12 @@ class EdgeModality(Modality):
         return (offs[k] + np.clip(sub, -0.5, 0.5) * scale), found
 
     def residuals(self, pose: np.ndarray) -> Residuals:
-        if not len(self.X) or self._image is None:
+        if not len(self.X) or self.frame is None:
             return Residuals.empty()
         p = self.params
         P, uv, n = self._samples_at(pose)
         front = P[:, 2] > 1e-6
-        d, found = self.search(uv, n, self.scale)
+        d, found = self.search(self.frame, uv, n, self.scale)
         sigma = p.sigma_px * self.scale
         r = np.where(found, -d, 0.0) / sigma                          # n . (uv - edge), edge = uv + d n
         c = pose[:3, :3] @ self.model.center + pose[:3, 3]
@@ -251,13 +255,13 @@ class EdgeModality(Modality):
             w *= 100.0 / max(len(r), 1)
         return Residuals(r, J, w)
 
-    def interior_score(self, pose: np.ndarray) -> float | None:
+    def interior_score(self, frame: Frame, pose: np.ndarray) -> float | None:
         """Share in [0, 1] of the model's own texture edges (albedo steps at least 3 px inside the
         silhouette) at ``pose`` that the image repeats: an image edge of at least ``min_contrast``
-        there whose orientation is within ``orient_deg`` / 2 (either polarity).  Orientation, not
+        of ``frame`` there whose orientation is within ``orient_deg`` / 2 (either polarity).  Orientation, not
         colour, is compared, so a render-to-photo gap matters little.  None when the model shows
         fewer than ``min_interior`` such edge pixels there (e.g. an untextured CAD model)."""
-        p = self.params
+        p, frame = self.params, as_frame(frame, self.camera)
         if self._albedo is None:
             self._albedo = RaycastRenderer(self.model, light=Light(ambient=1.0, diffuse=0.0))
         r = self._albedo.render(pose, self.camera, roi=True)
@@ -276,18 +280,17 @@ class EdgeModality(Modality):
         if sel.sum() < p.min_interior:
             return None
         yy, xx = np.nonzero(sel)
-        g = sample_bilinear(self.gradients(1.0), xx + x0 - self._offset[0], yy + y0 - self._offset[1],
-                            cv2.BORDER_CONSTANT)
+        o = self.offset(frame)
+        g = sample_bilinear(self.gradients(frame, 1.0), xx + x0 - o[0], yy + y0 - o[1], cv2.BORDER_CONSTANT)
         t = np.stack([tx[sel], ty[sel]], 1) / tm[sel, None]
         gm = np.linalg.norm(g, axis=1)
         cos = np.abs((g * t).sum(1)) / np.maximum(gm, 1e-6)
         return float(((cos >= np.cos(np.radians(p.orient_deg / 2))) & (gm >= 0.5 * p.min_contrast)).mean())
 
-    def score(self, pose: np.ndarray) -> float:
-        """Share in [0, 1] of the silhouette's contour samples at ``pose`` that have an image edge
-        within ``score_px`` along their normal (0 when the object is not in view)."""
-        if self._image is None:
-            return 0.0
+    def score(self, frame: Frame, pose: np.ndarray) -> float:
+        """Share in [0, 1] of the silhouette's contour samples at ``pose`` that have an edge of
+        ``frame`` within ``score_px`` along their normal (0 when the object is not in view)."""
+        frame = as_frame(frame, self.camera)
         if self.views is None:
             _, uv, n = self._rendered_contour(pose, 1.0)
         else:
@@ -295,5 +298,5 @@ class EdgeModality(Modality):
             _, uv, n = self._project(pose, X, N)
         if not len(uv):
             return 0.0
-        d, found = self.search(uv, n, 1.0)
+        d, found = self.search(frame, uv, n, 1.0)
         return float((found & (np.abs(d) <= self.params.score_px)).mean())

@@ -5,7 +5,7 @@ import numpy as np
 
 from ..core.errors import InvalidInputError
 from ..core.pnp import reprojection_errors
-from .base import Modality, Residuals, huber_weights, projection_jacobian
+from .base import Frame, Modality, Residuals, huber_weights, projection_jacobian
 
 
 class PointModality(Modality):
@@ -22,6 +22,16 @@ class PointModality(Modality):
         self.pw = np.ones(len(self.X)) if weights is None else np.asarray(weights, np.float64).reshape(-1)
         self.sigma, self.huber, self.weight = float(sigma_px), float(huber_px), float(weight)
         self.center = np.zeros(3)  # set by fit(): the object centre in model coordinates
+
+    def prepare(self, frame: Frame, pose, scale: float = 1.0) -> int:
+        """Nothing to prepare (the correspondences are the image evidence); the point count."""
+        return len(self.X)
+
+    def score(self, frame: Frame, pose) -> float:
+        """Weighted share in [0, 1] of the correspondences that ``pose`` reprojects within
+        ``huber_px`` (0 without correspondences)."""
+        total = self.pw.sum()
+        return float(self.pw[self.errors(pose) <= self.huber].sum() / total) if total > 0 else 0.0
 
     def errors(self, pose) -> np.ndarray:
         """(N,) reprojection error in px at ``pose`` (inf behind the camera)."""

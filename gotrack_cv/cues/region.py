@@ -24,12 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.camera import Camera, as_bgr
+from ..core.camera import Camera
 from ..core.crop import VirtualCrop, make_crop
 from ..core.errors import InvalidInputError
 from ..core.geometry import transform_points
 from ..core.model import ObjectModel
-from .base import Modality, Residuals, huber_weights, projection_jacobian
+from .base import Frame, Modality, Residuals, as_frame, huber_weights, projection_jacobian
 from .viewpoints import sparse_views
 
 BINS_BITS = 4          # 16 bins per colour channel (ICG's default): 4096-bin joint BGR histograms
@@ -79,9 +79,10 @@ class RegionModality(Modality):
     """ICG-style region cue for one object (see the module docstring).
 
     >>> region = RegionModality(model, camera)
-    >>> region.start(image, pose)              # learn colour statistics at a trusted pose
-    >>> pose = fit_region(region, image, pose0)  # gotrack_cv.fit.joint; or prepare() + fit([region, ...])
-    >>> region.score(image, pose)              # in [0, 1]: how well inside and outside differ
+    >>> frame = Frame(image, camera)           # gotrack_cv.cues.base.Frame (a raw image works too)
+    >>> region.start(frame, pose)              # learn colour statistics at a trusted pose
+    >>> pose = fit_region(region, frame, pose0)  # gotrack_cv.fit.joint; or prepare() + fit([region, ...])
+    >>> region.score(frame, pose)              # in [0, 1]: how well inside and outside differ
     """
 
     Params = RegionParams
@@ -177,10 +178,11 @@ class RegionModality(Modality):
             out.append(h / max(h.sum(), 1.0))
         return out
 
-    def start(self, image, pose) -> bool:
-        """Learn the foreground/background histograms at ``pose`` (replaces any previous ones);
+    def start(self, frame: Frame, pose) -> bool:
+        """Learn the foreground/background histograms at ``pose`` in ``frame`` (a
+        :class:`~gotrack_cv.cues.base.Frame` or an image; replaces any previous statistics);
         False when the object is out of view there."""
-        img = as_bgr(image, "image", self.camera)
+        img = as_frame(frame, self.camera).bgr
         ln = self._lines_at(pose)
         if ln is None:
             return False
@@ -193,12 +195,12 @@ class RegionModality(Modality):
         return ((hf + 1e-6) / (hf + hb + 2e-6)).astype(np.float32)
 
     # -- correspondence lines -------------------------------------------------------------------------
-    def prepare(self, image, pose, scale: int = 1) -> int:
-        """Correspondence lines at ``pose`` with segments of ``scale`` crop px; returns the number
-        of usable lines (0 when the object is out of view).  Without learned statistics (``start``),
-        they are learned at ``pose`` first."""
+    def prepare(self, frame: Frame, pose, scale: float = 1) -> int:
+        """Correspondence lines at ``pose`` in ``frame`` with segments of ``scale`` crop px (rounded
+        to an integer); returns the number of usable lines (0 when the object is out of view).
+        Without learned statistics (``start``), they are learned at ``pose`` first."""
         p = self.params
-        img = as_bgr(image, "image", self.camera)
+        img = as_frame(frame, self.camera).bgr
         self.lines = ln = self._lines_at(pose)
         if ln is None:
             return 0
@@ -207,7 +209,7 @@ class RegionModality(Modality):
             self.hist_f, self.hist_b = self._histograms(bins, ln)
         F, D = p.function_length, p.distribution_length
         L = F + D - 1
-        s = max(int(scale), 1)
+        s = max(int(round(scale)), 1)
         offsets = np.arange(L * s) + 0.5 - L * s / 2
         v, inside = self._sample(bins, ln.c, ln.n, offsets)
         pf = self._pf_lut(self.hist_f, self.hist_b)[v]
@@ -251,12 +253,12 @@ class RegionModality(Modality):
         r = (delta - ln.mean) / ln.sigma
         return Residuals(r, J / ln.sigma[:, None], huber_weights(r, self.params.huber))
 
-    def score(self, image, pose) -> float:
+    def score(self, frame: Frame, pose) -> float:
         """Mean over contour lines of (foreground probability inside - outside), ``score_px``
         crop px on each side, clipped to [0, 1]: 1 when the silhouette at ``pose`` separates two
         distinct colour populations exactly, ~0 when it cuts through one.  Uses the learned
         histograms, or the statistics at ``pose`` itself (not kept) when ``start`` has not run."""
-        img = as_bgr(image, "image", self.camera)
+        img = as_frame(frame, self.camera).bgr
         ln = self._lines_at(pose)
         if ln is None:
             return 0.0

@@ -13,7 +13,8 @@ Tikhonov damping so that weakly observed directions (depth, rotation of round ob
 None of the cues compares the rendered appearance with the photo's, so a grey CAD model of a
 textured object and a render-to-photo gap cost little.
 
-:meth:`JointFit.score` is the number the refiner thresholds for ``ok`` and compares at the start
+:meth:`JointFit.start` binds the image (one :class:`~gotrack_cv.cues.base.Frame`, converted once and
+shared by the cues); :meth:`JointFit.score` is the number the refiner thresholds for ``ok`` and compares at the start
 and final poses (do no harm): by default the contour orientation agreement
 (:meth:`JointFit.contour_agreement`, LINE-2D-like: the share of the rendered silhouette's boundary
 pixels that have a photo edge of the same orientation within ``score_spread_px``), measured against
@@ -29,6 +30,7 @@ import numpy as np
 from ..core.camera import Camera
 from ..cues.edges import EdgeModality, EdgeParams
 from ..core.model import ObjectModel
+from ..cues.base import Frame, as_frame
 from ..cues.points import PointModality
 from .optimize import FitParams, fit
 from ..cues.region import RegionModality, RegionParams
@@ -86,13 +88,18 @@ class JointFit:
         self.region.weight = p.region_weight
         self.edges = EdgeModality(model, camera, p.edges, renderer=renderer)
         self.edges.weight = p.edge_weight
-        self._bins: np.ndarray | None = None   # contour agreement's spread orientation maps of the current image
+        self.frame: Frame | None = None        # the image of the current fit (start)
+        self._bins: np.ndarray | None = None   # contour agreement's spread orientation maps of that image
 
-    def start(self, image: np.ndarray, pose: np.ndarray) -> None:
-        """Take ``image`` (validated BGR) and learn the region cue's colour statistics at ``pose``."""
-        self.edges.set_image(image, self.edges.roi_around(pose, self.params.edges.search * max(self.params.scales) + 4))
-        self.region.start(image, pose)
+    def start(self, image, pose: np.ndarray) -> Frame:
+        """Take ``image`` (BGR or grey uint8 of the camera's size, or a Frame of it) for every later
+        call, with the edge cue's gradients around the object at ``pose``, and learn the region
+        cue's colour statistics at ``pose``; returns the :class:`~gotrack_cv.cues.base.Frame`."""
+        roi = self.edges.roi_around(pose, self.params.edges.search * max(self.params.scales) + 4)
+        self.frame = Frame(image.image if isinstance(image, Frame) else image, self.camera, roi=roi)
+        self.region.start(self.frame, pose)
         self._bins = None
+        return self.frame
 
     def _orientation_maps(self) -> np.ndarray:
         """(bins, H, W) bool over the edge cue's region of interest: where a photo edge (colour
@@ -100,7 +107,7 @@ class JointFit:
         orientation bin lies within ``score_spread_px`` (LINE-2D's spread)."""
         if self._bins is None:
             p = self.params
-            g = self.edges.gradients(1.0)
+            g = self.edges.gradients(self.frame, 1.0)
             ang = np.mod(np.arctan2(g[..., 1], g[..., 0]), np.pi)
             b = np.minimum((ang * (p.score_bins / np.pi)).astype(np.int32), p.score_bins - 1)
             strong = np.hypot(g[..., 0], g[..., 1]) >= p.edges.min_contrast
@@ -131,36 +138,36 @@ class JointFit:
         b = np.minimum(f.astype(np.int32), p.score_bins - 1)
         nb = np.where(f - b >= 0.5, (b + 1) % p.score_bins, (b - 1) % p.score_bins)
         S = self._orientation_maps()
-        X, Y = xx + x0 - int(self.edges.offset[0]), yy + y0 - int(self.edges.offset[1])
+        o = self.edges.offset(self.frame)
+        X, Y = xx + x0 - int(o[0]), yy + y0 - int(o[1])
         inside = (X >= 0) & (X < S.shape[2]) & (Y >= 0) & (Y < S.shape[1])
         X, Y = np.clip(X, 0, S.shape[2] - 1), np.clip(Y, 0, S.shape[1] - 1)
         return float(((S[b, Y, X] | S[nb, Y, X]) & inside).mean())
 
-    def score_terms(self, image: np.ndarray, pose: np.ndarray) -> ScoreTerms:
-        """The terms with a non-zero weight in ``score_weights`` at ``pose`` (``start`` must have run
-        on ``image``)."""
+    def score_terms(self, pose: np.ndarray) -> ScoreTerms:
+        """The terms with a non-zero weight in ``score_weights`` at ``pose`` (in the image of ``start``)."""
         wc, wr, wi = self.params.score_weights
         return ScoreTerms(self.contour_agreement(pose) if wc else None,
-                          self.region.score(image, pose) if wr else None,
-                          self.edges.interior_score(pose) if wi else None)
+                          self.region.score(self.frame, pose) if wr else None,
+                          self.edges.interior_score(self.frame, pose) if wi else None)
 
-    def score(self, image: np.ndarray, pose: np.ndarray, terms: ScoreTerms | None = None) -> float:
+    def score(self, pose: np.ndarray, terms: ScoreTerms | None = None) -> float:
         """In [0, 1]: the ``score_weights``-weighted mean of the :class:`ScoreTerms` at ``pose``
-        (``terms``: already measured there); terms that are None are left out.  ``start`` must
-        have run on ``image``."""
-        t = terms or self.score_terms(image, pose)
+        (``terms``: already measured there); terms that are None are left out.  In the image of
+        ``start``."""
+        t = terms or self.score_terms(pose)
         s = w = 0.0
         for wk, v in zip(self.params.score_weights, (t.contour, t.region, t.interior)):
             if wk and v is not None:
                 s, w = s + wk * v, w + wk
         return float(s / w) if w > 0 else 0.0
 
-    def run(self, image: np.ndarray, pose: np.ndarray, points: tuple | None = None,
+    def run(self, pose: np.ndarray, points: tuple | None = None,
             scales: tuple | None = None, iterations: int | None = None) -> np.ndarray:
         """Coarse-to-fine fit from ``pose`` over ``scales`` (default ``Params.scales``) with
         ``iterations`` Gauss-Newton steps per scale (default ``Params.iterations_per_scale``);
         ``points`` = (points3d, points2d, weights) adds the point cue.  Returns the fitted pose
-        (``start`` must have run on ``image``)."""
+        (in the image of ``start``)."""
         p = self.params
         fp = FitParams(iterations=iterations or p.iterations_per_scale, step_rot=p.step_rot, step_trans=p.step_trans)
         extra = []
@@ -169,9 +176,9 @@ class JointFit:
                                        weight=p.point_weight / max(len(points[0]), 1) * 100.0))
         for s in scales or p.scales:
             mods = list(extra)
-            if p.region_weight > 0 and self.region.prepare(image, pose, max(1, int(round(s)))):
+            if p.region_weight > 0 and self.region.prepare(self.frame, pose, max(1, int(round(s)))):
                 mods.append(self.region)
-            if p.edge_weight > 0 and self.edges.prepare(pose, s):
+            if p.edge_weight > 0 and self.edges.prepare(self.frame, pose, s):
                 mods.append(self.edges)
             if not mods:
                 break
@@ -181,13 +188,14 @@ class JointFit:
 
 def fit_region(region: RegionModality, image, pose, scales=None, iterations_per_scale: int | None = None,
                fit_params: FitParams | None = None) -> np.ndarray:
-    """Multi-scale region-only fit of ``region`` from ``pose`` (its ``Params.scales`` and
-    ``iterations_per_scale`` unless given); returns the new 4x4 pose."""
-    p = region.params
+    """Multi-scale region-only fit of ``region`` from ``pose`` in ``image`` (or a
+    :class:`~gotrack_cv.cues.base.Frame`), its ``Params.scales`` and ``iterations_per_scale``
+    unless given; returns the new 4x4 pose."""
+    p, frame = region.params, as_frame(image, region.camera)
     fp = fit_params or FitParams(iterations=iterations_per_scale or p.iterations_per_scale,
                                  step_rot=p.step_rot, step_trans=p.step_trans)
     for s in scales or p.scales:
-        if not region.prepare(image, pose, s):
+        if not region.prepare(frame, pose, s):
             break
         pose = fit([region], pose, region.model.center, region.model.diameter, fp).pose
     return pose

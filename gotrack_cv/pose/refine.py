@@ -92,10 +92,10 @@ class Refiner(RefinerBase):
         tm = Timings(out.timings)
         with tm.stage("score"):
             self.joint.start(img, T)
-            out.terms = self.joint.score_terms(img, T)
-            out.score = out.score_start = self.joint.score(img, T, out.terms)
+            out.terms = self.joint.score_terms(T)
+            out.score = out.score_start = self.joint.score(T, out.terms)
         with tm.stage("fit"):
-            pose = self.joint.run(img, T, iterations=iterations)
+            pose = self.joint.run(T, iterations=iterations)
         out.iterations = len(jp.scales) * (iterations or jp.iterations_per_scale)
         candidates, trusted = [pose], False
         if jp.registrations > 0 and self._in_view(pose):
@@ -109,15 +109,15 @@ class Refiner(RefinerBase):
                 if jp.point_weight > 0:
                     with tm.stage("fit"):
                         pts = (c.points3d[c.inliers], c.points2d[c.inliers], c.weights[c.inliers])
-                        candidates.append(self.joint.run(img, pose, pts, scales=jp.refit_scales,
+                        candidates.append(self.joint.run(pose, pts, scales=jp.refit_scales,
                                                          iterations=jp.refit_iterations))
                         trusted = reg.score >= jp.trust_q and self.model.textured
         with tm.stage("score"):
             scored = []
             for i, P in enumerate(candidates):
                 if np.isfinite(P).all() and self._in_view(P):
-                    terms = self.joint.score_terms(img, P)
-                    scored.append((self.joint.score(img, P, terms), i, P, terms))
+                    terms = self.joint.score_terms(P)
+                    scored.append((self.joint.score(P, terms), i, P, terms))
         score, _, best, terms = max(scored, key=lambda x: (x[0], -x[1]), default=(0.0, 0, None, None))
         refit = [x for x in scored if x[1] == len(candidates) - 1 and trusted]
         if refit and refit[0][0] >= score - jp.refit_tolerance:   # the score saturates within a px or two:

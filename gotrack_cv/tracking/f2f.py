@@ -15,34 +15,16 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..core.camera import Camera, as_bgr, as_gray
+from ..core.camera import Camera
 from ..core.imgops import sample_bilinear
 from ..core.crop import make_crop
 from ..core.geometry import invert
+from ..cues.base import Frame  # noqa: F401 (the tracker's frames are the cues' frames)
 
 # a corner's surface must face the camera by at least this cosine (grazing points are unstable)
 MIN_FACING = 0.15
 # silhouette erosion before picking corners (px): keeps background corners off the object's points
 EDGE_MARGIN_PX = 8
-
-
-class Frame:
-    """One validated camera frame, shared by every object tracked in it: ``grey`` (H, W) uint8,
-    and ``bgr`` (H, W, 3) uint8, converted on first use when the frame came in grey."""
-
-    def __init__(self, image, camera: Camera, name: str = "image"):
-        if (isinstance(image, np.ndarray) and image.ndim == 2 and image.dtype == np.uint8
-                and image.shape == (camera.height, camera.width)):
-            self.grey, self._bgr = image, None
-        else:
-            self._bgr = as_bgr(image, name, camera)
-            self.grey = as_gray(self._bgr)
-
-    @property
-    def bgr(self) -> np.ndarray:
-        if self._bgr is None:
-            self._bgr = cv2.cvtColor(self.grey, cv2.COLOR_GRAY2BGR)
-        return self._bgr
 
 
 @dataclass

@@ -216,8 +216,7 @@ class TrackerGoTrack:
         if self.edges is not None:
             roi = object_roi(self.model, self.pose, self.camera, 2 * self.params.edge_params.search)
             if roi is not None:
-                self.edges.set_image(frame.grey, roi)
-                self.score = self.edges.score(self.pose)
+                self.score = self.edges.score(Frame(frame.grey, self.camera, roi=roi), self.pose)
             self.ok = self.score >= self.params.min_score
         return bool(registered or self.ok)
 
@@ -348,7 +347,7 @@ class TrackerGoTrack:
         self.tracks = tr.moved(keep, moved)
         self.pose = pose
         if edges:
-            self.score = self.edges.score(pose)
+            self.score = self.edges.score(self.edges.frame, pose)  # this frame's, from _edges_at
             if p.reanchor and self._edge_steps % max(p.reanchor_every, 1) == 0 and self.score >= p.min_score:
                 self._reanchor(pose)
         elif self.edges is None:
@@ -382,9 +381,8 @@ class TrackerGoTrack:
         roi = object_roi(self.model, self.pose, self.camera, 2 * (p.edge_params.search + p.lk_window))
         if roi is None:
             return []
-        e.set_image(frame.grey, roi)
         self._edge_steps += 1
-        return [e] if e.prepare(self.pose) else []
+        return [e] if e.prepare(Frame(frame.grey, self.camera, roi=roi), self.pose) else []
 
     def _register(self, frame: Frame, pose):
         """One registration step at ``pose``: (new pose or None, q, inlier count)."""
