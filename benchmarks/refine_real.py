@@ -266,18 +266,23 @@ def main():
         "Success: ADD < 0.1 d (ADD-S for eggbox 10 and glue 11); AR_MSPD / AR_MSSD use the identity and, for "
         "10 and 11, the 180 deg turn about the model z axis. ok=success: share of targets where `ok` equals "
         "success; AUROC: of `score` for success. `none` returns the start pose; `rapid` is cv2.rapid.Rapid "
-        "as a refiner (benchmarks/peers.py). `ours`: `Refiner` defaults; `far-start` (when run): the defaults with "
+        "as a refiner (benchmarks/peers.py). `ours`: `Refiner` defaults (the joint refiner); `pnp` (when run): "
+        "`RegistrationRefiner` defaults (GoTrack's render -> match -> PnP registrations alone); `far-start` (when run): the defaults with "
         "the region statistics of a far start (`gotrack_cv.pose.estimate.far_start_params`: `fg_core` 0.4, "
         "`bg_gap_px` 12), the ones `PoseEstimator` refines retrieved poses with.",
         f"ms/refine: wall clock per refinement on this machine (shared cores; see the load average), after "
         f"one warm-up refinement per object and method (one-off model preprocessing); wall {wall / 60:.1f} min.",
     ]
-    publish(args.doc, HEADING + (f", {args.section}" if args.section else ""), notes,
-            [table, "Score terms: AUROC for success of each term at the returned pose (`score` is the one the "
-             "refiner uses, `Refiner.Params.joint.score_weights`); `ideal`: the AUROC of minus the true "
-             "ADD(-S) / d of the returned pose with its depth set to the true one (the object slid along its "
-             "viewing ray): the ranking of a perfect image-alignment score, blind only to depth errors:",
-             term_table, "Targets (issue 9; value / target):", target_table])
+    tables = [table]
+    if term_rows:
+        tables += ["Score terms: AUROC for success of each term at the returned pose (`score` is the one the "
+                   "refiner uses, `Refiner.Params.joint.score_weights`); `ideal`: the AUROC of minus the true "
+                   "ADD(-S) / d of the returned pose with its depth set to the true one (the object slid along its "
+                   "viewing ray): the ranking of a perfect image-alignment score, blind only to depth errors:",
+                   term_table]
+    if trows:
+        tables += ["Targets (issue 9; value / target):", target_table]
+    publish(args.doc, HEADING + (f", {args.section}" if args.section else ""), notes, tables)
     if args.json:
         Path(args.json).write_text(json.dumps(dict(args=vars(args), wall_s=wall, rows=rows), indent=1))
 
