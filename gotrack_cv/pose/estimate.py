@@ -30,6 +30,9 @@ from ..core.camera import Camera, as_bgr
 from ..core.crop import VirtualCrop
 from ..core.errors import InvalidInputError, InvalidTypeError
 from ..core.model import ObjectModel
+from ..learned.dinov2 import Encoder
+from .foundpose import FeatureEstimator, FeatureParams, box_crop
+from .learned_score import FeatureAgreement
 from .onboarding import N_BINS, OnboardingParams, Templates, gradients, onboard
 from .refine import Refiner
 from ..core.render import Light, RaycastRenderer
@@ -60,7 +63,8 @@ class EstimateResult:
     result for each of them and ``refined`` the final Refiner result for each of them (same
     order; for the ``n_full`` refined fully the better-scoring of that and the screening; both
     empty with ``top_k=0``), ``full`` the indices (into ``retrieved``) refined fully,
-    ``timings`` ms per stage.
+    ``timings`` ms per stage; ``features`` (method "dinov2") the learned coarse stage's
+    :class:`~gotrack_cv.pose.foundpose.FeatureStage` (retrieval scores, PnP hypotheses, query crop).
     """
 
     pose: np.ndarray
@@ -72,6 +76,7 @@ class EstimateResult:
     screened: list = field(default_factory=list)
     full: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
+    features: object = None
 
 
 MAX_BOX_FACTOR = 4.0  # a box side larger than this many image sides is refused
@@ -157,10 +162,12 @@ class PoseEstimator:
     class Params:
         """Retrieval and refinement settings."""
 
+        method: str = "classical"         # coarse stage: "classical" (LINE-2D + colour cues) or "dinov2" (FoundPose-style, gotrack_cv.pose.foundpose)
+        learned: FeatureParams = field(default_factory=FeatureParams)  # the "dinov2" method's templates, retrieval and PnP
         onboarding: OnboardingParams = field(default_factory=OnboardingParams)  # template set (cache key)
         cache_dir: str | None = None      # template cache folder (None: $GOTRACK_CV_CACHE/templates or ~/.cache/gotrack_cv/templates)
         use_cache: bool = True            # read/write the template cache
-        progress: bool = True             # tqdm bar while onboarding
+        progress: bool = False            # a bar on stderr while onboarding, when it is a terminal (gotrack-cv turns it on)
         box_px: int = 96                  # the box's larger side in the retrieval crop, px
         crop_scale: float = 1.6           # retrieval crop side = box_px x this
         min_gradient: float = 10.0        # Sobel magnitude of a crop gradient that counts
@@ -171,7 +178,7 @@ class PoseEstimator:
         grid: int = 24                    # side of the box-normalised colour grid, px
         grid_fill: float = 0.9            # the box's larger side spans this share of the grid
         separation_weight: float = 1.0    # weight of the mask/background colour separation cue (z-scored)
-        colour_weight: float = 0.5        # weight of the template colour NCC cue (z-scored)
+        retrieval_colour_weight: float = 0.5  # retrieval: weight of the template colour NCC cue (z-scored)
         aspect_weight: float = 0.5        # weight of the box aspect-ratio agreement cue (z-scored)
         n_rerank: int = 60                # templates re-searched over scale and shift
         scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
@@ -182,8 +189,10 @@ class PoseEstimator:
         refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
         refiner: object = None            # Refiner.Params of the full refinement (None: far_start_params(): defaults, min_score 0, far-start statistics)
         screen: object = None             # Refiner.Params of the screening (None: `refiner`'s without registrations)
-        colour_weight: float = 0.5        # ranking of refined hypotheses: q + this x (colour agreement - colour_floor, if > 0)
+        rank_colour_weight: float = 0.5   # ranking of refined hypotheses: q + this x (colour agreement - colour_floor, if > 0)
         colour_floor: float = 0.5         # ... colour NCC of render and photo that starts to count (LM-O dev: neutral)
+        feature_weight: float = 0.0       # final ranking of the best feature_top by q: q + this x DINOv2 feature agreement (0: off; pose.learned_score)
+        feature_top: int = 3              # ... how many of the best by q are re-ranked (one encoder run per hypothesis)
         min_score: float | None = None    # ok needs the winner's q >= this (None: Refiner.Params().min_score)
         light: Light = field(default_factory=Light)  # template light (part of the cache key)
 
@@ -197,19 +206,24 @@ class PoseEstimator:
         self.params = p = params or PoseEstimator.Params()
         if p.top_k < 0 or p.n_full < 0 or p.n_rerank < 1 or p.box_px < 16:
             raise InvalidInputError(f"params: top_k >= 0, n_full >= 0, n_rerank >= 1, box_px >= 16 required, got {p}")
+        if p.method not in ("classical", "dinov2"):
+            raise InvalidInputError(f"params.method: expected 'classical' or 'dinov2', got {p.method!r}")
         t0 = time.perf_counter()
-        self.templates: Templates = onboard(model, p.onboarding, p.light, p.cache_dir, p.use_cache, p.progress)
+        self.features: FeatureEstimator | None = None
+        self.templates: Templates | None = None
+        if p.method == "dinov2":
+            self.features = FeatureEstimator(model, camera, p.learned, p.light, p.cache_dir, p.use_cache, p.progress)
+        else:
+            self._classical_templates()
         self.onboarding_s = time.perf_counter() - t0
-        self._pts, self._bins, kinds, self._box_c, self._box_wh = self.templates.rotated()
-        w = np.where(kinds == 0, 1.0 - p.interior_weight, np.where(kinds == 1, p.interior_weight, 0.0))
-        n_c, n_i = (kinds == 0).sum(1, keepdims=True), (kinds == 1).sum(1, keepdims=True)
-        # each kind's weights sum to its share (a view without interior points relies on its contour)
-        w = np.where(kinds == 0, w / np.maximum(n_c, 1), np.where(kinds == 1, w / np.maximum(n_i, 1), 0.0))
-        self._w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)  # (V, N)
-        self._colour_descriptors()
         self.refiner = refiner if refiner is not None else (
             Refiner.create(model, camera, p.refiner or far_start_params()) if p.top_k > 0 else None)
         self.renderer = RaycastRenderer(model, light=p.light)
+        self.scorer = None
+        if p.feature_weight > 0 and self.refiner is not None:
+            enc = self.features.encoder if self.features is not None else None
+            self.scorer = FeatureAgreement(model, camera, enc or Encoder(p.learned.model, block=p.learned.block),
+                                           crop_px=p.learned.crop_px, light=p.light)
         self.screener = None
         if self.refiner is not None:
             sp = p.screen or replace(self.refiner.params, joint=replace(self.refiner.params.joint, registrations=0))
@@ -219,6 +233,18 @@ class PoseEstimator:
     def create(cls, model: ObjectModel, camera: Camera, params: "PoseEstimator.Params | None" = None, **kwargs):
         """cv2-style factory."""
         return cls(model, camera, params, **kwargs)
+
+    def _classical_templates(self):
+        """Onboard (or load) the LINE-2D templates and precompute their weights and colour descriptors."""
+        p = self.params
+        self.templates = onboard(self.model, p.onboarding, p.light, p.cache_dir, p.use_cache, p.progress)
+        self._pts, self._bins, kinds, self._box_c, self._box_wh = self.templates.rotated()
+        w = np.where(kinds == 0, 1.0 - p.interior_weight, np.where(kinds == 1, p.interior_weight, 0.0))
+        n_c, n_i = (kinds == 0).sum(1, keepdims=True), (kinds == 1).sum(1, keepdims=True)
+        # each kind's weights sum to its share (a view without interior points relies on its contour)
+        w = np.where(kinds == 0, w / np.maximum(n_c, 1), np.where(kinds == 1, w / np.maximum(n_i, 1), 0.0))
+        self._w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)  # (V, N)
+        self._colour_descriptors()
 
     def _colour_descriptors(self):
         """Per template and channel: mask-weighted, zero-mean, unit-variance colour in the box grid
@@ -288,6 +314,10 @@ class PoseEstimator:
 
     def _retrieve(self, img, box, n, tm) -> list[Candidate]:
         p = self.params
+        if self.features is not None:  # "dinov2": PnP hypotheses (template index as view, inplane 0)
+            tm["features"] = stage = self.features.hypotheses(img, box, tm)
+            c = (p.learned.crop_px - 1) / 2.0
+            return [Candidate(k, 0, q, 1.0, (c, c), T) for k, q, T in self.features.poses(stage, n, p.min_view_gap_deg)]
         t0 = time.perf_counter()
         crop = self.box_crop(box)
         crop_img = crop.warp(img)
@@ -309,7 +339,7 @@ class PoseEstimator:
         cues = self._box_cues(crop_img)
         cues["aspect"] = -np.abs(np.log(np.maximum(wt, 1e-6) / np.maximum(ht, 1e-6)) - np.log(bw / bh))
         z = {k: (v - v.mean()) / (v.std() + 1e-9) for k, v in cues.items()}
-        prior = p.separation_weight * z["separation"] + p.colour_weight * z["ncc"] + p.aspect_weight * z["aspect"]
+        prior = p.separation_weight * z["separation"] + p.retrieval_colour_weight * z["ncc"] + p.aspect_weight * z["aspect"]
         line_sd = line.std() + 1e-9
         s1 = (line - line.mean()) / line_sd + prior
         top = np.argsort(-s1)[:p.n_rerank]
@@ -363,20 +393,20 @@ class PoseEstimator:
         return float(np.mean((a * b).sum(0) / np.sqrt((a * a).sum(0) * (b * b).sum(0) + 1e-6)))
 
     def order(self, crop: VirtualCrop, crop_img: np.ndarray, results: list, memo: dict | None = None) -> list[int]:
-        """Indices of refined hypotheses, best first, by q + ``colour_weight`` x (colour agreement
+        """Indices of refined hypotheses, best first, by q + ``rank_colour_weight`` x (colour agreement
         - ``colour_floor``, where positive): q compares contours, so it cannot tell apart the poses
         of a symmetric silhouette; a render whose colours match the photo can (a model that does
         not look like the photo stays below the floor, and q alone ranks).  ``memo``: colour
         agreements by result id, reused across calls."""
         p = self.params
         s = [r.score for r in results]
-        reach = max(s) - p.colour_weight * (1.0 - p.colour_floor)  # below it, no bonus can win
+        reach = max(s) - p.rank_colour_weight * (1.0 - p.colour_floor)  # below it, no bonus can win
         memo = {} if memo is None else memo
-        if p.colour_weight > 0:
+        if p.rank_colour_weight > 0:
             for r in results:
                 if r.score > reach and id(r) not in memo:
                     memo[id(r)] = self.colour_agreement(crop, crop_img, r.pose)
-            s = [q + p.colour_weight * max(memo[id(r)] - p.colour_floor, 0.0) if q > reach else q
+            s = [q + p.rank_colour_weight * max(memo[id(r)] - p.colour_floor, 0.0) if q > reach else q
                  for q, r in zip(s, results)]
         return sorted(range(len(results)), key=lambda i: s[i], reverse=True)
 
@@ -400,12 +430,24 @@ class PoseEstimator:
         for i, r in zip(full, done):
             refined[i] = max(r, screened[i], key=lambda x: x.score)
         ranked = [refined[i] for i in self.order(crop, crop_img, refined, memo)]
+        if self.scorer is not None:
+            ranked = self._feature_rerank(img, box, ranked, tm)
         best = ranked[0]
         min_score = Refiner.Params().min_score if p.min_score is None else p.min_score
         tm["screen_ms"] = (t2 - t1) * 1e3
         tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
         return EstimateResult(best.pose, float(best.score), bool(best.ok and best.score >= min_score),
                               [(r.pose, float(r.score)) for r in ranked], cands, refined, list(screened), full, tm)
+
+    def _feature_rerank(self, img, box, ranked: list, tm: dict) -> list:
+        """The best ``feature_top`` of ``ranked`` re-ranked by q + ``feature_weight`` x the DINOv2
+        feature agreement of render and photo (:class:`~gotrack_cv.pose.learned_score.FeatureAgreement`)."""
+        p, t0 = self.params, time.perf_counter()
+        crop = box_crop(self.camera, box, p.learned.crop_px, p.learned.crop_scale)
+        a = self.scorer.score(img, [r.pose for r in ranked[:p.feature_top]], crop, crop.warp(img))
+        head = sorted(range(len(a)), key=lambda i: -(ranked[i].score + p.feature_weight * a[i]))
+        tm["score_ms"] = (time.perf_counter() - t0) * 1e3
+        return [ranked[i] for i in head] + ranked[len(a):]
 
     # -- public API --------------------------------------------------------------------------------
     def estimate(self, image, box) -> EstimateResult:
@@ -423,6 +465,7 @@ class PoseEstimator:
         else:
             res = self._refine(img, box, cands, tm)
         tm["total_ms"] = (time.perf_counter() - t0) * 1e3
+        res.features = tm.pop("features", None)
         return res
 
 
