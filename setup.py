@@ -1,8 +1,10 @@
+import re
+
 from setuptools import find_packages, setup
 
 setup(
     name="gotrack_cv",
-    version=open("gotrack_cv/core/_version.py").read().split("\"")[1],
+    version=re.search(r'__version__ = "([^"]+)"', open("gotrack_cv/core/_version.py").read()).group(1),
     description="CAD-based 6DoF object pose refinement and tracking for OpenCV apps (GoTrack on the CPU)",
     long_description=open("README.md", encoding="utf-8").read(),
     long_description_content_type="text/markdown",
