@@ -5,14 +5,13 @@
 Reports median ms over ``--repeats`` runs of: the bare ``RaycastingScene.cast_rays`` (the floor
 any ray-cast template pays), a full RGB-D template from :class:`gotrack_cv.RaycastRenderer`
 (224 and 280 px crops, 50k-triangle textured mesh and a 12-triangle box), a full 640x512 frame
-with ``roi=True``, ``VirtualCrop.warp`` (warpPerspective, and remap with distortion), and
-Filament's offscreen renderer where it starts.  Ratios are against the bare cast in the same run.
+with ``roi=True`` and ``VirtualCrop.warp`` (warpPerspective, and remap with distortion).  Ratios
+are against the bare cast in the same run.
 """
 from __future__ import annotations
 
 import argparse
 import time
-import warnings
 
 import numpy as np
 
@@ -71,13 +70,6 @@ def main():
     rows.append(["-", "-", "crop warp 640x512 -> 224 (warpPerspective)", f"{median_ms(lambda: crop.warp(img), args.repeats):.3f}", "-", "-"])
     rows.append(["-", "-", "crop warp with distortion (remap)", f"{median_ms(lambda: dcrop.warp(img), args.repeats):.3f}", "-", "-"])
     rows.append(["-", "-", "make_crop (camera + rotation)", f"{median_ms(lambda: g.make_crop(box, T, cam, 224), args.repeats):.3f}", "-", "-"])
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            fr = g.FilamentRenderer(box, width=224, height=224)
-        rows.append(["box", "12", "Filament template 224x224", f"{median_ms(lambda: fr.render(crop.pose_to_crop(T), crop.camera), 5):.1f}", "-", "-"])
-    except Exception as exc:  # no Vulkan/EGL here: say so instead of failing
-        rows.append(["box", "12", f"Filament: not available ({type(exc).__name__})", "-", "-", "-"])
     table = markdown_table(["mesh", "triangles", "operation", "median ms", "bare cast ms", "ratio"], rows)
     publish(args.doc, HEADING, ["Target (issue 2): a 224x224 RGB-D template of a 50k-triangle textured mesh in "
                                 "about 10 ms or less on 2 cores."], [table])

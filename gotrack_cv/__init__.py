@@ -11,7 +11,7 @@ from .core.crop import VirtualCrop, make_crop
 from .core.errors import GoTrackError, InputFileError, InvalidInputError, InvalidTypeError, ModelFileError
 from .core.model import ObjectModel
 from .app.io import FrameSource, load_camera, load_mesh, load_pose, parse_pose, pose_to_json
-from .core.render import FilamentRenderer, Light, RaycastRenderer, Renderer, Rendering, create_renderer
+from .core.render import Light, RaycastRenderer, Renderer, Rendering, create_renderer
 
 from .core._version import __version__
 from .matchers import Matcher, Matches, Template, available_matchers, create_matcher, register_matcher

@@ -82,7 +82,7 @@ def test_ranking_tells_a_textured_box_from_its_half_turn(estimator, box, camera)
     assert estimator.order(crop, crop.warp(img), results)[0] == 1
     # without the colour term, q alone ranks
     q_only = PoseEstimator(box, camera, PoseEstimator.Params(cache_dir=estimator.params.cache_dir, progress=False,
-                                                             colour_weight=0.0, top_k=0))
+                                                             rank_colour_weight=0.0, top_k=0))
     assert q_only.order(crop, crop.warp(img), results) == [0, 1, 2]
 
 

@@ -3,8 +3,7 @@
 :class:`RaycastRenderer` (the default) ray-casts with ``open3d.t.geometry.RaycastingScene`` on
 the CPU: headless, no GPU or display.  The scene is built once per model and reused.
 Colour is the model's vertex colour or UV texture, shaded Lambert + ambient with a
-configurable :class:`Light`.  :class:`FilamentRenderer` implements the same interface with
-Open3D's offscreen renderer where it starts (slow on llvmpipe: 50-380 ms per frame).
+configurable :class:`Light`.
 """
 from __future__ import annotations
 
@@ -199,53 +198,9 @@ class RaycastRenderer(Renderer):
         return out
 
 
-class FilamentRenderer(Renderer):
-    """Open3D Filament ``OffscreenRenderer`` (needs Vulkan/EGL; slow on CPU-only machines).
-
-    Same interface as :class:`RaycastRenderer`; distortion is not supported.  Raises
-    ``RuntimeError`` at construction when the offscreen renderer cannot start.
-    """
-
-    def __init__(self, model: ObjectModel, light: Light | None = None, background=(128, 128, 128),
-                 width: int = 640, height: int = 480):
-        super().__init__(model, light, background)
-        import open3d as o3d
-        from open3d.visualization import rendering
-
-        self._o3d, self._rendering = o3d, rendering
-        try:
-            self.r = rendering.OffscreenRenderer(int(width), int(height))
-        except Exception as exc:  # pragma: no cover - depends on the machine's graphics stack
-            raise RuntimeError(f"Filament offscreen renderer could not start: {exc}") from exc
-        self.size = (int(width), int(height))
-        mat = rendering.MaterialRecord()
-        mat.shader = "defaultLit"
-        legacy = model.to_open3d()
-        legacy.compute_vertex_normals()
-        if model.texture is not None:
-            mat.albedo_img = legacy.textures[0]
-        self.r.scene.add_geometry("object", legacy, mat)
-        self.r.scene.set_background(np.r_[self.background[::-1] / 255.0, 1.0].astype(np.float32))
-
-    def render(self, pose, camera: Camera, normals: bool = False, triangle_ids: bool = False,
-               light: Light | None = None, roi: bool = False) -> Rendering:
-        if normals or triangle_ids:
-            raise NotImplementedError("FilamentRenderer renders colour and depth only; use RaycastRenderer")
-        if camera.size != self.size:
-            raise ValueError(f"camera: FilamentRenderer was created for {self.size}, got {camera.size}")
-        T = as_pose(pose)
-        self.r.setup_camera(self._o3d.camera.PinholeCameraIntrinsic(
-            camera.width, camera.height, camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2]), T)
-        rgb = np.asarray(self.r.render_to_image())
-        depth = np.asarray(self.r.render_to_depth_image(z_in_view_space=True)).astype(np.float32)
-        mask = np.isfinite(depth) & (depth > 0)
-        depth[~mask] = 0.0
-        return Rendering(np.ascontiguousarray(rgb[:, :, ::-1]), depth, mask)
-
-
 def create_renderer(model: ObjectModel, kind: str = "raycast", **kwargs) -> Renderer:
-    """``kind``: ``"raycast"`` (default, CPU) or ``"filament"``."""
-    kinds = {"raycast": RaycastRenderer, "filament": FilamentRenderer}
+    """``kind``: ``"raycast"`` (the default and, for now, the only one: CPU ray casting)."""
+    kinds = {"raycast": RaycastRenderer}
     if kind not in kinds:
         raise ValueError(f"renderer: expected one of {sorted(kinds)}, got {kind!r}")
     return kinds[kind](model, **kwargs)
