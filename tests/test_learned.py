@@ -1,5 +1,4 @@
 """gotrack_cv.learned.onnx: ONNX contracts (tiny models built here), XFeat on a synthetic pair."""
-import time
 
 import cv2
 import numpy as np
@@ -148,17 +147,7 @@ def test_xfeat_matches_known_homography():
     pred = cv2.perspectiveTransform(res.template_xy[None].astype(np.float64), Hm)[0]
     err = np.linalg.norm(res.crop_xy - pred, axis=1)
     assert np.median(err) < 1.5, np.median(err)
-    print(f"\nXFeat 224x224 pair: {len(res)} matches, median error {np.median(err):.2f} px")
-    for threads in (1, 2):
-        m = create_matcher("xfeat", threads=threads)
-        for _ in range(3):
-            m.match(template, crop)
-        ts = []
-        for _ in range(10):
-            t = time.perf_counter()
-            m.match(template, crop)
-            ts.append(time.perf_counter() - t)
-        print(f"XFeat 224x224 pair, {threads} thread(s): median {np.median(ts) * 1e3:.1f} ms")
+    # its speed is measured by benchmarks/flow_match.py (median ms per 224 px match), not here
 
 
 def test_xfeat_pads_odd_sizes_and_combined(tmp_path):

@@ -8,14 +8,23 @@ from gotrack_cv.core.model import ObjectModel
 from gotrack_cv.cues.viewpoints import VIEW_DISTANCE, sparse_views
 
 
-def test_fibonacci_sphere_is_unit_and_spread():
-    d = fibonacci_sphere(500)
+@pytest.mark.parametrize("n", [500, 1000])
+def test_fibonacci_sphere_is_unit_and_evenly_spread(n):
+    """Unit directions with even gaps: every nearest-neighbour angle within 0.85-1.02 of the
+    spacing sqrt(4 pi / n) of n equal patches (500: 9.1 deg, measured 7.9-9.0; 1000: 6.4 deg,
+    measured 5.6-6.3), and every direction of the sphere within 0.8 of it from a sample (the
+    view models' ``viewpoints`` comments rely on it: 1000 directions ~6 deg apart)."""
+    d = fibonacci_sphere(n)
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
-    # no direction is farther than ~6 deg from its nearest neighbour, none closer than ~3 deg
+    spacing = np.degrees(np.sqrt(4 * np.pi / n))
     dots = d @ d.T
     np.fill_diagonal(dots, -1)
     nn = np.degrees(np.arccos(np.clip(dots.max(1), -1, 1)))
-    assert 3.0 < nn.min() and nn.max() < 12.0
+    assert 0.85 * spacing < nn.min() and nn.max() < 1.02 * spacing, (nn.min(), nn.max(), spacing)
+    probe = np.random.default_rng(0).normal(size=(20000, 3))
+    probe /= np.linalg.norm(probe, axis=1, keepdims=True)
+    cover = np.degrees(np.arccos(np.clip((probe @ d.T).max(1), -1, 1)))
+    assert cover.max() < 0.8 * spacing, (cover.max(), spacing)
 
 
 def test_views_are_cached_on_disk_and_a_corrupt_file_is_rebuilt():
