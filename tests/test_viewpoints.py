@@ -5,7 +5,7 @@ from gotrack_cv.core.cache import cache_path
 from gotrack_cv.data import meshes
 from gotrack_cv.core.geometry import fibonacci_sphere
 from gotrack_cv.core.model import ObjectModel
-from gotrack_cv.cues.viewpoints import VIEW_DISTANCE, sparse_views
+from gotrack_cv.cues.viewpoints import FORMAT_VERSION, VIEW_DISTANCE, sparse_views
 
 
 @pytest.mark.parametrize("n", [500, 1000])
@@ -35,7 +35,7 @@ def test_views_are_cached_on_disk_and_a_corrupt_file_is_rebuilt():
     b = sparse_views(same_mesh, 40, 32)           # another object, same content: from the disk
     np.testing.assert_array_equal(a.X, b.X)
     path = cache_path("viewpoints", box, dict(n_views=40, n_lines=32, size=128, distance=VIEW_DISTANCE, extent=64,
-                                             version=1))
+                                             version=FORMAT_VERSION))
     assert path.exists()
     path.write_bytes(b"not a cache file")
     with pytest.warns(UserWarning, match="unreadable"):

@@ -26,10 +26,15 @@ from ..matchers import Template, create_matcher
 from .metrics import add, auc, cm_deg_success
 from ..pose.refine import Refiner
 from ..core.render import RaycastRenderer
+from ..core.errors import InvalidInputError
 from ..core.timing import Timings
+from ..data.images import PHOTOS
 from ..tracking.track import TrackerGoTrack
 
 ESTIMATE_BGR, LOST_BGR, GROUND_TRUTH_BGR = (0, 255, 0), (0, 0, 255), (0, 165, 255)  # green, red, orange
+ESTIMATE_PX, GROUND_TRUTH_PX = 2, 9  # contour widths: the ground truth is drawn first, wider and with a dark
+# edge, so that it shows on both sides of a well-aligned estimate, on any photo (the default one has an orange
+# suit) and after the contact sheet's 2x downscaling
 LEGEND = "green: estimate  orange: ground truth"
 PANEL_ERROR = (8.0, 8.0)  # deg, mm: perturbation of the template panel's single refinement
 SHEET_FRAMES, SHEET_COLS, SHEET_WIDTH = 12, 4, 320  # contact sheet: frames, columns, px per frame
@@ -43,7 +48,7 @@ class DemoParams:
 
     frames: int = 120  # sequence length
     seed: int = 0  # scene, trajectory and initial-error seed
-    background: str | None = None  # scikit-image sample photo name (None: by seed)
+    background: str | None = None  # scikit-image sample photo, one of data.images.PHOTOS (None: by seed)
     init_rot_deg: float = 5.0  # error of the initial pose, degrees
     init_trans: float = 5.0  # error of the initial pose, mm
     flow: str = "lk"  # frame-to-frame flow: "lk" (the tracker's sparse Lucas-Kanade) or a dense backend name
@@ -81,8 +86,8 @@ class DemoResult:
                 f"(0-10 cm) {s['add_auc_10cm']:.1f}, ADD < 0.1d {s['add_01d']:.1f} %, ok on {s['ok_share']:.1f} % "
                 "of frames",
                 f"speed: {s['ms_per_frame']:.1f} ms/frame ({s['fps']:.0f} fps) tracking on {os.cpu_count()} cores, "
-                f"model-to-frame registration on {s['registration_share']:.1f} % of frames ({st.f2f_accepted} of "
-                f"{st.frames} frames frame-to-frame), init {s['init_ms']:.0f} ms",
+                f"{st.registrations} model-to-frame registrations in {st.frames} updates ({st.f2f_accepted} updates "
+                f"accepted frame-to-frame), init {s['init_ms']:.0f} ms",
                 f"wrote {self.out}/: demo.mp4 ({self.video_codec}, {playable}), contact_sheet.png, "
                 "template_panel.png, errors.png, poses.json (+ input.mp4, camera.json, init_pose.json, box.obj "
                 "for `gotrack-cv track`)",
@@ -100,8 +105,15 @@ def describe(params: DemoParams) -> str:
             f"flow {params.flow}, matcher {params.matcher}")
 
 
+def check_background(name, what: str = "background") -> None:
+    """Raise :class:`InvalidInputError` naming the valid photos unless ``name`` is None or one of them."""
+    if name is not None and name not in PHOTOS:
+        raise InvalidInputError(f"{what}: unknown photo {name!r}; choose one of: {', '.join(PHOTOS)}")
+
+
 def _photo(params: DemoParams) -> str:
-    return params.background or synthetic.PHOTOS[params.seed % DEFAULT_PHOTOS]
+    check_background(params.background)
+    return params.background or PHOTOS[params.seed % DEFAULT_PHOTOS]
 
 
 def run_demo(out, params: DemoParams | None = None, progress: Callable = lambda it, total, desc: it) -> DemoResult:
@@ -177,15 +189,18 @@ def _summary(model, frames, rows, st, init_ms, p: DemoParams):
         trans_err_mean_mm=float(tra[1:].mean()), add_auc_10cm=auc(e_add[1:], 100.0),
         add_01d=100 * float((e_add[1:] < 0.1 * model.diameter).mean()),
         ok_share=100 * float(np.mean([r["ok"] for r in rows[1:]])),
-        ms_per_frame=st.mean_ms, fps=1000.0 / max(st.mean_ms, 1e-9), registration_share=100 * st.registration_share,
+        ms_per_frame=st.mean_ms, fps=1000.0 / max(st.mean_ms, 1e-9), registrations_per_update=st.registration_share,
         init_ms=init_ms, tracker=st.as_dict(), init_error=dict(rot_deg=p.init_rot_deg, trans_mm=p.init_trans))
     return summary, rot, tra
 
 
 def _overlay(f, r, renderer, camera, rot, tra):
-    """One video frame: the estimate, then the ground truth on top (1 px, so both stay visible)."""
-    img = viz.draw_pose(f.bgr, renderer, camera, r["pose"], color=ESTIMATE_BGR if r["ok"] else LOST_BGR)
-    img = viz.draw_pose(img, renderer, camera, f.pose, color=GROUND_TRUTH_BGR, axes=False, thickness=1)
+    """One video frame: the ground truth (wide, orange), then the estimate on top, so both stay visible."""
+    gt_mask = viz.render_mask(renderer, camera, f.pose)
+    img = viz.draw_contour(f.bgr, gt_mask, (0, 0, 0), GROUND_TRUTH_PX + 2)
+    img = viz.draw_contour(img, gt_mask, GROUND_TRUTH_BGR, GROUND_TRUTH_PX)
+    img = viz.draw_pose(img, renderer, camera, r["pose"], color=ESTIMATE_BGR if r["ok"] else LOST_BGR,
+                        thickness=ESTIMATE_PX)
     status = [viz.frame_status(r["frame"], r["ok"], r["score"], r["event"]),
               f"rot err {rot[r['frame']]:.1f} deg  trans err {tra[r['frame']]:.1f} mm", LEGEND]
     return viz.draw_status(img, status, r["ok"])

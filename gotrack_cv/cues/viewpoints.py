@@ -131,7 +131,7 @@ def build_sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance:
 
 
 _VIEWS: dict = {}  # (id(model), distance) -> (weakref to the model, key, SparseViews): one build per mesh and process
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: float32 on disk (compressed), ~3x smaller than 1's float64
 
 
 def sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance: float = VIEW_DISTANCE,
@@ -149,14 +149,16 @@ def sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance: float
     views = None
     if arrays is not None:
         try:
-            views = SparseViews(**arrays)
+            views = SparseViews(**{k: a.astype(np.float64) for k, a in arrays.items()})
             views.check(n_views, n_lines)
         except (TypeError, ValueError) as exc:
             warnings.warn(f"cache file {path} is stale ({exc}); rebuilding it", stacklevel=2)
             views = None
     if views is None:
-        views = build_sparse_views(model, n_views, n_lines, distance)
+        built = build_sparse_views(model, n_views, n_lines, distance)
+        stored = {k: a.astype(np.float32) for k, a in asdict(built).items()}
+        views = SparseViews(**{k: a.astype(np.float64) for k, a in stored.items()})  # as a cache hit reads it
         if use_cache:
-            save_arrays(path, **asdict(views))
+            save_arrays(path, **stored)
     _VIEWS[(id(model), float(distance))] = (weakref.ref(model), key, views)
     return views

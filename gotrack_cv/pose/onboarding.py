@@ -208,8 +208,8 @@ def cache_path(model: ObjectModel, p: OnboardingParams, light: Light, cache_dir=
 
 
 def build_templates(model: ObjectModel, p: OnboardingParams, light: Light | None = None,
-                    progress: bool = True) -> Templates:
-    """Render and describe ``p.n_views`` views (no cache)."""
+                    progress: bool = False) -> Templates:
+    """Render and describe ``p.n_views`` views (no cache); ``progress``: a bar on stderr when it is a terminal."""
     if p.n_views < 1 or p.n_inplane < 1 or p.size < 32:
         raise InvalidInputError(f"params: n_views, n_inplane >= 1 and size >= 32 required, got {p}")
     t0 = time.perf_counter()
@@ -227,7 +227,7 @@ def build_templates(model: ObjectModel, p: OnboardingParams, light: Light | None
     it = range(p.n_views)
     if progress:
         from tqdm import tqdm
-        it = tqdm(it, desc=f"onboarding {model.name}", unit="view", leave=False)
+        it = tqdm(it, desc=f"onboarding {model.name}", unit="view", leave=False, disable=None)  # None: no bar in a log
     for v in it:
         T = view_pose(model, dirs[v], dist)
         r = renderer.render(T, cam)
@@ -264,7 +264,7 @@ def _templates(z: dict) -> Templates:
 
 
 def onboard(model: ObjectModel, p: OnboardingParams | None = None, light: Light | None = None,
-            cache_dir=None, use_cache: bool = True, progress: bool = True) -> Templates:
+            cache_dir=None, use_cache: bool = True, progress: bool = False) -> Templates:
     """Templates of ``model``: loaded from the cache when present and valid, else built (and saved)."""
     p = p or OnboardingParams()
     light = light or Light()
