@@ -221,3 +221,14 @@ def test_every_command_and_box_option_is_documented():
         assert f"`{name}`" in usage, name
     for text in (readme, usage):
         assert "--init-box" in text and "--init-box=-10" in text and "GOTRACK_CV_CACHE" in text
+
+
+# -- 12: the refine message counts what --iterations sets ------------------------------------------
+def test_refine_reports_the_iterations_it_was_given(user, tmp_path):
+    d = user[0]
+    r = run_cli("refine", "--mesh", d / "box.obj", "--camera", d / "camera.json", "--image", d / "frame0.png",
+                "--pose", d / "pose_bop.json", "--iterations", "3", "--out", tmp_path / "r.json")
+    assert r.returncode == 0, r.stderr
+    m = re.search(r"(\d+) scales x 3 Gauss-Newton steps \+ (\d+) registrations", r.stdout)
+    assert m, r.stdout
+    assert json.loads((tmp_path / "r.json").read_text())["iterations"] == 3 * int(m.group(1)) + int(m.group(2))

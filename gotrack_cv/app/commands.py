@@ -208,8 +208,12 @@ def cmd_refine(args) -> int:
     refiner = _refiner(model, camera, args)
     res = refiner.refine(img, pose0, args.iterations)
     dr, dt = rotation_error_deg(res.pose, pose0), translation_error(res.pose, pose0)
+    jp = refiner.params.joint  # res.iterations = Gauss-Newton steps (scales x --iterations) + registrations
+    per_scale = args.iterations or jp.iterations_per_scale
+    steps = (f"{len(jp.scales)} scales x {per_scale} Gauss-Newton steps + "
+             f"{res.iterations - len(jp.scales) * per_scale} registrations")
     print(f"refined {args.image}: ok={res.ok} q={res.score:.3f} ({res.n_inliers}/{res.n_matches} inliers, "
-          f"{res.iterations} iterations, {res.timings.get('total', 0):.0f} ms); moved {dr:.2f} deg, {dt:.2f} units"
+          f"{steps}, {res.timings.get('total', 0):.0f} ms); moved {dr:.2f} deg, {dt:.2f} units"
           + (f"; {res.reason}" if res.reason and not res.ok else ""))
     if args.out:
         Path(args.out).write_text(json.dumps(dict(
