@@ -76,17 +76,25 @@ class Refinement:
 
 
 class RefinerBase:
-    """Input checks and the refinement frame of both refiners; subclasses set ``Result`` (their
-    :class:`Refinement` type) and implement ``_refine(image, pose, iterations, mask)``."""
+    """Input checks and the refinement frame of both refiners; subclasses set ``Params`` (their
+    settings dataclass), ``Result`` (their :class:`Refinement` type) and implement
+    ``_refine(image, pose, iterations, mask)``."""
 
+    Params: type
     Result = Refinement
 
-    def __init__(self, model: ObjectModel, camera: Camera):
+    def __init__(self, model: ObjectModel, camera: Camera, params=None, other: str = ""):
+        """``params``: this refiner's ``Params`` (None: the defaults); another type raises
+        InvalidTypeError, with ``other`` saying where such settings belong."""
         if not isinstance(model, ObjectModel):
             raise InvalidTypeError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
         if not isinstance(camera, Camera):
             raise InvalidTypeError(f"camera: expected gotrack_cv.Camera, got {type(camera).__name__}")
         self.model, self.camera = model, camera
+        self.params = params if params is not None else self.Params()
+        if not isinstance(self.params, self.Params):
+            raise InvalidTypeError(f"params: expected {self.Params.__qualname__}, got "
+                                   f"{type(self.params).__qualname__} ({other})")
 
     @classmethod
     def create(cls, model: ObjectModel, camera: Camera, params=None, **kwargs):

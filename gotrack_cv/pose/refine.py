@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.errors import InvalidTypeError
 from ..core.render import RaycastRenderer
 from ..core.timing import Timings
 from ..fit.joint import JointFit, JointParams, ScoreTerms
@@ -59,11 +58,8 @@ class Refiner(RefinerBase):
         min_score_registered: float = 0.4  # ... or this for the refit of a registration with q >= joint.trust_q
 
     def __init__(self, model, camera, params: "Refiner.Params | None" = None, renderer=None):
-        super().__init__(model, camera)
-        self.params = p = params or Refiner.Params()
-        if not isinstance(p, Refiner.Params):
-            raise InvalidTypeError(f"params: expected Refiner.Params, got {type(p).__qualname__} "
-                                   "(GoTrack's registration loop is gotrack_cv.RegistrationRefiner)")
+        super().__init__(model, camera, params, "GoTrack's registration loop is gotrack_cv.RegistrationRefiner")
+        p = self.params
         self.registrar = RegistrationRefiner(model, camera, RegistrationRefiner.Params(**p.registration_settings()),
                                              renderer)
         self._joint: JointFit | None = None

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from ..core.crop import VirtualCrop, make_crop
-from ..core.errors import InvalidInputError, InvalidTypeError
+from ..core.errors import InvalidInputError
 from ..core.geometry import invert, rotated_about_center, rotation_error_deg, transform_points
 from ..core.pnp import PnPParams, reprojection_errors, solve_pnp
 from ..core.render import Light, RaycastRenderer
@@ -127,11 +127,8 @@ class RegistrationRefiner(RefinerBase):
         hypotheses_iterations: int = 2     # ... with this many registrations each
 
     def __init__(self, model, camera, params: "RegistrationRefiner.Params | None" = None, renderer=None):
-        super().__init__(model, camera)
-        self.params = p = params or RegistrationRefiner.Params()
-        if not isinstance(p, RegistrationRefiner.Params):
-            raise InvalidTypeError(f"params: expected RegistrationRefiner.Params, got {type(p).__qualname__} "
-                                   "(the joint refiner's settings belong to gotrack_cv.Refiner)")
+        super().__init__(model, camera, params, "the joint refiner's settings belong to gotrack_cv.Refiner")
+        p = self.params
         if p.iterations < 1:
             raise InvalidInputError(f"iterations: must be >= 1, got {p.iterations}")
         self.renderer = renderer or RaycastRenderer(model, light=p.light)
