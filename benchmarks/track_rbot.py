@@ -93,9 +93,11 @@ def make_methods(model, camera, ours_params=None):
 def run_pass(tracker, frames, poses, reset):
     """Track frames 1..N-1 from the ground truth at frame 0: per-frame success, ok, score, ms."""
     tracker.init(frames[0], poses[0])
-    rec = dict(success=[], ok=[], score=[], ms=[], resets=0)
+    rec = dict(success=[], ok=[], score=[], ms=[], resets=0, features=[])
     for img, T in zip(frames[1:], poses[1:]):
         s = rbot_step(tracker, img, T, reset=reset)
+        if getattr(tracker, "last_event", "lost") != "lost" and hasattr(tracker, "health"):
+            rec["features"].append([*tracker.health.features(), s.success])  # tracked frames, for --calibrate
         rec["success"].append(s.success), rec["ok"].append(s.ok), rec["score"].append(s.score)
         rec["ms"].append(s.seconds * 1e3)
         rec["resets"] += int(s.reset)
@@ -129,6 +131,26 @@ def summarise(runs):
                 ok_agree=100 * np.mean(np.array(ok) == np.array(succ)),
                 auroc=auroc(cat(wr, "score") + cat(nr, "score"), succ),
                 ms=float(np.mean(cat(wr, "ms"))), stage_ms=stage)
+
+
+def calibrate(features) -> str:
+    """Logistic regression (IRLS, a little ridge) of success on the loss detector's features
+    (edge, region, points, drop) of ours' tracked frames: the weights and bias of
+    ``gotrack_cv.tracking.health.LossParams``."""
+    F = np.asarray(features, float)
+    X, y = np.hstack([F[:, :4], np.ones((len(F), 1))]), F[:, 4]
+    w = np.zeros(5)
+    for _ in range(50):
+        p = 1 / (1 + np.exp(-X @ w))
+        H = X.T @ (X * (p * (1 - p))[:, None]) + 1e-3 * np.eye(5)
+        w -= np.linalg.solve(H, X.T @ (p - y) + 1e-3 * w)
+    p = 1 / (1 + np.exp(-X @ w))
+    names = ("edge", "region", "points", "drop")
+    return (f"{len(F)} tracked frames, {100 * y.mean():.1f} % successful: weights "
+            + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, w)) + f", bias {w[4]:.2f}; "
+            f"ok=success {100 * np.mean((p >= 0.5) == (y > 0)):.1f} %; feature AUROCs "
+            + ", ".join(f"{n} {fmt(auroc(F[:, k] * (-1 if n == 'drop' else 1), y > 0), '.3f')}"
+                        for k, n in enumerate(names)) + f", model {fmt(auroc(p, y > 0), '.3f')}")
 
 
 def fmt(x, spec=".1f"):
@@ -184,6 +206,8 @@ def main():
     ap.add_argument("--cache", help="folder for rendered sequences (JPEG), reused across runs")
     ap.add_argument("--quick", action="store_true", help=f"{', '.join(QUICK_OBJECTS)}; 60 frames; x2 on regular")
     ap.add_argument("--json", help="write all numbers to this file")
+    ap.add_argument("--render-only", action="store_true", help="fill --cache with the sequences, track nothing")
+    ap.add_argument("--calibrate", action="store_true", help="also fit the loss detector's weights on ours' frames")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
     args = ap.parse_args()
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
@@ -201,6 +225,8 @@ def main():
         seed = args.seed + 100 * list(objs).index(k) + 10 * motion.MOTION_VARIANTS.index(v) + int(speed)
         frames, poses = load_sequence(objs[k], camera, k, v, args.frames, seed, speed, args.cache)
         stats.append(motion.motion_stats(poses, objs[k].center) | dict(speed=speed))
+        if args.render_only:
+            continue
         t1 = time.perf_counter()
         per[(k, v, speed)] = evaluate(make_methods(objs[k], camera), frames, poses)
         o = per[(k, v, speed)][OURS]
@@ -209,6 +235,8 @@ def main():
               f"rapid {100 * np.mean(per[(k, v, speed)][RAPID][0]['success']):.1f} %; "
               f"{time.perf_counter() - t1:.0f} s", flush=True)
     wall = time.perf_counter() - t0
+    if args.render_only:
+        return
     names = list(next(iter(per.values())))
 
     def group(keyf, speed):
@@ -250,6 +278,9 @@ def main():
         "", "By object and variant:", "", table(by_obj_var, ["object", "variant"]),
         *(["", "x2 motion:", "", table(x2_rows, ["object", "variant"])] if x2_rows else []),
         "", "Ours, mean ms per update by stage (x1, with-reset runs):", "", stage_table(total)])
+    if args.calibrate:
+        feats = [f for res in per.values() for rec in res[OURS] for f in rec["features"]]
+        body += "\n\nLoss detector calibration on these runs: " + calibrate(feats)
     print(body)
     if args.doc:
         write_section(args.doc, HEADING, body)

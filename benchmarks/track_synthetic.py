@@ -35,7 +35,7 @@ from gotrack_cv.data.images import PHOTOS, background  # noqa: E402
 from gotrack_cv.app.eval import rbot_step  # noqa: E402
 from gotrack_cv.app.metrics import add, auc  # noqa: E402
 
-HEADING = "Tracking (benchmarks/track_synthetic.py)"
+HEADING = "Tracking, gentle motion (benchmarks/track_synthetic.py)"
 VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion", "domain_gap")
 # cv2.rapid settings (search lines, search radius px, compute() calls per frame): the best success with
 # reset of TUNE_GRID with `--tune --frames 100 --seed 100` (held-out sequences, regular variant).

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 import gotrack_cv as g
+from gotrack_cv.app.metrics import cm_deg_success
+from gotrack_cv.data.motion import MotionParams, motion_stats, rbot_sequence, rbot_trajectory
 from gotrack_cv.data.synthetic import make_sequence
 from gotrack_cv.core.errors import GoTrackError, InvalidInputError
 from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, transform_points, translation_error
@@ -17,6 +19,12 @@ def sequence(box, camera):
 @pytest.fixture(scope="module")
 def slow_sequence(box, camera):
     return list(make_sequence(box, camera, n_frames=40, seed=4, rot_speed_deg=1.0))
+
+
+@pytest.fixture(scope="module")
+def burst(box, camera):
+    """36 frames of RBOT-like motion with one burst (15 mm / 5 deg per frame at its peak)."""
+    return list(rbot_sequence(box, camera, n_frames=36, seed=5, params=MotionParams(bursts_per_200=6.0)))
 
 
 def run(tracker, frames):
@@ -146,7 +154,8 @@ def test_tracking_starts_when_registration_cannot(grey_box, camera, sequence):
 
 def test_drift_is_corrected_without_appearance(grey_box, camera, sequence):
     # the user's pose is 3 deg off, registration cannot help (grey model, and its refinement is never
-    # trusted here): the points seeded at that pose carry the error along; the silhouette edges pull it in
+    # trusted here): the points seeded at that pose carry the error along; the contour cues (the
+    # silhouette edges and the region's colour statistics) pull it in
     pts = grey_box.sample_points(300)
 
     def px(P, T):  # mean reprojection distance of the model's surface points
@@ -155,7 +164,7 @@ def test_drift_is_corrected_without_appearance(grey_box, camera, sequence):
     pose0 = perturb_pose(sequence[0].pose, np.random.default_rng(0), 3.0, 0.0)
     err = {}
     for edges in (False, True):
-        params = g.TrackerGoTrack.Params(edges=edges, refiner=g.Refiner.Params(min_score=1.01))
+        params = g.TrackerGoTrack.Params(edges=edges, region=edges, refiner=g.Refiner.Params(min_score=1.01))
         tr = g.TrackerGoTrack.create(grey_box, camera, params)
         tr.init(sequence[0].bgr, pose0)
         for f in sequence[1:16]:
@@ -169,8 +178,10 @@ def test_a_wrong_pose_is_flagged(grey_box, camera, sequence):
     rng = np.random.default_rng(1)
     tr = g.TrackerGoTrack.create(grey_box, camera)
     assert not tr.init(sequence[0].bgr, perturb_pose(sequence[0].pose, rng, 15.0, 20.0))
-    oks = [tr.update(f.bgr)[0] for f in sequence[1:6]]
-    assert not any(oks) and tr.score < tr.params.min_score
+    out = [tr.update(f.bgr) for f in sequence[1:6]]
+    assert not out[0][0]
+    # ok only once the tracker has found the object again (re-acquisition), never while off
+    assert all(rotation_error_deg(p, f.pose) < 5.0 for (ok, p), f in zip(out, sequence[1:6]) if ok)
 
 
 def test_time_while_lost_is_bounded(box, camera, slow_sequence):
@@ -187,3 +198,50 @@ def test_time_while_lost_is_bounded(box, camera, slow_sequence):
         # a tiny budget leaves no room for registration steps; the default runs them, spread over updates
         assert (tr.stats.registrations - regs == 0) if steps == 0 else (tr.stats.registrations - regs >= 1)
         assert tr.stats.reacquire_ms > 0 and "reacquire" in tr.stats.stage_ms
+
+
+def test_motion_has_rbot_statistics(box, camera):
+    st = motion_stats(rbot_trajectory(box, camera, 200, seed=0), box.center)
+    assert 6.0 < st["trans_mean"] < 6.7 and 2.0 < st["rot_mean"] < 2.4  # mm, deg per frame
+    assert 13.0 < st["trans_max"] < 15.5 and 4.5 < st["rot_max"] < 5.3  # the bursts
+    assert 450 < st["distance_mean"] < 650
+    x2 = motion_stats(rbot_trajectory(box, camera, 200, seed=0, params=MotionParams(speed=2.0)), box.center)
+    assert x2["trans_mean"] == pytest.approx(2 * st["trans_mean"], rel=0.05)
+
+
+def test_tracking_survives_a_burst(box, camera, burst):
+    st = motion_stats(np.stack([f.pose for f in burst]), box.center)
+    assert st["trans_max"] > 12.0 and st["rot_max"] > 4.0  # the burst is in the sequence
+    tr = g.TrackerGoTrack.create(box, camera)
+    tr.init(burst[0].bgr, burst[0].pose)
+    out = [tr.update(f.bgr) for f in burst[1:]]
+    assert all(cm_deg_success(p, f.pose) for (_, p), f in zip(out, burst[1:]))
+    assert sum(ok for ok, _ in out) >= 0.9 * len(out)
+
+
+def test_a_misaligned_pose_is_reported_within_a_few_frames(grey_box, camera, burst):
+    # started 12 deg / 30 mm off the truth: no more than 3 frames in a row may be ok while off
+    tr = g.TrackerGoTrack.create(grey_box, camera)
+    tr.init(burst[0].bgr, perturb_pose(burst[0].pose, np.random.default_rng(2), 12.0, 30.0))
+    off = streak = 0
+    for f in burst[1:16]:
+        ok, pose = tr.update(f.bgr)
+        bad = not cm_deg_success(pose, f.pose)
+        off += bad
+        streak = streak + 1 if ok and bad else 0
+        assert streak <= 3
+    assert off >= 3  # the start really was misaligned for a while
+
+
+def test_reacquisition_recovers_during_fast_motion(box, camera, burst):
+    # the camera is covered for 3 frames while the object goes on moving at RBOT's speed
+    tr = g.TrackerGoTrack.create(box, camera)
+    tr.init(burst[0].bgr, burst[0].pose)
+    out = []
+    for i, f in enumerate(burst[1:], 1):
+        ok, pose = tr.update(np.zeros_like(f.bgr) if 12 <= i < 15 else f.bgr)
+        out.append((ok, cm_deg_success(pose, f.pose)))
+        if 12 <= i < 15:
+            assert not ok and tr.last_event == "lost"
+    assert tr.stats.reacquisitions >= 1
+    assert all(ok and s for ok, s in out[-12:])  # found again within a few frames, and says so

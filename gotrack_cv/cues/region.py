@@ -58,6 +58,7 @@ class RegionParams:
     step_rot: float = 1000.0            # refine(): Tikhonov damping per step, rotation (1 / rad^2) ...
     step_trans: float = 2e4             # ... and translation (1 / diameter^2); ICG's regularisation
     score_px: int = 6                   # crop px on each side of the contour that score() compares
+    reuse_crop: bool = False            # one crop per Frame, made at the first pose asked (a tracker: the poses of one frame's fit lie px apart)
     weight: float = 1.0                 # weight of this cue in a joint fit
 
 
@@ -107,11 +108,26 @@ class RegionModality(Modality):
             (np.arange(p.function_length) + 0.5 - p.function_length / 2) / (2 * p.function_slope))
 
     # -- geometry -------------------------------------------------------------------------------------
-    def _lines_at(self, pose) -> _Lines | None:
-        """Lines of the nearest sparse view, placed at ``pose`` in a crop; None when out of view."""
+    def _binned(self, frame, pose):
+        """(crop at ``pose``, colour bins of ``frame`` warped into it), or (None, None) out of view;
+        with ``reuse_crop`` the first crop made for a :class:`~gotrack_cv.cues.base.Frame` serves
+        every later pose in it (one warp per frame)."""
+        fr = as_frame(frame, self.camera)
+        key = ("region", id(self))
+        if self.params.reuse_crop and key in fr.cache:
+            return fr.cache[key]
         try:
             crop = make_crop(self.model, pose, self.camera, self.params.crop_size, self.params.margin)
         except InvalidInputError:
+            return None, None
+        out = crop, self._bins(crop.warp(fr.bgr))
+        if self.params.reuse_crop:
+            fr.cache[key] = out
+        return out
+
+    def _lines_at(self, pose, crop) -> _Lines | None:
+        """Lines of the nearest sparse view, placed at ``pose`` in ``crop``; None when out of view."""
+        if crop is None:
             return None
         v = self.views.nearest(pose, self.model.center)
         used = self.views.fg[v] > 0
@@ -182,11 +198,26 @@ class RegionModality(Modality):
         """Learn the foreground/background histograms at ``pose`` in ``frame`` (a
         :class:`~gotrack_cv.cues.base.Frame` or an image; replaces any previous statistics);
         False when the object is out of view there."""
-        img = as_frame(frame, self.camera).bgr
-        ln = self._lines_at(pose)
+        crop, bins = self._binned(frame, pose)
+        ln = self._lines_at(pose, crop)
         if ln is None:
             return False
-        self.hist_f, self.hist_b = self._histograms(self._bins(ln.crop.warp(img)), ln)
+        self.hist_f, self.hist_b = self._histograms(bins, ln)
+        return True
+
+    def learn(self, frame: Frame, pose, rate: float) -> bool:
+        """Blend the statistics at ``pose`` in ``frame`` into the learned ones (ICG's online update:
+        ``h <- (1 - rate) h + rate h_pose``, for the foreground and the background); ``start``
+        when none are learned yet.  False when the object is out of view there."""
+        if self.hist_f is None:
+            return self.start(frame, pose)
+        crop, bins = self._binned(frame, pose)
+        ln = self._lines_at(pose, crop)
+        if ln is None:
+            return False
+        hf, hb = self._histograms(bins, ln)
+        self.hist_f = (1 - rate) * self.hist_f + rate * hf
+        self.hist_b = (1 - rate) * self.hist_b + rate * hb
         return True
 
     @staticmethod
@@ -200,11 +231,10 @@ class RegionModality(Modality):
         to an integer); returns the number of usable lines (0 when the object is out of view).
         Without learned statistics (``start``), they are learned at ``pose`` first."""
         p = self.params
-        img = as_frame(frame, self.camera).bgr
-        self.lines = ln = self._lines_at(pose)
+        crop, bins = self._binned(frame, pose)
+        self.lines = ln = self._lines_at(pose, crop)
         if ln is None:
             return 0
-        bins = self._bins(ln.crop.warp(img))
         if self.hist_f is None:
             self.hist_f, self.hist_b = self._histograms(bins, ln)
         F, D = p.function_length, p.distribution_length
@@ -258,11 +288,10 @@ class RegionModality(Modality):
         crop px on each side, clipped to [0, 1]: 1 when the silhouette at ``pose`` separates two
         distinct colour populations exactly, ~0 when it cuts through one.  Uses the learned
         histograms, or the statistics at ``pose`` itself (not kept) when ``start`` has not run."""
-        img = as_frame(frame, self.camera).bgr
-        ln = self._lines_at(pose)
+        crop, bins = self._binned(frame, pose)
+        ln = self._lines_at(pose, crop)
         if ln is None:
             return 0.0
-        bins = self._bins(ln.crop.warp(img))
         hf, hb = (self.hist_f, self.hist_b) if self.hist_f is not None else self._histograms(bins, ln)
         k = self.params.score_px
         offsets = np.r_[-np.arange(k, 0, -1) + 0.5, np.arange(k) + 0.5]

@@ -23,7 +23,7 @@ from ..core.geometry import pose_from_rt
 from ..core.render import Light, RaycastRenderer
 from .domain_gap import GapRenderer
 from .images import PHOTOS, photo
-from .synthetic import Corruption, Frame, SceneRenderer, rbot_camera
+from .synthetic import Corruption, SceneRenderer, rbot_camera
 
 MOTION_VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion", "domain_gap")
 

@@ -164,10 +164,19 @@ def object_roi(model, pose, camera: Camera, pad: float) -> tuple[int, int, int, 
     return (x0, y0, x1, y1) if x1 - x0 >= 8 and y1 - y0 >= 8 else None
 
 
-def lk_moves(prev, cur, x, roi, window: int, levels: int, fb_px: float):
+def union_roi(a, b):
+    """The box (x0, y0, x1, y1) around boxes ``a`` and ``b`` (either None: the other)."""
+    if a is None or b is None:
+        return a if b is None else b
+    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+
+def lk_moves(prev, cur, x, roi, window: int, levels: int, fb_px: float, guess=None):
     """Pyramidal Lucas-Kanade of pixels ``x`` (N, 2) from ``prev`` to ``cur`` (grey) inside ``roi``
     (x0, y0, x1, y1), forward then backward: (moved (N, 2) float32, good (N,) bool where both
-    directions converged and the round trip returns within ``fb_px``; ``fb_px`` 0: forward only)."""
+    directions converged and the round trip returns within ``fb_px``; ``fb_px`` 0: forward only).
+    ``guess`` (N, 2): where the points are predicted in ``cur`` (the search starts there: a motion
+    prediction widens the basin beyond the pyramid's reach)."""
     x = np.asarray(x, np.float32).reshape(-1, 2)
     if not len(x) or roi is None:
         return x.copy(), np.zeros(len(x), bool)
@@ -176,7 +185,12 @@ def lk_moves(prev, cur, x, roi, window: int, levels: int, fb_px: float):
     o = np.float32([x0, y0])
     p0 = np.ascontiguousarray(x - o)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
-    p1, st1, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, winSize=(window, window), maxLevel=levels, criteria=crit)
+    if guess is None:
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, winSize=(window, window), maxLevel=levels, criteria=crit)
+    else:
+        p1 = np.ascontiguousarray(np.asarray(guess, np.float32).reshape(-1, 2) - o)
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, p1, winSize=(window, window), maxLevel=levels, criteria=crit,
+                                              flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
     good = st1[:, 0] == 1
     if fb_px > 0:
         back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, p1, None, winSize=(window, window), maxLevel=levels, criteria=crit)

@@ -15,9 +15,9 @@ import warnings
 
 import numpy as np
 
-from ..core.camera import Camera, as_bgr
+from ..core.camera import Camera
 from ..core.errors import GoTrackError, InvalidInputError, InvalidTypeError
-from .f2f import Frame, lk_moves, object_roi, occluded
+from .f2f import Frame, lk_moves, object_roi
 from ..core.model import ObjectModel
 from .track import TrackerGoTrack
 
@@ -26,7 +26,7 @@ class MultiTracker:
     """Tracks several objects seen by one camera.
 
     >>> mt = MultiTracker.create(camera)            # optional TrackerGoTrack.Params for all objects
-    >>> i = mt.add(model, frame, pose)              # one call per object; returns its index
+    >>> i = mt.add(model, frame, pose)              # one call per object (a pose or a 2D box); returns its index
     >>> results = mt.update(frame)                  # [(ok, pose), ...] one per added object
     """
 
@@ -36,7 +36,7 @@ class MultiTracker:
         self.camera = camera
         self.params = params or TrackerGoTrack.Params()
         self.trackers: list[TrackerGoTrack] = []
-        self._grey = None       # grey of the last frame, shared by the objects tracked in it
+        self._frame: Frame | None = None  # the last frame, shared by the objects tracked in it
         self.total_ms = 0.0
         self.frames = 0
 
@@ -49,28 +49,29 @@ class MultiTracker:
         return len(self.trackers)
 
     def add(self, model: ObjectModel, frame, pose, params: "TrackerGoTrack.Params | None" = None) -> int:
-        """Start tracking ``model`` at ``pose`` (4x4 model->camera, model units) in ``frame``;
-        returns the object's index in :meth:`update`'s results.  Raises for a pose behind the
-        camera, a mesh whose units do not match the pose's (e.g. metres vs millimetres: the
-        object would span a few pixels or fill the view), or a frame of the wrong size."""
+        """Start tracking ``model`` in ``frame`` at ``pose``: 4x4 model->camera (model units), or a
+        2D box ``(x, y, w, h)`` in pixels that the object's tracker hands to its estimator, as
+        :meth:`TrackerGoTrack.init` does; returns the object's index in :meth:`update`'s results.
+        Raises for a pose behind the camera, a mesh whose units do not match the pose's (e.g.
+        metres vs millimetres: the object would span a few pixels or fill the view; a box has no
+        units), a malformed box, or a frame of the wrong size."""
         if not isinstance(model, ObjectModel):
             raise InvalidTypeError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
         tracker = TrackerGoTrack(model, self.camera, params or self.params)
-        img, T = as_bgr(frame, "image", tracker.camera), tracker.model.check_pose(pose)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            model.check_units(T, self.camera)
-        if caught:
-            raise InvalidInputError(f"pose: object {model.name!r}: {caught[0].message}")
-        others = [(t.caster.scene, t.pose) for t in self.trackers if t._tracking]
-        tracker.init(img, T)
-        if others:  # points seeded on this object where another one covers it are dropped
-            dist = np.linalg.norm(tracker.tracks.X @ T[:3, :3].T + T[:3, 3], axis=1)
-            tracker.tracks = tracker.tracks.subset(~occluded(tracker.tracks.x, dist, others, self.camera))
-        if self._grey is not None and np.array_equal(self._grey, tracker._grey):
-            tracker._grey = self._grey  # same frame: the objects share its Lucas-Kanade call
-        else:
-            self._grey = tracker._grey
+        if np.size(pose) != 4:  # a box has no units: its tracker's estimator gives the pose
+            T = tracker.model.check_pose(pose)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                model.check_units(T, self.camera)
+            if caught:
+                raise InvalidInputError(f"pose: object {model.name!r}: {caught[0].message}")
+            pose = T
+        fr = Frame(frame, self.camera, "frame")
+        if self._frame is not None and np.array_equal(self._frame.grey, fr.grey):
+            fr = self._frame  # same frame: the objects share its Lucas-Kanade call
+        # no point is seeded on this object where another one covers it
+        tracker.init(fr, pose, occluders=[t.occluder() for t in self.trackers if t.tracking])
+        self._frame = fr
         self.trackers.append(tracker)
         return len(self.trackers) - 1
 
@@ -85,10 +86,10 @@ class MultiTracker:
         out = []
         for i, t in enumerate(self.trackers):
             mine = object_roi(t.model, t.pose, self.camera, 2 * t.params.lk_window)
-            others = [(o.caster.scene, o.pose) for j, o in enumerate(self.trackers)
-                      if j != i and o._tracking and _overlap(mine, object_roi(o.model, o.pose, self.camera, 0))]
+            others = [o.occluder() for j, o in enumerate(self.trackers)
+                      if j != i and o.tracking and _overlap(mine, object_roi(o.model, o.pose, self.camera, 0))]
             out.append(t.step(fr, others, moves.get(i)))
-        self._grey = fr.grey
+        self._frame = fr
         self.total_ms += (time.perf_counter() - t0) * 1e3
         self.frames += 1
         return out
@@ -99,7 +100,7 @@ class MultiTracker:
         boxes together (the image pyramid is built once); else {} (each object runs its own)."""
         p = self.params
         group = [i for i, t in enumerate(self.trackers)
-                 if t._tracking and t.flow is None and t._grey is self._grey and t.params.mode == "f2f"
+                 if t.tracking and t.flow is None and t.last_grey is self._frame.grey and t.params.mode == "f2f"
                  and (t.params.lk_window, t.params.lk_levels, t.params.fb_px) == (p.lk_window, p.lk_levels, p.fb_px)]
         rois = [object_roi(self.trackers[i].model, self.trackers[i].pose, self.camera, 2 * p.lk_window) for i in group]
         group = [i for i, r in zip(group, rois) if r is not None]
@@ -109,8 +110,10 @@ class MultiTracker:
         box = (min(r[0] for r in rois), min(r[1] for r in rois), max(r[2] for r in rois), max(r[3] for r in rois))
         if _area(box) > sum(_area(r) for r in rois):
             return {}
-        xs = [self.trackers[i].tracks.x for i in group]
-        moved, good = lk_moves(self._grey, fr.grey, np.vstack(xs), box, p.lk_window, p.lk_levels, p.fb_px)
+        xs = [self.trackers[i].tracked_pixels for i in group]
+        guesses = [self.trackers[i].expected_pixels() for i in group]
+        guess = np.vstack([x if g is None else g for x, g in zip(xs, guesses)])  # the motion predictions
+        moved, good = lk_moves(self._frame.grey, fr.grey, np.vstack(xs), box, p.lk_window, p.lk_levels, p.fb_px, guess)
         out, k = {}, 0
         for i, x in zip(group, xs):
             out[i] = (moved[k:k + len(x)], good[k:k + len(x)])

@@ -23,23 +23,26 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from ..core.boxes import box_from_pose
 from ..core.camera import Camera, as_bgr
 from ..core.errors import GoTrackError, InvalidInputError
+from .health import Health, LossDetector, LossParams
+from .reacquire import Recovery
 from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi,
-                  occluded, pinhole_pixels, seed_tracks)
+                  occluded, pinhole_pixels, seed_tracks, union_roi)
 from ..core.flow import available_flows, create_flow
-from ..core.geometry import rotated_about_center, rotation_error_deg, transform_points
+from ..core.geometry import invert, rotation_error_deg, transform_points
 from ..core.model import ObjectModel
 from ..cues.points import PointModality
-from ..fit.optimize import FitParams, fit
-from ..core.pnp import PnPParams, solve_pnp
+from ..fit.optimize import FitParams, apply_update, fit
 from ..pose.register import RegistrationRefiner
 from ..core.render import RaycastRenderer
 from ..cues.edges import EdgeModality, EdgeParams
-from ..pose.estimate import PoseEstimator, validate_box
+from ..cues.region import RegionModality, RegionParams
+from .from_box import box_estimator, validate_box
 
 
 def tracker_flows() -> list[str]:
@@ -90,7 +93,7 @@ def _default_refiner() -> RegistrationRefiner.Params:
     return RegistrationRefiner.Params(hypotheses_deg=0.0)
 
 
-class TrackerGoTrack:
+class TrackerGoTrack(Recovery):
     """6DoF object tracker in the style of OpenCV's trackers.
 
     >>> tracker = TrackerGoTrack.create(model, camera)
@@ -129,6 +132,18 @@ class TrackerGoTrack:
         reanchor: bool = True        # ... when the edges agree with the pose there
         edge_weight: float = 3.0     # weight of the edge cue against the points in the joint fit
         min_score: float = 0.4       # score (edge cue: share of the contour on image edges) for ok
+        region: bool = True          # the region cue (colour statistics along the contour's normals) in the fit
+        region_params: RegionParams = field(default_factory=lambda: RegionParams(view_distance=10.0, reuse_crop=True))  # its settings (views from 10 radii as the edge cue's; one crop per frame)
+        region_scales: tuple = (4, 2, 1)  # its segment lengths (crop px), coarse to fine, one joint step each
+        region_weight: float = 1.0   # weight of the region cue against the points
+        region_rate: float = 0.2     # learning rate of its colour statistics on each ok frame (ICG's)
+        predict: float = 1.0         # constant-velocity motion prediction: share of the last frame's motion (0: off)
+        extra_iterations: int = 2    # at most this many extra fine joint steps, while a step still moves ...
+        extra_step_deg: float = 0.3  # ... more than this rotation (deg) or this share of the diameter:
+        extra_step: float = 0.003    # ... the residual still pulls
+        loss: LossParams = field(default_factory=LossParams)  # the loss detector (score, ok, loss) with the region cue
+        reacquire_scales: tuple = (6, 4, 2, 1)  # region-cue fit (2 steps per scale) that re-acquires from the last poses ...
+        reacquire_min_region: float = 0.05  # ... where the region separation at its start reaches this
         mode: str = "f2f"            # "f2f" (point tracking) or "refine" (full refinement every frame)
         refiner: RegistrationRefiner.Params = field(default_factory=_default_refiner)  # registration settings (a joint Refiner.Params lends its matcher, crop, PnP)
         init_iterations: int = 5     # registration iterations of init's own refinement
@@ -138,7 +153,7 @@ class TrackerGoTrack:
         seed: int = 0                # random seed (RANSAC)
 
     def __init__(self, model: ObjectModel, camera: Camera, params: "TrackerGoTrack.Params | None" = None,
-                 refiner: RegistrationRefiner | None = None):
+                 refiner: RegistrationRefiner | None = None, estimator=None):
         self.params = p = params or TrackerGoTrack.Params()
         if p.mode not in ("f2f", "refine"):
             raise InvalidInputError(f"mode: expected 'f2f' or 'refine', got {p.mode!r}")
@@ -159,8 +174,15 @@ class TrackerGoTrack:
         self.edges = EdgeModality(self.model, self.camera, p.edge_params) if p.edges else None
         if self.edges is not None:
             self.edges.weight = p.edge_weight
+        self.region = RegionModality(self.model, self.camera, p.region_params) if p.region else None
+        if self.region is not None:
+            self.region.weight = p.region_weight
+        self.loss = LossDetector(p.loss)
+        self.health = Health()  # what the fit saw at the last tracked pose
         self.rng = np.random.default_rng(p.seed)
-        self.estimator = None  # PoseEstimator of init(frame, box); created on first use (or set your own)
+        # what init(frame, box) hands the box to: an object with estimate(image, box) -> result with
+        # .pose, or a factory (model, camera) -> one, called on first use (default: box_estimator)
+        self.estimator = estimator
         self._initialized = False
         self.reset_stats()
         self.last_event = ""  # "f2f", "registration", "lost", "reacquired": what the last update did
@@ -180,12 +202,41 @@ class TrackerGoTrack:
         or while the object is outside the image."""
         return box_from_pose(self.model, self.camera, self.pose) if self._initialized else None
 
+    @property
+    def tracking(self) -> bool:
+        """Whether the object is followed frame to frame (False before ``init`` and while lost,
+        when updates re-acquire)."""
+        return self._initialized and self._tracking
+
+    @property
+    def last_grey(self) -> np.ndarray | None:
+        """The grey frame the tracked points were last seen in (None before ``init``)."""
+        return self._grey if self._initialized else None
+
+    @property
+    def tracked_pixels(self) -> np.ndarray:
+        """(N, 2) pixels of the tracked points in :attr:`last_grey`."""
+        return self.tracks.x if self._initialized else np.zeros((0, 2), np.float32)
+
+    def expected_pixels(self) -> np.ndarray | None:
+        """(N, 2) where the tracked points are expected in the next frame (the motion prediction),
+        or None when there is no prediction (the points' last pixels are the best guess)."""
+        pred = self.predicted() if self.tracking else self.pose
+        if pred is self.pose or not len(self.tracks):
+            return None
+        P = transform_points(pred, self.tracks.X)
+        return self.camera.project(P) if (P[:, 2] > 0).all() else None
+
+    def occluder(self) -> tuple:
+        """(ray-casting scene, pose) of this object, for the occlusion tests of other objects."""
+        return self.caster.scene, self.pose
+
     # -- public API --------------------------------------------------------------------------------
-    def init(self, image, pose) -> bool:
+    def init(self, image, pose, occluders=()) -> bool:
         """Start tracking at ``pose`` (4x4 model->camera, model units), or from a 2D box
-        ``(x, y, w, h)`` in pixels as cv2 trackers take it: the box goes to :attr:`estimator` (a
-        :class:`~gotrack_cv.pose.estimate.PoseEstimator`, created on first use) and tracking starts at
-        its best pose.
+        ``(x, y, w, h)`` in pixels as cv2 trackers take it: the box goes to :attr:`estimator` (by
+        default :func:`gotrack_cv.tracking.from_box.box_estimator`'s, created on first use) and
+        tracking starts at its best pose.
 
         The pose is trusted: points are seeded from the model rendered at it, so tracking runs
         whether or not a registration can succeed on this object.  Up to ``init_iterations``
@@ -193,14 +244,19 @@ class TrackerGoTrack:
         from the best one's pose instead.  Returns whether the tracker's own checks agree with the
         start: a trusted registration, or the silhouette-edge score >= ``min_score`` there (also
         ``ok`` until the first update).  Raises for malformed input (image of the wrong size, NaN
-        pose, object behind the camera).
+        pose, object behind the camera).  ``image`` may be a prepared
+        :class:`~gotrack_cv.tracking.f2f.Frame` (shared by several trackers); ``occluders``: (scene,
+        pose) of objects in front of which no point is seeded (:meth:`occluder` of other trackers).
         """
+        prepared = image if isinstance(image, Frame) else None
+        if prepared is not None:
+            image = prepared.bgr
         from_box = np.size(pose) == 4
         if from_box:
             validate_box(pose, self.camera)  # a malformed box or image fails before any onboarding
-            image = as_bgr(image, "image", self.camera)  # converted once, for the estimator and below
-            if self.estimator is None:
-                self.estimator = PoseEstimator.create(self.model, self.camera)
+            if self.estimator is None or not hasattr(self.estimator, "estimate"):
+                self.estimator = (self.estimator or box_estimator)(self.model, self.camera)
+            image = as_bgr(image.bgr if isinstance(image, Frame) else image, "image", self.camera)
             pose = self.estimator.estimate(image, pose).pose
         img, T = as_bgr(image, "image", self.camera), self.model.check_pose(pose)
         if not from_box:  # the estimator's pose is in the mesh's units: no m-vs-mm question about a box
@@ -208,12 +264,15 @@ class TrackerGoTrack:
         self._initialized = True
         self._queue = []
         self._step_ms = 0.0
-        frame = self._frame(img)
+        frame = prepared or self._frame(img)
         best, best_q = self._init_registration(frame, T)
         registered = best is not None
-        self._restart(frame, best if registered else T)
+        self._restart(frame, best if registered else T, occluders=occluders)
         self.score = best_q
-        if self.edges is not None:
+        if self.region is not None:
+            self.score = self.loss.score(self.health)
+            self.ok = self.score >= self.params.loss.threshold
+        elif self.edges is not None:
             roi = object_roi(self.model, self.pose, self.camera, 2 * self.params.edge_params.search)
             if roi is not None:
                 self.score = self.edges.score(Frame(frame.grey, self.camera, roi=roi), self.pose)
@@ -276,15 +335,23 @@ class TrackerGoTrack:
     def _frame(self, bgr) -> Frame:
         return Frame(bgr, self.camera)
 
-    def _restart(self, frame: Frame, pose, tracks: PointTracks | None = None):
-        """Track from ``pose`` in ``frame``: ``tracks`` (or freshly seeded ones) at its pixels."""
-        self.pose = self.last_good = pose
-        self.tracks = tracks if tracks is not None else self._seed(frame, pose, PointTracks.empty(), ())
+    def _restart(self, frame: Frame, pose, tracks: PointTracks | None = None, learn: bool = True, occluders=()):
+        """Track from ``pose`` in ``frame``: ``tracks`` (or freshly seeded ones, none behind
+        ``occluders``) at its pixels; the region cue learns its colour statistics there when ``learn``."""
+        self.pose = self.last_good = self._estimate = pose
+        self.tracks = tracks if tracks is not None else self._seed(frame, pose, PointTracks.empty(), occluders)
         self._grey = frame.grey
         self._since_reg = self._frames_tracked = 0
         self._edge_steps = -1  # the first edge step may re-anchor
         self._reg_interval = self.params.register_every
         self._queue = []
+        self._velocity = None  # last frame's motion (4x4, camera frame), for the prediction
+        self._mono = frame.image.ndim == 2  # grey frames: the colour statistics are grey ones
+        self._lost_updates = 0
+        if self.region is not None and learn:
+            self.region.start(frame, pose)
+        self.health = self._health_at(frame, pose) if self.region is not None else Health()
+        self.loss.reset(self.health if self.region is not None else None)
         self.ok = self._tracking = True
 
     def _seed(self, frame: Frame, pose, tracks: PointTracks, occluders) -> PointTracks:
@@ -297,25 +364,50 @@ class TrackerGoTrack:
         return out
 
     def _lose(self, score: float):
+        self._estimate = self.pose
         self.ok = self._tracking = False
         self.score = float(score)
         self.pose = self.last_good
         self._queue = []
 
     # -- frame-to-frame ----------------------------------------------------------------------------
-    def moves(self, frame: Frame):
-        """(moved (N, 2), good (N,)) of this object's tracked points from its last frame to ``frame``."""
+    def predicted(self) -> np.ndarray:
+        """The pose expected in the next frame: the last frame's motion repeated (``predict`` of it)."""
+        v, k = self._velocity, self.params.predict
+        if v is None or k <= 0:
+            return self.pose
+        out = v @ self.pose
+        if k != 1.0:
+            c = self.pose[:3, :3] @ self.model.center + self.pose[:3, 3]
+            theta = np.r_[cv2.Rodrigues(v[:3, :3])[0].ravel(), (out[:3, :3] @ self.model.center + out[:3, 3]) - c]
+            out = apply_update(self.pose, k * theta, self.model.center)
+        u, _, vt = np.linalg.svd(out[:3, :3])  # rounding in the chain of fits must not build up
+        out[:3, :3] = u @ vt
+        return out
+
+    def moves(self, frame: Frame, pred=None):
+        """(moved (N, 2), good (N,)) of this object's tracked points from its last frame to ``frame``;
+        ``pred``: the pose predicted there (Lucas-Kanade starts from the points' projections)."""
         p, tr = self.params, self.tracks
         if self.flow is None:
             roi = object_roi(self.model, self.pose, self.camera, 2 * p.lk_window)
-            return lk_moves(self._grey, frame.grey, tr.x, roi, p.lk_window, p.lk_levels, p.fb_px)
+            guess = self.expected_pixels() if pred is not None else None
+            if guess is not None:
+                roi = union_roi(roi, object_roi(self.model, pred, self.camera, 2 * p.lk_window))
+            return lk_moves(self._grey, frame.grey, tr.x, roi, p.lk_window, p.lk_levels, p.fb_px, guess)
         return dense_moves(self.flow, self.model, self.pose, self.camera, self._grey, frame.grey, tr.x,
                            p.crop_size, p.margin)
 
     def _track_step(self, frame: Frame, occluders, moves):
         p, st, tr = self.params, self.stats, self.tracks
         t0 = time.perf_counter()
-        moved, good = moves if moves is not None else self.moves(frame)
+        pred = self.predicted()
+        if self.region is not None and (frame.image.ndim == 2) != self._mono:
+            # grey and colour frames share no colour statistics: learn them again at the last pose
+            self._mono = frame.image.ndim == 2
+            self.region.start(frame, self.pose)
+            self.loss.reset()
+        moved, good = moves if moves is not None else self.moves(frame, pred)
         t1 = time.perf_counter()
         visible = facing_camera(tr, self.pose)
         if occluders and len(tr):
@@ -331,10 +423,8 @@ class TrackerGoTrack:
         t2 = time.perf_counter()
         # points first (they carry the motion), then the edges join from there: an edge search
         # started at the previous pose would latch on to whatever edge lies nearest
-        pose = fit([mod], self.pose, self.model.center, self.model.diameter, p.fit).pose
-        if edges and p.edge_iterations > 0:  # no closing cost evaluation: one edge search less per frame
-            pose = fit([mod] + edges, pose, self.model.center, self.model.diameter,
-                       replace(p.fit, iterations=p.edge_iterations, final_cost=False)).pose
+        pose = fit([mod], pred, self.model.center, self.model.diameter, p.fit).pose
+        pose = self._joint(frame, [mod] + edges, pose)
         inl = mod.errors(pose) < p.threshold
         t3 = time.perf_counter()
         st.add("f2f_flow", (t1 - t0) * 1e3)
@@ -345,13 +435,20 @@ class TrackerGoTrack:
             return self._lose(ratio)
         keep = np.flatnonzero(use)[inl]
         self.tracks = tr.moved(keep, moved)
+        self._velocity = pose @ invert(self.pose)
         self.pose = pose
-        if edges:
+        lost = False
+        if self.region is not None:
+            self.health = self._health_at(frame, pose, ratio, prepared=bool(edges))
+            self.score, _, lost = self.loss.update(self.health)
+            edge_ok = self.health.edge >= p.min_score
+        elif edges:
             self.score = self.edges.score(self.edges.frame, pose)  # this frame's, from _edges_at
-            if p.reanchor and self._edge_steps % max(p.reanchor_every, 1) == 0 and self.score >= p.min_score:
-                self._reanchor(pose)
-        elif self.edges is None:
-            self.score = ratio
+            edge_ok = self.score >= p.min_score
+        else:
+            self.score, edge_ok = ratio, False
+        if edges and p.reanchor and self._edge_steps % max(p.reanchor_every, 1) == 0 and edge_ok:
+            self._reanchor(pose)
         self._grey = frame.grey
         st.f2f_accepted += 1
         self._since_reg += 1
@@ -359,9 +456,35 @@ class TrackerGoTrack:
             self._correct(frame)
         if len(self.tracks) < p.replenish * self._seeded:
             self.tracks = self._seed(frame, self.pose, self.tracks, occluders)
-        self.ok = self.score >= p.min_score
+        self.ok = self.score >= (p.loss.threshold if self.region is not None else p.min_score)
+        if lost:
+            return self._lose(self.score)
         if self.ok:
             self.last_good = self.pose
+            if self.region is not None:
+                self.region.learn(frame, self.pose, p.region_rate)
+
+    def _joint(self, frame: Frame, mods: list, pose) -> np.ndarray:
+        """The joint fit from the points' ``pose``: one step per region scale, coarse to fine, on
+        ``mods`` (the points and edges) plus the region cue, then up to ``extra_iterations`` fine
+        steps while a step still moves more than ``extra_step_deg`` / ``extra_step``; without the
+        region cue ``edge_iterations`` steps on ``mods`` when the edges are among them."""
+        p, c, d = self.params, self.model.center, self.model.diameter
+        one = replace(p.fit, iterations=1, final_cost=False)
+        if self.region is None:
+            if len(mods) > 1 and p.edge_iterations > 0:  # no closing cost: one edge search less per frame
+                pose = fit(mods, pose, c, d, replace(one, iterations=p.edge_iterations)).pose
+            return pose
+        scales = list(p.region_scales) + [p.region_scales[-1]] * p.extra_iterations
+        for k, s in enumerate(scales):
+            cues = mods + ([self.region] if self.region.prepare(frame, pose, s) else [])
+            new = fit(cues, pose, c, d, one).pose
+            moved = (rotation_error_deg(new, pose) > p.extra_step_deg
+                     or np.linalg.norm(new[:3, 3] - pose[:3, 3]) > p.extra_step * d)
+            pose = new
+            if k >= len(p.region_scales) - 1 and not moved:
+                break
+        return pose
 
     def _reanchor(self, pose):
         """Lift the tracked pixels onto the model at ``pose`` again: points seeded at a pose the edges
@@ -384,44 +507,6 @@ class TrackerGoTrack:
         self._edge_steps += 1
         return [e] if e.prepare(Frame(frame.grey, self.camera, roi=roi), self.pose) else []
 
-    def _register(self, frame: Frame, pose):
-        """One registration step at ``pose``: (new pose or None, q, inlier count)."""
-        t0 = time.perf_counter()
-        self.stats.registrations += 1
-        try:
-            reg = self.refiner.register(frame.bgr, pose, size=self.params.register_size)
-        except InvalidInputError:  # the pose went behind the camera
-            reg = None
-        self.stats.add("m2f", (time.perf_counter() - t0) * 1e3)
-        if reg is None or reg.pose is None:
-            return None, 0.0, 0
-        return reg.pose, float(reg.q), int(reg.correspondences.inliers.sum())
-
-    def _trusted(self, q, n_inliers) -> bool:
-        return q >= self.params.trust_score and n_inliers >= self.refiner.params.min_inliers
-
-    def _correct(self, frame: Frame):
-        """A registration replaces the tracked pose only when trustworthy and consistent with the
-        tracked points; the points are then re-anchored on the model at the corrected pose."""
-        p = self.params
-        self._since_reg = 0
-        self._registered_now = True
-        new, q, n_in = self._register(frame, self.pose)
-        tr = self.tracks
-        err = PointModality(self.camera.K, tr.X, pinhole_pixels(self.camera, tr.x)).errors(new) \
-            if new is not None and len(tr) else np.zeros(0)
-        if (new is None or not self._trusted(q, n_in) or not self.model.in_view(new, self.camera) or not len(err)
-                or np.median(err) > p.consistency_px):
-            # an object the registration cannot see (e.g. a grey model of a textured object) is
-            # asked less and less often: the interval doubles, up to 8 x register_every
-            self._reg_interval = min(2 * self._reg_interval, 8 * p.register_every)
-            return
-        self._reg_interval = p.register_every
-        hit, _, X, n = cast(self.caster.scene, new, self.camera, tr.x)
-        self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
-        self.pose = new
-        self.stats.corrections += 1
-
     def _refine_step(self, frame: Frame):
         t0 = time.perf_counter()
         res = self.refiner.refine(frame.bgr, self.pose, self.params.registration_iterations)
@@ -434,46 +519,12 @@ class TrackerGoTrack:
         else:
             self._lose(res.score)
 
-    # -- re-acquisition ----------------------------------------------------------------------------
-    def _reacquire(self, frame: Frame, t0: float):
-        """Lucas-Kanade from the last good frame, then registration steps on the hypothesis queue
-        while the update stays within ``budget_ms``."""
-        p, tr = self.params, self.tracks
-        need = max(p.min_points, int(0.3 * len(tr)))
-        if len(tr) >= need:
-            roi = (0, 0, self.camera.width, self.camera.height)
-            moved, good = lk_moves(self._grey, frame.grey, tr.x, roi, p.lk_window, p.lk_levels + 1, 2 * p.fb_px)
-            if good.sum() >= need:
-                fit_ = solve_pnp(tr.X[good], pinhole_pixels(self.camera, moved[good]), self.camera.K,
-                                 PnPParams(threshold=p.threshold), self.rng)
-                if fit_.ok and fit_.inliers.sum() >= need and self.model.in_view(fit_.pose, self.camera):
-                    keep = np.flatnonzero(good)[fit_.inliers]
-                    self.stats.reacquisitions += 1
-                    self._restart(frame, fit_.pose, tr.moved(keep, moved))
-                    self.tracks = self._seed(frame, self.pose, self.tracks, ())
-                    self.score = float(fit_.inliers.mean())
-                    return
-        # a step runs only when 1.25 x its estimated time still fits (step times vary with the load)
-        if (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms > p.budget_ms:
-            # no room this time: the estimate decays, so a step is tried again once the machine is
-            # less busy (a single slow step must not stop re-acquisition for good)
-            self._step_ms *= 0.9
-        while (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms <= p.budget_ms:
-            if not self._queue:
-                self._queue = [(self.last_good, 0)] + [
-                    (H, 0) for H in rotated_about_center(self.last_good, self.model.center, p.hypotheses_deg)]
-            hyp, depth = self._queue.pop(0)
-            ts = time.perf_counter()
-            new, q, n_in = self._register(frame, hyp)
-            ms = (time.perf_counter() - ts) * 1e3
-            self._step_ms = ms if not self._step_ms else 0.5 * (self._step_ms + ms)
-            self.score = max(self.score, q) if new is not None else self.score
-            if new is None or not self.model.in_view(new, self.camera):
-                continue
-            if self._trusted(q, n_in) and rotation_error_deg(new, hyp) < 2.0:
-                self.stats.reacquisitions += 1
-                self._restart(frame, new)
-                self.score = q
-                return
-            if q >= 0.5 * p.trust_score and depth < 3:
-                self._queue.insert(0, (new, depth + 1))  # promising: refine it on the next step
+    def _health_at(self, frame: Frame, pose, points: float = 1.0, prepared: bool = False) -> Health:
+        """:class:`Health` at ``pose`` in ``frame`` (``prepared``: the edge cue already has this frame)."""
+        e, edge = self.edges, 0.0
+        if e is not None:
+            roi = object_roi(self.model, pose, self.camera, 2 * self.params.edge_params.search)
+            ef = e.frame if prepared else Frame(frame.grey, self.camera, roi=roi) if roi is not None else None
+            edge = e.score(ef, pose) if ef is not None else 0.0
+        region = self.region.score(frame, pose) if self.region is not None else 0.0
+        return Health(edge=edge, region=region, points=points)

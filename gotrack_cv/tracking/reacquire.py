@@ -1,0 +1,152 @@
+"""Registration as a correction while tracking, and re-acquisition while lost, for
+:class:`~gotrack_cv.tracking.track.TrackerGoTrack` (docs/METHOD.md, section Tracking).
+
+While tracking, every ``register_every`` frames one model-to-frame registration step runs; it
+replaces the tracked pose only when trustworthy and consistent with the tracked points.  While
+lost, each update first fits the region cue (wide basin, coarse to fine) from the last estimate
+and the last good pose and restarts where the loss detector calls the fit ok, then tries
+Lucas-Kanade from the last good frame + RANSAC-PnP, then registration steps on a queue of
+hypotheses while the update stays within ``budget_ms``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from ..core.errors import InvalidInputError
+from ..core.geometry import rotated_about_center, rotation_error_deg
+from ..core.pnp import PnPParams, solve_pnp
+from ..cues.points import PointModality
+from ..fit.optimize import fit
+from .f2f import Frame, PointTracks, cast, lk_moves, pinhole_pixels
+
+
+class Recovery:
+    """The registration and re-acquisition steps of the tracker (a mixin: they work on its state)."""
+
+    def _register(self, frame: Frame, pose):
+        """One registration step at ``pose``: (new pose or None, q, inlier count)."""
+        t0 = time.perf_counter()
+        self.stats.registrations += 1
+        try:
+            reg = self.refiner.register(frame.bgr, pose, size=self.params.register_size)
+        except InvalidInputError:  # the pose went behind the camera
+            reg = None
+        self.stats.add("m2f", (time.perf_counter() - t0) * 1e3)
+        if reg is None or reg.pose is None:
+            return None, 0.0, 0
+        return reg.pose, float(reg.q), int(reg.correspondences.inliers.sum())
+
+    def _trusted(self, q, n_inliers) -> bool:
+        return q >= self.params.trust_score and n_inliers >= self.refiner.params.min_inliers
+
+    def _correct(self, frame: Frame):
+        """A registration replaces the tracked pose only when trustworthy and consistent with the
+        tracked points; the points are then re-anchored on the model at the corrected pose."""
+        p = self.params
+        self._since_reg = 0
+        self._registered_now = True
+        new, q, n_in = self._register(frame, self.pose)
+        tr = self.tracks
+        err = PointModality(self.camera.K, tr.X, pinhole_pixels(self.camera, tr.x)).errors(new) \
+            if new is not None and len(tr) else np.zeros(0)
+        if (new is None or not self._trusted(q, n_in) or not self.model.in_view(new, self.camera) or not len(err)
+                or np.median(err) > p.consistency_px):
+            # an object the registration cannot see (e.g. a grey model of a textured object) is
+            # asked less and less often: the interval doubles, up to 8 x register_every
+            self._reg_interval = min(2 * self._reg_interval, 8 * p.register_every)
+            return
+        self._reg_interval = p.register_every
+        hit, _, X, n = cast(self.caster.scene, new, self.camera, tr.x)
+        self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
+        self.pose = new
+        self.stats.corrections += 1
+
+    def _judge_restart(self, fallback: float) -> None:
+        """``score`` and ``ok`` right after a re-acquisition: the loss detector's at the new pose
+        (with the region cue; a restart is no proof of alignment), else ``fallback``."""
+        if self.region is None:
+            self.score = fallback
+            return
+        self.score = self.loss.score(self.health)
+        self.ok = self.score >= self.params.loss.threshold
+
+    def _region_reacquire(self, frame: Frame) -> bool:
+        """A region-cue fit (wide basin, coarse to fine, ICG's step damping) with the statistics
+        learned while tracking, from the last estimate and the last good pose in turn (one per lost
+        update); restarts there when the loss detector calls the result ok.  Skipped where the
+        object's colours are absent around the start (a covered camera: the time goes to the
+        registration steps)."""
+        p = self.params
+        self._lost_updates += 1
+        T = self.last_good if self._lost_updates % 2 == 0 else self._estimate
+        if self.region.score(frame, T) < p.reacquire_min_region:
+            return False
+        fp = replace(p.fit, iterations=2, final_cost=False, step_rot=p.region_params.step_rot,
+                     step_trans=p.region_params.step_trans)
+        for s in p.reacquire_scales:
+            if not self.region.prepare(frame, T, s):
+                return False
+            T = fit([self.region], T, self.model.center, self.model.diameter, fp).pose
+        if not self.model.in_view(T, self.camera):
+            return False
+        h = self._health_at(frame, T, 1.0)
+        h.drop = 0.0 if self.loss.level is None else max(self.loss.level - h.region, 0.0)
+        score = self.loss.score(h)
+        if score < p.loss.threshold:
+            if self._lost_updates % 2:
+                self._estimate = T  # the next try from here goes on where this one stopped
+            return False
+        level = self.loss.level
+        self.stats.reacquisitions += 1
+        self._restart(frame, T, learn=False)
+        self.loss.level = level if level is not None else self.loss.level
+        self.score, self.health = score, h
+        return True
+
+    def _reacquire(self, frame: Frame, t0: float):
+        """The region cue's fit from the last poses, Lucas-Kanade from the last good frame, then
+        registration steps on the hypothesis queue while the update stays within ``budget_ms``."""
+        p, tr = self.params, self.tracks
+        if self.region is not None and self._region_reacquire(frame):
+            return
+        need = max(p.min_points, int(0.3 * len(tr)))
+        if len(tr) >= need:
+            roi = (0, 0, self.camera.width, self.camera.height)
+            moved, good = lk_moves(self._grey, frame.grey, tr.x, roi, p.lk_window, p.lk_levels + 1, 2 * p.fb_px)
+            if good.sum() >= need:
+                fit_ = solve_pnp(tr.X[good], pinhole_pixels(self.camera, moved[good]), self.camera.K,
+                                 PnPParams(threshold=p.threshold), self.rng)
+                if fit_.ok and fit_.inliers.sum() >= need and self.model.in_view(fit_.pose, self.camera):
+                    keep = np.flatnonzero(good)[fit_.inliers]
+                    self.stats.reacquisitions += 1
+                    self._restart(frame, fit_.pose, tr.moved(keep, moved))
+                    self.tracks = self._seed(frame, self.pose, self.tracks, ())
+                    self._judge_restart(float(fit_.inliers.mean()))
+                    return
+        # a step runs only when 1.25 x its estimated time still fits (step times vary with the load)
+        if (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms > p.budget_ms:
+            # no room this time: the estimate decays, so a step is tried again once the machine is
+            # less busy (a single slow step must not stop re-acquisition for good)
+            self._step_ms *= 0.9
+        while (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms <= p.budget_ms:
+            if not self._queue:
+                self._queue = [(self.last_good, 0)] + [
+                    (H, 0) for H in rotated_about_center(self.last_good, self.model.center, p.hypotheses_deg)]
+            hyp, depth = self._queue.pop(0)
+            ts = time.perf_counter()
+            new, q, n_in = self._register(frame, hyp)
+            ms = (time.perf_counter() - ts) * 1e3
+            self._step_ms = ms if not self._step_ms else 0.5 * (self._step_ms + ms)
+            self.score = max(self.score, q) if new is not None else self.score
+            if new is None or not self.model.in_view(new, self.camera):
+                continue
+            if self._trusted(q, n_in) and rotation_error_deg(new, hyp) < 2.0:
+                self.stats.reacquisitions += 1
+                self._restart(frame, new)
+                self._judge_restart(q)
+                return
+            if q >= 0.5 * p.trust_score and depth < 3:
+                self._queue.insert(0, (new, depth + 1))  # promising: refine it on the next step
