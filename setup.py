@@ -18,7 +18,10 @@ setup(
     install_requires=[
         "opencv-contrib-python-headless>=4.8",
         "onnxruntime>=1.16",
-        "open3d>=0.18",
+        # Open3D's CPU-only build where it exists (Linux x86_64): the same open3d module without the CUDA
+        # code, a 1.15 GB instead of 1.77 GB virtualenv (benchmarks/install_size.py); elsewhere the full build
+        'open3d-cpu>=0.18; sys_platform == "linux" and platform_machine == "x86_64"',
+        'open3d>=0.18; sys_platform != "linux" or platform_machine != "x86_64"',
         "numpy>=1.24",
         "scipy>=1.10",
         "scikit-image>=0.21",
