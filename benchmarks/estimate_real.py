@@ -17,6 +17,13 @@ poses over real photos, GT boxes, ADD < 0.1 d (and ADD-S: the grey box looks the
 
     python benchmarks/estimate_real.py --max-targets 200 --synthetic 20 --doc docs/BENCHMARKS.md
     python benchmarks/estimate_real.py --untextured --max-targets 100 --synthetic 0 --doc docs/BENCHMARKS.md
+
+Both coarse stages in one run (issue 19): ``--methods classical,dinov2`` gives a row per method and
+box, with the DINOv2 stage's retrieval recall (its templates' rotations), the share of targets whose
+first / any PnP hypothesis is within 15 deg, the encoder's ms, and the learned score (DINOv2 feature
+agreement of render and photo, pose/learned_score.py) re-ranking the three best refined hypotheses:
+
+    python benchmarks/estimate_real.py --methods classical,dinov2 --objects 1,5,6,8 --max-targets 40 --synthetic 0 --doc docs/BENCHMARKS.md
 """
 from __future__ import annotations
 
@@ -40,12 +47,17 @@ from gotrack_cv.data.meshes import textured_blob, textured_box  # noqa: E402
 from gotrack_cv.data.synthetic import random_pose, rbot_camera  # noqa: E402
 from gotrack_cv.core.geometry import rotation_error_deg, translation_error  # noqa: E402
 from gotrack_cv.app.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
+from gotrack_cv.learned.dinov2 import Encoder  # noqa: E402
+from gotrack_cv.pose.foundpose import box_crop  # noqa: E402
+from gotrack_cv.pose.learned_score import FeatureAgreement  # noqa: E402
 
 HEADING = "Pose from a box (benchmarks/estimate_real.py)"
 RETRIEVAL_DEG = 15.0  # a retrieved template this close to the ground truth's rotation counts as found
 SYN_METRIC = lambda name: "ADD-S" if name == "untextured box" else "ADD"  # noqa: E731  (see the docstring)
 TARGETS = dict(gt_ar=0.75, gt_add=50.0, jit_ar=0.70, ms=1000.0, onboard_s=60.0, cache_s=2.0,
                syn_textured=90.0, syn_untextured=70.0)
+TARGETS_19 = dict(gt_ar=0.60, jit_ar=0.52, gt_add=35.0, ms=1500.0, onboard_s=180.0, cache_s=2.0)  # issue 19
+SCORE_TOP, SCORE_WEIGHTS = 3, (0.5, 1.0, 2.0)  # learned score: re-ranks the best 3 by q + w x agreement
 
 
 def syn_target(name: str) -> float:
@@ -87,11 +99,40 @@ def summary(rows, camera, diam) -> dict:
                 ret_first=100 * np.mean([r["retrieved_rot"][0] < RETRIEVAL_DEG for r in rows]),
                 ret_any=100 * np.mean([min(r["retrieved_rot"]) < RETRIEVAL_DEG for r in rows]),
                 stage_ms={k: float(np.mean([r["timings"].get(k, 0.0) for r in rows]))
-                          for k in ("crop_ms", "retrieval_ms", "screen_ms", "refine_ms")})
+                          for k in ("crop_ms", "encoder_ms", "retrieval_ms", "pnp_ms", "screen_ms", "refine_ms")},
+                pnp_first=100 * np.mean([r.get("pnp_first", np.nan) for r in rows]),
+                pnp_any=100 * np.mean([r.get("pnp_any", np.nan) for r in rows]),
+                learned={w: (mspd_recall(np.array([r["learned"][w]["mspd"] for r in rows]), camera.width),
+                             100 * np.mean([r["learned"][w]["add"] < 0.1 for r in rows]))
+                         for w in (rows[0].get("learned") or {})})
+
+
+def learned_rerank(scorer, img, box, res, t, m, camera, pts) -> dict:
+    """Errors of the pick among the best ``SCORE_TOP`` refined hypotheses by q + w x the learned
+    score, for each w of ``SCORE_WEIGHTS``, by q alone (w = 0) and by the learned score alone."""
+    crop = box_crop(camera, box, 224, 1.2)
+    hyp = res.hypotheses[:SCORE_TOP]
+    a = scorer.score(img, [P for P, _ in hyp], crop, crop.warp(img))
+    q = np.array([s for _, s in hyp])
+    out = {w: errors(hyp[int(np.argmax(q + w * a))][0], t, m, camera, pts) for w in (0.0,) + SCORE_WEIGHTS}
+    out["alone"] = errors(hyp[int(np.argmax(a))][0], t, m, camera, pts)
+    return out
+
+
+def feature_stage(est, res, t, m) -> dict:
+    """Retrieval recall of the DINOv2 templates and PnP recall of its hypotheses (method dinov2)."""
+    st, sym = res.features, symmetries(t.obj_id, m)
+    Tg = st.crop.pose_to_crop(t.pose_gt)
+    top = np.argsort(-st.scores)[:max(len(res.retrieved), 1)]
+    ret = [min(rotation_error_deg(est.features.templates.poses[j], Tg @ S) for S in sym) for j in top]
+    pnp = [rotation_error_sym(h.pose, t, sym) for h in st.hypotheses if h.pose is not None] or [180.0]
+    return dict(retrieved_rot=ret, pnp_first=pnp[0] < RETRIEVAL_DEG, pnp_any=min(pnp) < RETRIEVAL_DEG)
 
 
 def run_real(args):
     targets = real_data.lmo_targets(min_visib=0.3, max_frames=args.frames, split="dev")
+    if args.objects:
+        targets = [t for t in targets if t.obj_id in {int(o) for o in args.objects.split(",")}]
     rng = np.random.default_rng(args.seed)
     if args.max_targets and len(targets) > args.max_targets:
         targets = [targets[i] for i in sorted(rng.choice(len(targets), args.max_targets, replace=False))]
@@ -99,39 +140,58 @@ def run_real(args):
     if args.untextured:
         models = {k: untextured(m) for k, m in models.items()}
     params = dict(top_k=args.top_k, n_full=args.n_full, progress=False)
+    methods = args.methods.split(",")
     ests, onboard = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        for oid in sorted({t.obj_id for t in targets}):
-            t0 = time.perf_counter()
-            gt.PoseEstimator.create(models[oid], camera, gt.PoseEstimator.Params(cache_dir=tmp, **params))
-            t1 = time.perf_counter()
-            ests[oid] = gt.PoseEstimator.create(models[oid], camera, gt.PoseEstimator.Params(cache_dir=tmp, **params))
-            onboard[oid] = (t1 - t0, time.perf_counter() - t1)
+        for meth in methods:
+            folder = args.feature_cache if meth == "dinov2" and args.feature_cache else tmp
+            for oid in sorted({t.obj_id for t in targets}):
+                mp = gt.PoseEstimator.Params(cache_dir=folder, method=meth, **params)
+                t0 = time.perf_counter()
+                first = gt.PoseEstimator.create(models[oid], camera, mp)
+                t1 = time.perf_counter()
+                ests[meth, oid] = gt.PoseEstimator.create(models[oid], camera, mp)
+                # a --feature-cache built in an earlier run: its build time is stored with it
+                built = first.features.templates.build_s if first.features is not None and \
+                    first.features.templates.from_cache else t1 - t0
+                onboard[meth, oid] = (built, time.perf_counter() - t1)
+                print(f"[estimate_real] onboarded {meth} {oid}: {built:.1f} s built, {onboard[meth, oid][1]:.2f} s "
+                      "cached", file=sys.stderr, flush=True)
+    scorer = {}
+    if "dinov2" in methods:
+        enc = Encoder(block=8)
+        scorer = {oid: FeatureAgreement(models[oid], camera, enc) for oid in {t.obj_id for t in targets}}
+    out = {(meth, name): [] for meth in methods for name in ("GT box", "jittered box")}
     jit_rng = np.random.default_rng(args.seed + 1)
-    out = {"GT box": [], "jittered box": []}
     images = {}
     for k, t in enumerate(targets):
         if t.im_id not in images:
             images = {t.im_id: real_data.lmo_image(t.im_id)}
-        m, est = models[t.obj_id], ests[t.obj_id]
+        m = models[t.obj_id]
         pts = m.sample_points(1000)
-        for name, box in (("GT box", t.box), ("jittered box", jitter(t.box, jit_rng))):
-            t0 = time.perf_counter()
-            res = est.estimate(images[t.im_id], box)
-            ms = (time.perf_counter() - t0) * 1e3
-            hyp = [errors(P, t, m, camera, pts) for P, _ in res.hypotheses]
-            best = min(range(len(hyp)), key=lambda i: hyp[i]["mspd"])
-            scr = max(res.screened, key=lambda r: r.score).pose if res.screened else res.pose
-            out[name].append(dict(final=errors(res.pose, t, m, camera, pts), score=res.score, ms=ms,
-                                  timings=res.timings, screen=errors(scr, t, m, camera, pts),
-                                  retrieval=errors(res.retrieved[0].pose, t, m, camera, pts),
-                                  oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9,
-                                  retrieved_rot=[rotation_error_sym(c.pose, t, symmetries(t.obj_id, m))
-                                                 for c in res.retrieved]))
-        if (k + 1) % 20 == 0:
-            print(f"[estimate_real] {k + 1}/{len(targets)}", file=sys.stderr, flush=True)
+        boxes = (("GT box", t.box), ("jittered box", jitter(t.box, jit_rng)))
+        for meth in methods:
+            est = ests[meth, t.obj_id]
+            for name, box in boxes:
+                t0 = time.perf_counter()
+                res = est.estimate(images[t.im_id], box)
+                ms = (time.perf_counter() - t0) * 1e3
+                hyp = [errors(P, t, m, camera, pts) for P, _ in res.hypotheses]
+                best = min(range(len(hyp)), key=lambda i: hyp[i]["mspd"])
+                scr = max(res.screened, key=lambda r: r.score).pose if res.screened else res.pose
+                row = dict(final=errors(res.pose, t, m, camera, pts), score=res.score, ms=ms,
+                           timings=res.timings, screen=errors(scr, t, m, camera, pts),
+                           retrieval=errors(res.retrieved[0].pose, t, m, camera, pts),
+                           oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9,
+                           retrieved_rot=[rotation_error_sym(c.pose, t, symmetries(t.obj_id, m))
+                                          for c in res.retrieved])
+                if meth == "dinov2":
+                    row.update(feature_stage(est, res, t, m))
+                    row["learned"] = learned_rerank(scorer[t.obj_id], images[t.im_id], box, res, t, m, camera, pts)
+                out[meth, name].append(row)
+        print(f"[estimate_real] {k + 1}/{len(targets)}", file=sys.stderr, flush=True)
     diam = np.array([models[t.obj_id].diameter for t in targets])
-    return {name: summary(rows, camera, diam) for name, rows in out.items()}, onboard, len(targets)
+    return {key: summary(rows, camera, diam) for key, rows in out.items()}, onboard, len(targets)
 
 
 def run_synthetic(n, seed, top_k, n_full):
@@ -170,6 +230,10 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=None, help="first N dev frames (default: all)")
     ap.add_argument("--max-targets", type=int, default=120, help="random subset of the targets (0: all)")
+    ap.add_argument("--objects", default="", help="only these LM-O object ids, e.g. 1,5,6,8 (default: all)")
+    ap.add_argument("--methods", default="classical", help="coarse stages to compare in the same run: classical,dinov2")
+    ap.add_argument("--feature-cache", default=None, help="keep the DINOv2 templates in this folder (default: a "
+                                                          "temporary one: built and timed in the run)")
     ap.add_argument("--top-k", type=int, default=gt.PoseEstimator.Params.top_k, help="hypotheses retrieved and screened")
     ap.add_argument("--n-full", type=int, default=gt.PoseEstimator.Params.n_full, help="of them, refined fully")
     ap.add_argument("--untextured", action="store_true", help="grey LM-O models (the CAD case)")
@@ -180,48 +244,75 @@ def main():
     warnings.simplefilter("ignore", RuntimeWarning)
     real, onboard, n = run_real(args)
     syn = run_synthetic(args.synthetic, args.seed, args.top_k, args.n_full) if args.synthetic else []
-    f = lambda x, s=".3f": "-" if x is None else format(x, s)  # noqa: E731
+    f = lambda x, s=".3f": "-" if x is None or (isinstance(x, float) and np.isnan(x)) else format(x, s)  # noqa: E731
+    methods = args.methods.split(",")
+    label = (lambda k: f"{k[0]}, {k[1]}") if len(methods) > 1 else (lambda k: k[1])
     t1 = markdown_table(
         ["box", "n", "ADD(-S)<0.1d %", "AR_MSPD", "AR_MSSD", "median rot deg", "median trans mm", "ms/estimate",
          "score AUROC", "AR_MSPD retrieval only", "AR_MSPD screening only", "AR_MSPD best hypothesis (oracle)",
-         "q picks the best hypothesis %", f"retrieval within {RETRIEVAL_DEG:g} deg: first / any of top_k %"],
-        [[k, r["n"], f(r["add"], ".1f"), f(r["ar_mspd"]), f(r["ar_mssd"]), f(r["rot"], ".1f"), f(r["tr"], ".1f"),
+         "q picks the best hypothesis %", f"retrieval within {RETRIEVAL_DEG:g} deg: first / any of top_k %",
+         f"PnP hypothesis within {RETRIEVAL_DEG:g} deg: first / any %"],
+        [[label(k), r["n"], f(r["add"], ".1f"), f(r["ar_mspd"]), f(r["ar_mssd"]), f(r["rot"], ".1f"), f(r["tr"], ".1f"),
           f(r["ms"], ".0f"), f(r["auroc"]), f(r["ret_ar"]), f(r["screen_ar"]), f(r["oracle_ar"]), f(r["q_best"], ".0f"),
-          f"{r['ret_first']:.0f} / {r['ret_any']:.0f}"]
+          f"{r['ret_first']:.0f} / {r['ret_any']:.0f}", f"{f(r['pnp_first'], '.0f')} / {f(r['pnp_any'], '.0f')}"]
          for k, r in real.items()])
-    ob = np.array(list(onboard.values()))
-    g, j = real["GT box"], real["jittered box"]
-    t2 = markdown_table(["target", "measured", "met"], [
-        ["GT boxes AR_MSPD >= 0.75", f(g["ar_mspd"]), g["ar_mspd"] >= TARGETS["gt_ar"]],
-        ["GT boxes ADD(-S)<0.1d >= 50 %", f(g["add"], ".1f"), g["add"] >= TARGETS["gt_add"]],
-        ["jittered boxes AR_MSPD >= 0.70", f(j["ar_mspd"]), j["ar_mspd"] >= TARGETS["jit_ar"]],
-        ["<= 1000 ms per estimate (2 cores, incl. refinement)", f(g["ms"], ".0f"), g["ms"] <= TARGETS["ms"]],
-        ["onboarding <= 60 s per object (max)", f(ob[:, 0].max(), ".1f"), ob[:, 0].max() <= TARGETS["onboard_s"]],
-        ["<= 2 s from the cache (max)", f(ob[:, 1].max(), ".2f"), ob[:, 1].max() <= TARGETS["cache_s"]]]
-        + [[f"synthetic {name} {SYN_METRIC(name)}<0.1d >= {syn_target(name):g} %", f(v, ".0f"), v >= syn_target(name)]
-           for name, a, a_s, _, _ in syn for v in [a_s if SYN_METRIC(name) == "ADD-S" else a]])
-    stages = ("crop_ms", "retrieval_ms", "screen_ms", "refine_ms")
-    tables = [t1, markdown_table(["box: mean ms per stage", "crop + response maps", "retrieval",
-                                  f"screening {args.top_k}", f"screening + full refinement of {args.n_full}"],
-                                 [[k] + [f(r["stage_ms"][s], ".0f") for s in stages] for k, r in real.items()]), t2]
+    rows2 = []
+    for meth in methods:
+        g, j = real[meth, "GT box"], real[meth, "jittered box"]
+        ob = np.array([v for (mm, _), v in onboard.items() if mm == meth])
+        rows2 += [[meth, "GT boxes AR_MSPD >= 0.60", f(g["ar_mspd"]), g["ar_mspd"] >= TARGETS_19["gt_ar"]],
+                  [meth, "jittered boxes AR_MSPD >= 0.52", f(j["ar_mspd"]), j["ar_mspd"] >= TARGETS_19["jit_ar"]],
+                  [meth, "GT boxes ADD(-S)<0.1d >= 35 %", f(g["add"], ".1f"), g["add"] >= TARGETS_19["gt_add"]],
+                  [meth, "<= 1500 ms per estimate (2 cores, incl. encoder and refinement)", f(g["ms"], ".0f"),
+                   g["ms"] <= TARGETS_19["ms"]],
+                  [meth, "onboarding <= 180 s per object (max)", f(ob[:, 0].max(), ".1f"),
+                   ob[:, 0].max() <= TARGETS_19["onboard_s"]],
+                  [meth, "<= 2 s from the cache (max)", f(ob[:, 1].max(), ".2f"), ob[:, 1].max() <= TARGETS_19["cache_s"]]]
+    t2 = markdown_table(["method", "target (issue 19)", "measured", "met"], rows2
+                        + [["-", f"synthetic {name} {SYN_METRIC(name)}<0.1d >= {syn_target(name):g} %", f(v, ".0f"),
+                            v >= syn_target(name)]
+                           for name, a, a_s, _, _ in syn for v in [a_s if SYN_METRIC(name) == "ADD-S" else a]])
+    stages = ("crop_ms", "encoder_ms", "retrieval_ms", "pnp_ms", "screen_ms", "refine_ms")
+    tables = [t1, markdown_table(["box: mean ms per stage", "crop + response maps", "DINOv2 encoder (224 px crop)",
+                                  "retrieval", "PnP", f"screening {args.top_k}",
+                                  f"screening + full refinement of {args.n_full}"],
+                                 [[label(k)] + [f(r["stage_ms"][s], ".0f") for s in stages] for k, r in real.items()]),
+              t2]
+    learned = [(k, r) for k, r in real.items() if r["learned"]]
+    if learned:
+        ws = list(learned[0][1]["learned"])
+        tables.append(markdown_table(
+            ["box (dinov2): pick among the best %d refined by q" % SCORE_TOP]
+            + [("q alone" if w == 0 else "learned score alone" if w == "alone" else f"q + {w:g} x learned score")
+               + ": AR_MSPD / ADD(-S) %" for w in ws],
+            [[label(k)] + [f"{f(r['learned'][w][0])} / {f(r['learned'][w][1], '.1f')}" for w in ws] for k, r in learned]))
     if syn:
         tables.append(markdown_table(["synthetic mesh (over photos, GT box)", "ADD<0.1d %", "ADD-S<0.1d %",
                                       "retrieval only (ADD) %", "ms/estimate"],
                                      [[a, f(b, ".0f"), f(c, ".0f"), f(d, ".0f"), f(e, ".0f")] for a, b, c, d, e in syn]))
+    ob_txt = "; ".join(f"{meth}: built {np.mean([v[0] for (mm, _), v in onboard.items() if mm == meth]):.1f} s, "
+                       f"from the cache {np.mean([v[1] for (mm, _), v in onboard.items() if mm == meth]):.2f} s"
+                       for meth in methods)
     notes = [f"LM-O scene 000002 dev split (im_id < 600), {n} targets with visible fraction >= 0.3"
+             f"{' of objects ' + args.objects if args.objects else ''}"
              f"{' (random subset, seed %d)' % args.seed if args.max_targets else ''};"
              f" {'grey (untextured) models' if args.untextured else 'vertex-coloured models'}; top_k {args.top_k}, n_full {args.n_full}",
-             f"onboarding per object: built {ob[:, 0].mean():.1f} s (max {ob[:, 0].max():.1f}), "
-             f"from the cache {ob[:, 1].mean():.2f} s (max {ob[:, 1].max():.2f})",
+             f"onboarding per object (mean): {ob_txt}"
+             + ("; the DINOv2 templates' build time is the one stored with them (--feature-cache)" if args.feature_cache else ""),
              "success = ADD(-S) < 0.1 d; AUROC of res.score against it; 'q picks the best hypothesis': the "
              "refined hypothesis ranked first (q + the colour term, PoseEstimator.order) is also the one with the lowest MSPD",
              "screening only: the best by q of the top_k retrieved after the cheap refinement (joint fit, no "
              "registrations); final: ranked by PoseEstimator.order after the n_full best screened (if any) are "
              "refined fully from their retrieved poses",
              f"retrieval within {RETRIEVAL_DEG:g} deg: the first / any of the top_k retrieved templates' rotation is "
-             f"that close to the ground truth's (the least over the object's symmetries; the templates are ~16 deg apart)",
+             f"that close to the ground truth's (the least over the object's symmetries; classical templates ~16 deg "
+             f"apart, DINOv2 templates 24 views x 6 in-plane, ~40 / 60 deg apart: their rotation in the query crop); "
+             f"PnP hypothesis: the first by inliers x similarity / any of the PnP poses",
+             f"learned score: mean cosine of DINOv2 block-8 tokens of the render at the pose and of the photo "
+             f"inside the silhouette (224 px box crop), re-ranking the best {SCORE_TOP} refined hypotheses by q",
              f"synthetic: {args.synthetic} random poses per mesh over real photos, rbot camera"]
-    publish(args.doc, HEADING + (", untextured LM-O models" if args.untextured else ""), notes, tables)
+    head = HEADING + (", classical and DINOv2 (issue 19)" if "dinov2" in methods else "")
+    publish(args.doc, head + (", untextured LM-O models" if args.untextured else ""), notes, tables)
 
 
 if __name__ == "__main__":

@@ -98,7 +98,7 @@ def untextured(model: gt.ObjectModel) -> gt.ObjectModel:
         return gt.ObjectModel(model.vertices, model.faces, name=model.name + " (grey)")
 
 
-TERMS = ("contour", "region", "interior")
+TERMS = ("contour", "region", "interior", "dinov2")  # dinov2: the learned score (--learned-score, issue 19)
 
 
 def score_terms(refiner, pose) -> dict:
@@ -172,6 +172,8 @@ def main():
     ap.add_argument("--objects", help="comma list of obj_ids to keep (default all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="10 photos, smoke test")
+    ap.add_argument("--learned-score", action="store_true", help="also the DINOv2 feature agreement of render and "
+                    "photo at the returned pose (gotrack_cv.pose.learned_score; needs gotrack-cv models fetch dinov2)")
     ap.add_argument("--json", help="write all numbers to this file")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
     ap.add_argument("--section", default="", help="suffix of the doc heading (keeps several runs apart)")
@@ -204,6 +206,11 @@ def main():
     for variant in variants:
         models = base if variant == "textured" else {oid: untextured(m) for oid, m in base.items()}
         refiners = {m: {oid: METHODS[m](mod, camera) for oid, mod in models.items()} for m in methods}
+        if args.learned_score:
+            from gotrack_cv.learned.dinov2 import Encoder
+            from gotrack_cv.pose.learned_score import FeatureAgreement
+            enc = Encoder(block=8)
+            agree = {oid: FeatureAgreement(mod, camera, enc) for oid, mod in models.items()}
         first = {}
         for t in targets:
             first.setdefault(t.obj_id, t)
@@ -219,6 +226,8 @@ def main():
                     res.append(ref.refine(images[t.im_id], p0))
                     ms.append((time.perf_counter() - t0) * 1e3)
                     terms.append(score_terms(ref, res[-1].pose))   # untimed
+                    if args.learned_score and terms[-1]:
+                        terms[-1]["dinov2"] = float(agree[t.obj_id].score(images[t.im_id], [res[-1].pose])[0])
                     bar.update()
                 rows.append(dict(variant=variant, level=level, method=method,
                                  **evaluate(res, ms, targets, models, camera, points, terms)))
@@ -251,7 +260,7 @@ def main():
                  + [fmt(r["auroc_terms"].get(k), ".3f") for k in TERMS] + [fmt(r["auroc_ideal"], ".3f")]
                  for r in rows if r["auroc_terms"]]
     term_table = markdown_table(["model", "error", "method", "score", "contour agreement", "region", "interior edges",
-                                 "ideal"], term_rows)
+                                 "DINOv2 feature agreement", "ideal"], term_rows)
     target_table = markdown_table(["model", "error", "method", "ADD(-S) %", "AR_MSPD", "AUROC", "ok=success %",
                                    "ms", "all met"], trows)
     n_frames = len({t.im_id for t in targets})
