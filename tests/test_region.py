@@ -68,7 +68,8 @@ def test_out_of_view_pose_gives_no_lines_and_zero_score(scene):
 def test_sparse_views_lie_on_the_rendered_contour(scene):
     grey, img, pose = scene
     region = RegionModality(grey, CAM, FAST)
-    ln = region._lines_at(pose)
+    crop, _ = region._binned(img, pose)
+    ln = region._lines_at(pose, crop)
     mask = RaycastRenderer(grey).render(ln.crop.pose_to_crop(pose), ln.crop.camera).mask
     dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3)
     inner = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 3)
