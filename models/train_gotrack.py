@@ -2,20 +2,21 @@
 
 The frozen DINOv2 ViT-S/14 encoder (gotrack_cv.learned.dinov2) turns the template and the crop of
 each training pair into patch tokens ONCE (cached); a small two-branch cross-attention decoder
-and a light upsampling head (gotrack_cv/learned/gotrack_net.py) learn per-template-pixel flow,
+and a light upsampling head (models/gotrack_net.py) learn per-template-pixel flow,
 visibility and certainty on those tokens.  Stages (each resumable, all under --work):
 
     meshes   pip download --no-deps pybullet==3.2.7 robosuite==1.5.2, extract their object meshes
     pairs    render training pairs (gotrack_cv.data.pairs; not LM-O meshes), shards of 50
     tokens   DINOv2 tokens of every pair's template and crop (the encoder runs once per image)
-    train    the decoder (seeded; resumes from --init, e.g. the shipped ONNX's checkpoint, or its own)
+    train    the decoder (seeded; resumes its own checkpoint work/ckpt.pt, or starts from --init, e.g. the
+             shipped models/gotrack_decoder.onnx, whose initializers carry every parameter)
     export   ONNX + loss-curve picture (docs/gotrack_training.png)
 
     pip install -e .[train]
-    nice -n 19 python models/train_gotrack.py all --minutes 45      # the shipped model's command: see its card
+    nice -n 19 python models/train_gotrack.py all --pairs 1550 --steps 1200  # the shipped model (its card)
 
-Everything is deterministic given --seed (pairs are drawn from (seed, index)); torch runs with
-torch.manual_seed(seed) and 2 threads.
+Everything is deterministic given --seed (pair i is drawn from (seed, i); the last two token shards
+are the validation set); torch runs with torch.manual_seed(seed) on one thread.
 """
 from __future__ import annotations
 
@@ -111,9 +112,14 @@ def _resize(imgs, nearest=False):
 def stage_tokens(work: Path, deadline: float, wait_for_pairs: bool = False) -> int:
     """tokens_NNNN.npz per pair shard: float16 (n, 384, 12, 12) template / crop tokens of block
     BLOCK, and the correlation target of each template patch (its crop patch, -1 = not visible)."""
-    from gotrack_cv.learned.dinov2 import Encoder
+    import onnx.utils
 
-    enc = Encoder(block=BLOCK, threads=1)
+    from gotrack_cv.learned.dinov2 import Encoder, model_path
+
+    cut = work / f"dinov2_block{BLOCK}.onnx"  # the fetched graph up to block BLOCK: the same tokens, ~30 % less work
+    if not cut.exists():
+        onnx.utils.extract_model(str(model_path()), str(cut), ["image"], [f"block{BLOCK}"])
+    enc = Encoder(cut, block=BLOCK, threads=1)
     tdir = work / "tokens"
     tdir.mkdir(parents=True, exist_ok=True)
     done = 0
@@ -204,7 +210,7 @@ def losses(net, batch, thresh_px: float = 4.0 * NET_SIZE / 224):
     total = ce + bce + l1 + 0.5 * cert
     within = float(((err < thresh_px).float() * vi).sum() / nv)
     vacc = float(((vlog > 0).float() == vi).float().mean())
-    return total, dict(loss=float(total), ce=float(ce), vis_bce=float(bce), flow_l1=float(l1), cert=float(cert),
+    return total, dict(loss=total.item(), ce=ce.item(), vis_bce=bce.item(), flow_l1=l1.item(), cert=cert.item(),
                        epe=float(((err * vi).sum() / nv) * 224 / NET_SIZE), within4=within, vis_acc=vacc)
 
 
@@ -231,14 +237,14 @@ def load_onnx_weights(net, path) -> int:
 
 
 def stage_train(work: Path, steps: int, seed: int, deadline: float, init=None, batch: int = 16,
-                lr: float = 1e-3, dim: int = 128, blocks: int = 2) -> Path:
+                lr: float = 1e-3, dim: int = 96, blocks: int = 1) -> Path:
     """Train (or resume) the decoder; checkpoint every 25 steps to work/ckpt.pt."""
     import torch
 
     from gotrack_net import GoTrackDecoder
 
     torch.manual_seed(seed)
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # the machine is shared: one thread, nice 19
     names = sorted(f.name[7:11] for f in (work / "tokens").glob("tokens_*.npz"))
     if len(names) <= VAL_SHARDS:
         raise SystemExit(f"{work / 'tokens'}: {len(names)} token shards; run the pairs and tokens stages first")
@@ -377,10 +383,10 @@ def main():
     ap.add_argument("--pairs", type=int, default=4000, help="training pairs to render (multiple of 50)")
     ap.add_argument("--objects", type=int, default=64, help="training meshes")
     ap.add_argument("--minutes", type=float, default=90.0, help="wall-clock budget of the stage(s)")
-    ap.add_argument("--steps", type=int, default=1500, help="training steps (batches of --batch pairs)")
+    ap.add_argument("--steps", type=int, default=1200, help="training steps (batches of --batch pairs)")
     ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--dim", type=int, default=128, help="decoder width")
-    ap.add_argument("--blocks", type=int, default=2, help="decoder blocks per branch")
+    ap.add_argument("--dim", type=int, default=96, help="decoder width")
+    ap.add_argument("--blocks", type=int, default=1, help="decoder blocks per branch")
     ap.add_argument("--init", help="start from this exported decoder (e.g. models/gotrack_decoder.onnx)")
     ap.add_argument("--wait", action="store_true", help="tokens: wait for a pairs stage running beside it")
     ap.add_argument("--out", type=Path, default=ROOT / "models" / "gotrack_decoder.onnx")

@@ -251,7 +251,8 @@ def test_wheel_install_finds_the_shipped_model(tmp_path):
              "t = Template(img, None, np.ones(img.shape[:2], bool), None, np.eye(4))\n"
              "m = g.create_matcher('xfeat').match(t, np.roll(img, 3, axis=1))\n"
              "print(g.__file__); print(shipped_model('xfeat.onnx')); print(len(m))\n"
-             "print(importlib.util.find_spec('gotrack_cv.models') is not None)\n")
+             "print(importlib.util.find_spec('gotrack_cv.models') is not None)\n"
+             "print(shipped_model('gotrack_decoder.onnx'))\n")
     for mode in ("wheel", "editable"):
         venv = tmp_path / f"venv_{mode}"
         subprocess.run([sys.executable, "-m", "venv", venv], check=True, timeout=120)
@@ -262,8 +263,9 @@ def test_wheel_install_finds_the_shipped_model(tmp_path):
                        timeout=300)
         r = subprocess.run([py, "-c", check], cwd=tmp_path, capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, r.stderr
-        pkg, model, n, found = r.stdout.split()
+        pkg, model, n, found, decoder = r.stdout.split()  # decoder: the GoTrack network's (issue 20)
         home = venv if mode == "wheel" else src
         assert Path(pkg).is_relative_to(home) and Path(model).is_relative_to(home), r.stdout
         assert not Path(model).is_relative_to(ROOT) and Path(model).is_file()
         assert int(n) > 20 and found == "True"
+        assert Path(decoder).is_relative_to(home) and Path(decoder).is_file()

@@ -16,6 +16,7 @@ from test_learned import node, save_model
 
 DINO = dinov2.model_path()  # resolved before conftest redirects the cache (see test_dinov2.py)
 DECODER = shipped_model(DECODER_FILE)
+MAX_MEDIAN_EPE = 11.0  # px on a 224 px crop: the shipped decoder gives 4-9 px on such pairs (models/README.md)
 needs_net = pytest.mark.skipif(not DINO.is_file(), reason=f"DINOv2 not fetched: run `{dinov2.FETCH_COMMAND}`")
 
 
@@ -26,10 +27,10 @@ def box():
 
 def easy_params(**kw):
     """Pairs without occluders, clutter or camera effects beyond the albedo / light gap."""
-    return PairParams(occlusion=0.0, clutter=0, grey_camera=0.0, jpeg=(95, 95), max_rot_deg=12.0,
-                      diameter_px=(150.0, 160.0), gap=Gap(clutter=0, blur=0, noise=0, hue_deg=0, saturation=0,
-                                                          albedo_gain=0, specular=0, light_color=0,
-                                                          white_balance=0), **kw)
+    p = dict(occlusion=0.0, clutter=0, grey_camera=0.0, jpeg=(95, 95), max_rot_deg=12.0, diameter_px=(150.0, 160.0),
+             gap=Gap(clutter=0, blur=0, noise=0, hue_deg=0, saturation=0, albedo_gain=0, specular=0, light_color=0,
+                     white_balance=0))
+    return PairParams(**{**p, **kw})
 
 
 def test_pairs_are_deterministic_and_their_flow_is_exact(box):
@@ -78,3 +79,58 @@ def test_decoder_contract_errors_name_the_file_and_the_contract(tmp_path):
     with pytest.raises(ModelFileError) as e:
         GoTrackNet(wrong_channels, encoder=object())
     assert "'template_tokens' has shape" in str(e.value)
+
+
+@pytest.fixture(scope="module")
+def matcher():
+    from gotrack_cv.matchers import create_matcher
+
+    return create_matcher("gotrack", encoder=str(DINO))
+
+
+def _template(pair):
+    from gotrack_cv.matchers import Template
+
+    cam = Camera(pair.K, pair.crop.shape[1], pair.crop.shape[0])
+    return Template(pair.template, pair.template_depth, pair.template_mask, cam, pair.pose0)
+
+
+@needs_net
+def test_matcher_on_a_rendered_pair_with_known_flow(box, matcher):
+    """On a held-out pair (a mesh and seed the decoder never saw, a hand over part of it) the
+    matches follow the known flow to within MAX_MEDIAN_EPE px (an untrained decoder: 40-70 px),
+    carry the dense maps, and the predicted visibility is higher where the template pixel is
+    visible than where the hand hides it."""
+    gen = PairGenerator([box], easy_params(occlusion=1.0, hand=1.0), seed=11)
+    pair = next(p for p in map(gen.pair, range(20)) if 0.25 < 1 - p.visible.sum() / p.template_mask.sum() < 0.7)
+    got = matcher.match(_template(pair), pair.crop)
+    xi, yi = got.template_xy.astype(int).T
+    vis = pair.visible[yi, xi]
+    err = np.linalg.norm(got.crop_xy - (got.template_xy + pair.flow[yi, xi]), axis=1)[vis]
+    m = pair.template_mask
+    assert len(got) > 0.3 * m.sum() and np.median(err) < MAX_MEDIAN_EPE
+    v = got.visibility
+    assert v[m & pair.visible].mean() > v[m & ~pair.visible].mean() + 0.1
+    assert got.flow.shape == (*m.shape, 2) and np.all(got.weights > 0.3) and not v[~m].any()
+
+
+@needs_net
+def test_gotrack_as_the_refiners_registration_does_no_harm(box):
+    """gt.RegistrationRefiner(matcher="gotrack") on a domain-gap frame returns a finite pose that is
+    either vouched for by q (ok) or exactly the start pose; a blank image gives ok=False and the
+    start pose back, never an exception."""
+    import gotrack_cv as gt
+    from gotrack_cv.core.geometry import perturb_pose
+    from gotrack_cv.data.domain_gap import make_gap_samples
+    from gotrack_cv.data.synthetic import rbot_camera
+
+    cam = rbot_camera()
+    frame = next(make_gap_samples(box, cam, n=1, seed=2, gap=Gap(clutter=2)))
+    p0 = perturb_pose(frame.pose, np.random.default_rng(0), 10.0, 10.0)
+    params = gt.RegistrationRefiner.Params(matcher="gotrack", matcher_kwargs=dict(encoder=str(DINO)), iterations=2,
+                                           hypotheses_deg=0.0)
+    ref = gt.RegistrationRefiner.create(box, cam, params)
+    res = ref.refine(frame.bgr, p0)
+    assert np.isfinite(res.pose).all() and (res.ok and res.score >= params.min_q or np.array_equal(res.pose, p0))
+    blank = ref.refine(np.zeros_like(frame.bgr), p0)
+    assert not blank.ok and np.array_equal(blank.pose, p0)

@@ -14,6 +14,7 @@ overrides them):
 ``xfeat``          :class:`XFeatMatcher`: learned sparse keypoints (shipped ONNX model)
 ``xfeat+flow``     :class:`CombinedMatcher` of xfeat and flow
 ``onnx``           :class:`OnnxFlowVisibilityMatcher`: the paper's network from your ONNX file
+``gotrack``        :class:`GoTrackMatcher`: the project's GoTrack network (DINOv2 + shipped decoder)
 =================  ===========================================================================
 
 Plug-ins: subclass :class:`Matcher` and :func:`register_matcher` a factory.
@@ -23,6 +24,7 @@ from .base import (MATCHERS, Matcher, Matches, Template, available_matchers, cre
 from .combined import CombinedMatcher
 from .contour import ContourMatcher, ContourResult
 from .flow import FlowMatcher, FlowResult
+from .gotrack import GoTrackMatcher
 from .onnx import OnnxFlowVisibilityMatcher
 from .shading import Motion, ShadingMatcher, ShadingResult
 from .xfeat import XFeatMatcher
@@ -35,7 +37,9 @@ register_matcher("combined", CombinedMatcher)
 register_matcher("xfeat", XFeatMatcher)
 register_matcher("xfeat+flow", CombinedMatcher, matchers=("xfeat", "flow"))
 register_matcher("onnx", OnnxFlowVisibilityMatcher)
+register_matcher("gotrack", GoTrackMatcher)
 
-__all__ = ["MATCHERS", "CombinedMatcher", "ContourMatcher", "ContourResult", "FlowMatcher", "FlowResult", "Matcher",
+__all__ = ["MATCHERS", "CombinedMatcher", "ContourMatcher", "ContourResult", "FlowMatcher", "FlowResult",
+           "GoTrackMatcher", "Matcher",
            "Matches", "Motion", "OnnxFlowVisibilityMatcher", "ShadingMatcher", "ShadingResult", "Template",
            "XFeatMatcher", "available_matchers", "create_matcher", "quality", "register_matcher"]
