@@ -1,8 +1,6 @@
 """The gotrack-cv commands, run on generated data (mesh, camera, video, frames, BOP scene)."""
 import csv
 import json
-import subprocess
-import sys
 
 import cv2
 import numpy as np
@@ -12,6 +10,8 @@ from gotrack_cv.app import cli, io
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.bop import BopSceneWriter, read_results_csv
 from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, rvec_tvec_from_pose, translation_error
+
+from cli_run import run_cli
 
 N_FRAMES = 10
 
@@ -55,12 +55,6 @@ def run_main(capsys, *argv):
     rc = cli.main([str(a) for a in argv])
     out, err = capsys.readouterr()
     return rc, out, err
-
-
-def run_cli(*argv, timeout=120):
-    """The installed console script's code path, in a fresh interpreter."""
-    return subprocess.run([sys.executable, "-c", "import sys; from gotrack_cv.app.cli import main; sys.exit(main())",
-                           *map(str, argv)], capture_output=True, text=True, timeout=timeout)
 
 
 def pose_errors(poses, frames):

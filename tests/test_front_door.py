@@ -20,12 +20,9 @@ from gotrack_cv.app import demo, viz
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.core.geometry import perturb_pose
 
+from cli_run import run_cli
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def run_cli(*argv, cwd=None, env=None, timeout=120):
-    return subprocess.run([sys.executable, "-c", "import sys; from gotrack_cv.app.cli import main; sys.exit(main())",
-                           *map(str, argv)], capture_output=True, text=True, timeout=timeout, cwd=cwd, env=env)
 
 
 @pytest.fixture(scope="module")

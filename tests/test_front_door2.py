@@ -21,12 +21,11 @@ from gotrack_cv.app import demo, viz
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.images import PHOTOS
 
-CLI = "import sys; from gotrack_cv.app.cli import main; sys.exit(main())"
+import cli_run
 
 
 def run_cli(*argv, env=None, timeout=300):
-    return subprocess.run([sys.executable, "-c", CLI, *map(str, argv)], capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return cli_run.run_cli(*argv, env=env, timeout=timeout)
 
 
 def lines(text):
