@@ -170,3 +170,22 @@ def test_cli_estimate_rejects_a_bad_box(tmp_path, capsys):
     from gotrack_cv.app.cli import main
     assert main(["estimate", "--mesh", "m.ply", "--camera", "c.json", "--image", __file__, "--box", "1,2,3"]) == 2
     assert "--box" in capsys.readouterr().err
+
+
+def test_cli_estimate_dinov2_without_the_model_names_the_fetch_command(box, camera, tmp_path, monkeypatch, capsys):
+    """`estimate --method dinov2` before the set-up command: one line naming the missing file and the
+    command that fetches it, no traceback, no onboarding."""
+    import json
+
+    from gotrack_cv.app.cli import main
+    from gotrack_cv.learned.dinov2 import FETCH_COMMAND
+    monkeypatch.setenv("GOTRACK_CV_CACHE", str(tmp_path / "empty_cache"))
+    img = np.zeros((camera.height, camera.width, 3), np.uint8)
+    cv2.imwrite(str(tmp_path / "img.png"), img)
+    box.save(tmp_path / "box.obj")
+    (tmp_path / "cam.json").write_text(json.dumps(camera.to_dict()))
+    rc = main(["estimate", "--mesh", str(tmp_path / "box.obj"), "--camera", str(tmp_path / "cam.json"),
+               "--image", str(tmp_path / "img.png"), "--box", "100,100,80,60", "--method", "dinov2"])
+    err = capsys.readouterr().err
+    assert rc == 2 and FETCH_COMMAND in err and "dinov2_vits14.onnx" in err and "Traceback" not in err
+    assert not (tmp_path / "empty_cache" / "dinov2_templates").exists()

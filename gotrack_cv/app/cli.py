@@ -3,7 +3,7 @@
     gotrack-cv demo                       # generated sequence -> ./gotrack_demo/ (video, PNGs, poses.json)
     gotrack-cv track  --mesh M --camera C (--video V | --frames DIR) --init-pose P [--out poses.jsonl] [--overlay o.mp4]
     gotrack-cv refine --mesh M --camera C --image I --pose P [--out refined.json] [--overlay o.png]
-    gotrack-cv estimate --mesh M --camera C --image I --box x,y,w,h [--out pose.json] [--overlay o.png]
+    gotrack-cv estimate --mesh M --camera C --image I --box x,y,w,h [--method dinov2] [--out pose.json] [--overlay o.png]
     gotrack-cv eval   SCENE_OR_SPLIT_DIR (--mesh M | --models DIR) [--mode track|refine] [--workers N | --ray [ADDRESS]]
     gotrack-cv info
     gotrack-cv cache list|clear           # the on-disk cache of per-mesh precomputations (GOTRACK_CV_CACHE)
@@ -100,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--box", required=True, help="the object's box in pixels: x,y,w,h")
     p.add_argument("--out", help="JSON output {pose, score, ok, hypotheses, ...}")
     p.add_argument("--overlay", help="overlay image (.png): box and estimated pose")
+    p.add_argument("--method", choices=("classical", "dinov2"), default="classical",
+                   help="coarse stage: classical templates (default) or DINOv2 features (needs `gotrack-cv models fetch dinov2`)")
     p.set_defaults(func=cmd_estimate)
 
     p = sub.add_parser("eval", help="evaluate on a BOP-format scene or split folder")

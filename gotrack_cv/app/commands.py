@@ -256,11 +256,12 @@ def _parse_box(text, name: str = "--box") -> tuple:
     return box
 
 
-def _estimate_from_box(model, camera, img, box):
+def _estimate_from_box(model, camera, img, box, method: str = "classical"):
     from ..pose.estimate import PoseEstimator, validate_box
 
     validate_box(box, camera)  # before any onboarding
-    res = PoseEstimator.create(model, camera, PoseEstimator.Params(progress=True)).estimate(img, box)  # bar: terminal only
+    params = PoseEstimator.Params(method=method, progress=True)  # bar: terminal only
+    res = PoseEstimator.create(model, camera, params).estimate(img, box)
     print(f"estimated the pose from the box {_box_text(box)}: ok={res.ok} q={res.score:.3f} "
           f"({res.timings['total_ms']:.0f} ms, {len(res.hypotheses)} hypotheses)")
     return res
@@ -273,10 +274,10 @@ def cmd_estimate(args) -> int:
 
     box = _parse_box(args.box)
     img, camera, model = _image_job(args)
-    res = _estimate_from_box(model, camera, img, box)
+    res = _estimate_from_box(model, camera, img, box, args.method)
     if args.out:
         Path(args.out).write_text(json.dumps(dict(
-            pose=pose_to_json(res.pose), score=float(res.score), ok=bool(res.ok), box=list(box),
+            pose=pose_to_json(res.pose), score=float(res.score), ok=bool(res.ok), box=list(box), method=args.method,
             hypotheses=[dict(pose=pose_to_json(P), score=float(q)) for P, q in res.hypotheses],
             timings_ms={k: round(float(v), 3) for k, v in res.timings.items()}), indent=1))
         print(f"wrote {args.out}")
