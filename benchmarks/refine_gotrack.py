@@ -8,7 +8,9 @@ and with the network as its registration (``joint``, ``joint+gotrack``).  Per le
 AR_MSPD, median rotation error, ms per refinement (encoder included) and as a ratio of cv2.rapid's,
 and the AUROC of the returned score (q for the registration rows) for success.  ``--pictures``
 draws the paper's figure (input crop, template, predicted visibility, flow, warped template,
-start / estimated pose) for a few dev photos.
+start / estimated pose) for a few dev photos.  ``--decoder NAME=PATH`` adds the rows
+``reg-gotrack@NAME`` and ``joint+gotrack@NAME`` with that decoder file (e.g. an earlier model, to
+compare two decoders against the same classical rows in one run).
 
     python benchmarks/refine_gotrack.py --frames 8 --doc docs/BENCHMARKS.md --pictures docs/gotrack_lmo.jpg
 """
@@ -37,11 +39,17 @@ AUROC_TARGET, MS_TARGET = 0.85, 300.0
 CLASSICAL = ("reg-flow", "reg-xfeat+flow")
 
 
-def _reg(matcher, iterations=1):
+def _reg(matcher, iterations=1, **kwargs):
     def make(model, camera):
-        p = gt.RegistrationRefiner.Params(matcher=matcher, iterations=iterations, hypotheses_deg=0.0)
+        p = gt.RegistrationRefiner.Params(matcher=matcher, iterations=iterations, hypotheses_deg=0.0,
+                                          matcher_kwargs=kwargs)
         return gt.RegistrationRefiner.create(model, camera, p)
     return make
+
+
+def _joint(**kwargs):
+    return lambda model, camera: gt.Refiner.create(model, camera, gt.Refiner.Params(matcher="gotrack",
+                                                                                    matcher_kwargs=kwargs))
 
 
 METHODS = {
@@ -52,7 +60,7 @@ METHODS = {
     "reg-gotrack": _reg("gotrack"),
     "reg-gotrack-x3": _reg("gotrack", 3),
     "joint": lambda model, camera: gt.Refiner.create(model, camera),
-    "joint+gotrack": lambda model, camera: gt.Refiner.create(model, camera, gt.Refiner.Params(matcher="gotrack")),
+    "joint+gotrack": _joint(),
 }
 
 
@@ -120,7 +128,17 @@ def main():
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
     ap.add_argument("--pictures", help="write the paper-style figure (JPEG) here")
     ap.add_argument("--json", help="write all numbers to this file")
+    ap.add_argument("--decoder", action="append", default=[], metavar="NAME=PATH",
+                    help="also run reg-gotrack@NAME and joint+gotrack@NAME with this decoder ONNX (repeatable)")
     args = ap.parse_args()
+    for spec in args.decoder:
+        name, _, path = spec.partition("=")
+        if not name or not Path(path).is_file():
+            ap.error(f"--decoder {spec!r}: expected NAME=PATH of an existing decoder ONNX")
+        METHODS[f"reg-gotrack@{name}"] = _reg("gotrack", model=path)
+        METHODS[f"joint+gotrack@{name}"] = _joint(model=path)
+        if args.methods == ap.get_default("methods"):
+            args.methods += f",reg-gotrack@{name},joint+gotrack@{name}"
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if [m for m in methods if m not in METHODS]:
         ap.error(f"--methods: choose from {list(METHODS)}")
@@ -187,7 +205,8 @@ def main():
              "`reg-*`: gt.RegistrationRefiner with that matcher, 1 registration (`-x3`: 3), no hypotheses; "
              "its score is the paper's q. `joint`: gt.Refiner defaults; `joint+gotrack`: the same with "
              "matcher='gotrack' for its registrations. The network: models/gotrack_decoder.onnx "
-             "(model card: models/README.md) on DINOv2 ViT-S/14 block-8 tokens of 168 px crops.",
+             "(model card: models/README.md) on DINOv2 ViT-S/14 block-8 tokens of 168 px crops"
+             + "".join(f"; `@{d.partition('=')[0]}`: the decoder {d.partition('=')[2]}" for d in args.decoder) + ".",
              f"ms: wall clock per refinement on this shared machine (load average above); wall {wall / 60:.1f} min."]
     publish(args.doc, HEADING, notes, [table, "Targets of issue 20 (value / target):", target_table])
     if args.json:

@@ -11,12 +11,14 @@ visibility and certainty on those tokens.  Stages (each resumable, all under --w
     train    the decoder (seeded; resumes its own checkpoint work/ckpt.pt, or starts from --init, e.g. the
              shipped models/gotrack_decoder.onnx, whose initializers carry every parameter)
     export   ONNX + loss-curve picture (docs/gotrack_training.png)
+    eval     the validation metrics of an exported decoder (--init) on this work folder's validation shards
 
     pip install -e .[train]
-    nice -n 19 python models/train_gotrack.py all --pairs 1550 --steps 1200  # the shipped model (its card)
+    nice -n 5 python models/train_gotrack.py all --pairs 4000 --objects 160 --steps 2400  # the shipped model (its card)
 
 Everything is deterministic given --seed (pair i is drawn from (seed, i); the last two token shards
-are the validation set); torch runs with torch.manual_seed(seed) on one thread.
+are the validation set; the batch of step k from (seed, k), so a resumed run draws the same batches
+as an uninterrupted one); torch runs with torch.manual_seed(seed) on one thread.
 """
 from __future__ import annotations
 
@@ -236,6 +238,40 @@ def load_onnx_weights(net, path) -> int:
     return found
 
 
+def val_batches(val: "Data", seed: int, batch: int = 16) -> list:
+    """The fixed validation batches (the same pixels for every model, given the seed)."""
+    vrng = np.random.default_rng(seed + 1)
+    return [val.batch(np.arange(i, min(i + batch, len(val))), vrng) for i in range(0, len(val), batch)]
+
+
+def evaluate(net, vbatches) -> dict:
+    """Mean validation metrics of ``net`` (see :func:`losses`) over ``vbatches``."""
+    import torch
+
+    net.eval()
+    with torch.no_grad():
+        vs = [losses(net, b)[1] for b in vbatches]
+    return {key: float(np.mean([x[key] for x in vs])) for key in vs[0]}
+
+
+def stage_eval(work: Path, decoder: Path, seed: int) -> dict:
+    """Validation metrics of an exported decoder (its config from the ONNX metadata, else the
+    first shipped one's) on the validation shards of ``work``."""
+    import onnx
+
+    from gotrack_net import GoTrackDecoder
+
+    meta = {p.key: p.value for p in onnx.load(str(decoder)).metadata_props}
+    config = json.loads(meta["config"]) if "config" in meta else dict(dim=96, blocks=1, heads=4, in_dim=384,
+                                                                      grid=NET_SIZE // 14)
+    net = GoTrackDecoder(**config)
+    load_onnx_weights(net, decoder)
+    names = sorted(f.name[7:11] for f in (work / "tokens").glob("tokens_*.npz"))
+    v = evaluate(net, val_batches(Data(work, names[-VAL_SHARDS:]), seed))
+    print(json.dumps(dict(decoder=str(decoder), val_shards=names[-VAL_SHARDS:], **v), indent=1))
+    return v
+
+
 def stage_train(work: Path, steps: int, seed: int, deadline: float, init=None, batch: int = 16,
                 lr: float = 1e-3, dim: int = 96, blocks: int = 1) -> Path:
     """Train (or resume) the decoder; checkpoint every 25 steps to work/ckpt.pt."""
@@ -262,15 +298,16 @@ def stage_train(work: Path, steps: int, seed: int, deadline: float, init=None, b
         print(f"resumed at step {state['step']}")
     elif init:
         print(f"initialised from {init}: {load_onnx_weights(net, init)} tensors")
-    rng = np.random.default_rng([seed, state["step"]])
-    vrng = np.random.default_rng(seed + 1)
-    vbatches = [val.batch(np.arange(i, min(i + batch, len(val))), vrng) for i in range(0, len(val), batch)]
+    vbatches = val_batches(val, seed, batch)
+    if state["step"] == 0 and not state["val"]:
+        state["val"].append(dict(step=0, **evaluate(net, vbatches)))  # where training starts (random or --init)
     t_last = time.time()
     while state["step"] < steps and time.time() < deadline:
         k = state["step"]
         for g in opt.param_groups:
             g["lr"] = lr * sched(k)
         net.train()
+        rng = np.random.default_rng([seed, k])  # step k's batch depends on (seed, k) only: resuming is exact
         loss, info = losses(net, train.batch(rng.choice(len(train), batch, replace=False), rng))
         opt.zero_grad()
         loss.backward()
@@ -279,10 +316,7 @@ def stage_train(work: Path, steps: int, seed: int, deadline: float, init=None, b
         state["step"] += 1
         state["history"].append(dict(step=state["step"], **info))
         if state["step"] % 25 == 0 or state["step"] == steps:
-            net.eval()
-            with torch.no_grad():
-                vs = [losses(net, b)[1] for b in vbatches]
-            v = {key: float(np.mean([x[key] for x in vs])) for key in vs[0]}
+            v = evaluate(net, vbatches)
             state["val"].append(dict(step=state["step"], **v))
             now = time.time()
             state["seconds"] += now - t_last
@@ -355,7 +389,7 @@ def stage_export(work: Path, out: Path, picture: Path) -> dict:
     import onnx
 
     model = onnx.load(str(out))
-    for k, v in dict(dinov2_block=str(BLOCK), trained_steps=str(c["state"]["step"]),
+    for k, v in dict(dinov2_block=str(BLOCK), trained_steps=str(c["state"]["step"]), config=json.dumps(c["config"]),
                      source="models/train_gotrack.py (gotrack_cv)").items():
         model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
     onnx.save(model, str(out))
@@ -377,13 +411,13 @@ def stage_export(work: Path, out: Path, picture: Path) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("stage", choices=("meshes", "pairs", "tokens", "train", "export", "all"))
+    ap.add_argument("stage", choices=("meshes", "pairs", "tokens", "train", "export", "all", "eval"))
     ap.add_argument("--work", type=Path, default=WORK, help="cache folder (meshes, pairs, tokens, checkpoints)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pairs", type=int, default=4000, help="training pairs to render (multiple of 50)")
-    ap.add_argument("--objects", type=int, default=64, help="training meshes")
+    ap.add_argument("--objects", type=int, default=160, help="training meshes")
     ap.add_argument("--minutes", type=float, default=90.0, help="wall-clock budget of the stage(s)")
-    ap.add_argument("--steps", type=int, default=1200, help="training steps (batches of --batch pairs)")
+    ap.add_argument("--steps", type=int, default=2400, help="training steps (batches of --batch pairs)")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--dim", type=int, default=96, help="decoder width")
     ap.add_argument("--blocks", type=int, default=1, help="decoder blocks per branch")
@@ -407,6 +441,9 @@ def main():
     if args.stage in ("export", "all"):
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         stage_export(args.work, args.out, args.picture)
+    if args.stage == "eval":
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        stage_eval(args.work, Path(args.init or args.out), args.seed)
 
 
 if __name__ == "__main__":
