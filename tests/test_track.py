@@ -153,9 +153,9 @@ def test_tracking_starts_when_registration_cannot(grey_box, camera, sequence):
 
 
 def test_drift_is_corrected_without_appearance(grey_box, camera, sequence):
-    # the user's pose is 3 deg off, registration cannot help (grey model, and its refinement is never
-    # trusted here): the points seeded at that pose carry the error along; the contour cues (the
-    # silhouette edges and the region's colour statistics) pull it in
+    # the user's pose is 3 deg off and no registration runs: the points seeded at that pose carry
+    # the error along; the contour cues (the silhouette edges and the region's colour statistics)
+    # pull it in
     pts = grey_box.sample_points(300)
 
     def px(P, T):  # mean reprojection distance of the model's surface points
@@ -164,7 +164,8 @@ def test_drift_is_corrected_without_appearance(grey_box, camera, sequence):
     pose0 = perturb_pose(sequence[0].pose, np.random.default_rng(0), 3.0, 0.0)
     err = {}
     for edges in (False, True):
-        params = g.TrackerGoTrack.Params(edges=edges, region=edges, refiner=g.Refiner.Params(min_score=1.01))
+        # no registration at all (none at init, no corrections): only the contour cues can pull
+        params = g.TrackerGoTrack.Params(edges=edges, region=edges, init_iterations=0, register_every=0)
         tr = g.TrackerGoTrack.create(grey_box, camera, params)
         tr.init(sequence[0].bgr, pose0)
         for f in sequence[1:16]:
@@ -184,20 +185,44 @@ def test_a_wrong_pose_is_flagged(grey_box, camera, sequence):
     assert all(rotation_error_deg(p, f.pose) < 5.0 for (ok, p), f in zip(out, sequence[1:6]) if ok)
 
 
-def test_time_while_lost_is_bounded(box, camera, slow_sequence):
+class _Clock:
+    """A stand-in for ``time``: every reading advances ``tick_ms``, so a registration step costs the
+    same number of ticks whatever the machine's load (the budget is tested on counted work)."""
+
+    def __init__(self, tick_ms: float):
+        self.t, self.tick = 0.0, tick_ms / 1e3
+
+    def perf_counter(self) -> float:
+        self.t += self.tick
+        return self.t
+
+
+def test_time_while_lost_is_bounded(box, camera, slow_sequence, monkeypatch):
+    from gotrack_cv.tracking import reacquire, step, track
+
     frames = slow_sequence
     blank = np.zeros_like(frames[0].bgr)
-    for budget, steps in ((1e-3, 0), (30.0, 1)):
+    for budget in (1e-3, 30.0):
         tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(budget_ms=budget))
         tr.init(frames[0].bgr, frames[0].pose)
+        clock = _Clock(2.0)
+        for mod in (track, step, reacquire):
+            monkeypatch.setattr(mod, "time", clock)
         tr.update(blank)  # lost
-        regs = tr.stats.registrations
-        for _ in range(3):
+        regs, per_update = tr.stats.registrations, []
+        for _ in range(4):
+            ms0 = tr.stats.total_ms
             ok, _ = tr.update(blank)
             assert not ok and tr.last_event == "lost"
-        # a tiny budget leaves no room for registration steps; the default runs them, spread over updates
-        assert (tr.stats.registrations - regs == 0) if steps == 0 else (tr.stats.registrations - regs >= 1)
+            per_update.append(tr.stats.registrations - regs)
+            regs = tr.stats.registrations
+            if budget > 1:  # a step starts only while its measured cost still fits the budget
+                assert tr.stats.total_ms - ms0 <= budget
+        # a tiny budget leaves no room for registration steps; 30 ms runs them on every update, and
+        # no more than fit: a step reads the clock 5 times (10 ms here), so at most 2 per update
+        assert per_update == [0] * 4 if budget < 1 else all(1 <= n <= 2 for n in per_update)
         assert tr.stats.reacquire_ms > 0 and "reacquire" in tr.stats.stage_ms
+        monkeypatch.undo()
 
 
 def test_motion_has_rbot_statistics(box, camera):

@@ -7,23 +7,29 @@ Per frame:
    the silhouette, lifted to 3D with the model's depth; :mod:`gotrack_cv.tracking.f2f`) move to the new frame
    by sparse pyramidal Lucas-Kanade with a forward-backward check (``flow="lk"``, default) or by a
    dense flow backend on a virtual crop;
-2. the pose is fitted to them from the previous pose by a damped Gauss-Newton
-   (:func:`gotrack_cv.fit.optimize.fit` with a Huber :class:`~gotrack_cv.cues.points.PointModality`);
-3. enough inliers (``min_points`` and ``tau_i`` of the points still facing the camera): accepted,
-   the inliers move on, new points are seeded when fewer than ``replenish`` remain;
+2. the pose is fitted from the motion prediction (constant velocity): to the points first, then
+   by one robust fit of the points, the silhouette edges and the region cue, coarse to fine
+   (:mod:`gotrack_cv.tracking.step`); with the region cue the fit goes on when too few points
+   survive (noise, no texture);
+3. the loss detector (:mod:`gotrack_cv.tracking.health`) turns what the fit saw (region
+   separation, edge agreement, point survival) into ``score`` and ``ok``; ``lose_after`` frames not
+   ok in a row: lost (without the region cue: fewer than ``min_points`` / ``tau_i`` inliers); the
+   inliers move on, new points are seeded at ok poses when fewer than ``replenish`` remain;
 4. every ``register_every`` frames one model-to-frame registration step runs; it replaces the
    pose only when trustworthy (q >= ``trust_score``) and consistent with the tracked points
    (median reprojection <= ``consistency_px``).  A failed registration never declares loss.
 Tracking failure is a state: ``update`` returns ``(False, last_good_pose)``; each lost update tries
 Lucas-Kanade from the last good frame, then registration steps on rotated hypotheses while the
 update stays within ``budget_ms``, so a lost tracker never stalls the caller's loop.
+
+This module holds the tracker's settings, state and public API; one tracked frame's fit lives in
+:mod:`gotrack_cv.tracking.step`, registration and re-acquisition in :mod:`gotrack_cv.tracking.reacquire`.
 """
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 
 from ..core.boxes import box_from_pose
@@ -31,13 +37,12 @@ from ..core.camera import Camera, as_bgr
 from ..core.errors import GoTrackError, InvalidInputError
 from .health import Health, LossDetector, LossParams
 from .reacquire import Recovery
-from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi,
-                  occluded, pinhole_pixels, seed_tracks, union_roi)
+from .step import FrameStep
+from .f2f import Frame, PointTracks, object_roi, seed_tracks
 from ..core.flow import available_flows, create_flow
-from ..core.geometry import invert, rotation_error_deg, transform_points
+from ..core.geometry import rotation_error_deg, transform_points
 from ..core.model import ObjectModel
-from ..cues.points import PointModality
-from ..fit.optimize import FitParams, apply_update, fit
+from ..fit.optimize import FitParams
 from ..pose.register import RegistrationRefiner
 from ..core.render import RaycastRenderer
 from ..cues.edges import EdgeModality, EdgeParams
@@ -93,7 +98,7 @@ def _default_refiner() -> RegistrationRefiner.Params:
     return RegistrationRefiner.Params(hypotheses_deg=0.0)
 
 
-class TrackerGoTrack(Recovery):
+class TrackerGoTrack(FrameStep, Recovery):
     """6DoF object tracker in the style of OpenCV's trackers.
 
     >>> tracker = TrackerGoTrack.create(model, camera)
@@ -369,162 +374,3 @@ class TrackerGoTrack(Recovery):
         self.score = float(score)
         self.pose = self.last_good
         self._queue = []
-
-    # -- frame-to-frame ----------------------------------------------------------------------------
-    def predicted(self) -> np.ndarray:
-        """The pose expected in the next frame: the last frame's motion repeated (``predict`` of it)."""
-        v, k = self._velocity, self.params.predict
-        if v is None or k <= 0:
-            return self.pose
-        out = v @ self.pose
-        if k != 1.0:
-            c = self.pose[:3, :3] @ self.model.center + self.pose[:3, 3]
-            theta = np.r_[cv2.Rodrigues(v[:3, :3])[0].ravel(), (out[:3, :3] @ self.model.center + out[:3, 3]) - c]
-            out = apply_update(self.pose, k * theta, self.model.center)
-        u, _, vt = np.linalg.svd(out[:3, :3])  # rounding in the chain of fits must not build up
-        out[:3, :3] = u @ vt
-        return out
-
-    def moves(self, frame: Frame, pred=None):
-        """(moved (N, 2), good (N,)) of this object's tracked points from its last frame to ``frame``;
-        ``pred``: the pose predicted there (Lucas-Kanade starts from the points' projections)."""
-        p, tr = self.params, self.tracks
-        if self.flow is None:
-            roi = object_roi(self.model, self.pose, self.camera, 2 * p.lk_window)
-            guess = self.expected_pixels() if pred is not None else None
-            if guess is not None:
-                roi = union_roi(roi, object_roi(self.model, pred, self.camera, 2 * p.lk_window))
-            return lk_moves(self._grey, frame.grey, tr.x, roi, p.lk_window, p.lk_levels, p.fb_px, guess)
-        return dense_moves(self.flow, self.model, self.pose, self.camera, self._grey, frame.grey, tr.x,
-                           p.crop_size, p.margin)
-
-    def _track_step(self, frame: Frame, occluders, moves):
-        p, st, tr = self.params, self.stats, self.tracks
-        t0 = time.perf_counter()
-        pred = self.predicted()
-        if self.region is not None and (frame.image.ndim == 2) != self._mono:
-            # grey and colour frames share no colour statistics: learn them again at the last pose
-            self._mono = frame.image.ndim == 2
-            self.region.start(frame, self.pose)
-            self.loss.reset()
-        moved, good = moves if moves is not None else self.moves(frame, pred)
-        t1 = time.perf_counter()
-        visible = facing_camera(tr, self.pose)
-        if occluders and len(tr):
-            dist = np.linalg.norm(transform_points(self.pose, tr.X), axis=1)
-            visible &= ~occluded(moved, dist, occluders, self.camera)
-        use = good & visible
-        n_vis = int(visible.sum())
-        if use.sum() < p.min_points:
-            return self._lose(use.sum() / max(n_vis, 1))
-        mod = PointModality(self.camera.K, tr.X[use], pinhole_pixels(self.camera, moved[use]),
-                            tr.weights(p.probation)[use], huber_px=p.threshold / 2)
-        edges = self._edges_at(frame)
-        t2 = time.perf_counter()
-        # points first (they carry the motion), then the edges join from there: an edge search
-        # started at the previous pose would latch on to whatever edge lies nearest
-        pose = fit([mod], pred, self.model.center, self.model.diameter, p.fit).pose
-        pose = self._joint(frame, [mod] + edges, pose)
-        inl = mod.errors(pose) < p.threshold
-        t3 = time.perf_counter()
-        st.add("f2f_flow", (t1 - t0) * 1e3)
-        st.add("edges", (t2 - t1) * 1e3)
-        st.add("f2f_fit", (t3 - t2) * 1e3)
-        ratio = float(inl.sum() / max(n_vis, 1))
-        if inl.sum() < p.min_points or ratio < p.tau_i or not self.model.in_view(pose, self.camera):
-            return self._lose(ratio)
-        keep = np.flatnonzero(use)[inl]
-        self.tracks = tr.moved(keep, moved)
-        self._velocity = pose @ invert(self.pose)
-        self.pose = pose
-        lost = False
-        if self.region is not None:
-            self.health = self._health_at(frame, pose, ratio, prepared=bool(edges))
-            self.score, _, lost = self.loss.update(self.health)
-            edge_ok = self.health.edge >= p.min_score
-        elif edges:
-            self.score = self.edges.score(self.edges.frame, pose)  # this frame's, from _edges_at
-            edge_ok = self.score >= p.min_score
-        else:
-            self.score, edge_ok = ratio, False
-        if edges and p.reanchor and self._edge_steps % max(p.reanchor_every, 1) == 0 and edge_ok:
-            self._reanchor(pose)
-        self._grey = frame.grey
-        st.f2f_accepted += 1
-        self._since_reg += 1
-        if self._reg_interval and self._since_reg >= self._reg_interval:
-            self._correct(frame)
-        if len(self.tracks) < p.replenish * self._seeded:
-            self.tracks = self._seed(frame, self.pose, self.tracks, occluders)
-        self.ok = self.score >= (p.loss.threshold if self.region is not None else p.min_score)
-        if lost:
-            return self._lose(self.score)
-        if self.ok:
-            self.last_good = self.pose
-            if self.region is not None:
-                self.region.learn(frame, self.pose, p.region_rate)
-
-    def _joint(self, frame: Frame, mods: list, pose) -> np.ndarray:
-        """The joint fit from the points' ``pose``: one step per region scale, coarse to fine, on
-        ``mods`` (the points and edges) plus the region cue, then up to ``extra_iterations`` fine
-        steps while a step still moves more than ``extra_step_deg`` / ``extra_step``; without the
-        region cue ``edge_iterations`` steps on ``mods`` when the edges are among them."""
-        p, c, d = self.params, self.model.center, self.model.diameter
-        one = replace(p.fit, iterations=1, final_cost=False)
-        if self.region is None:
-            if len(mods) > 1 and p.edge_iterations > 0:  # no closing cost: one edge search less per frame
-                pose = fit(mods, pose, c, d, replace(one, iterations=p.edge_iterations)).pose
-            return pose
-        scales = list(p.region_scales) + [p.region_scales[-1]] * p.extra_iterations
-        for k, s in enumerate(scales):
-            cues = mods + ([self.region] if self.region.prepare(frame, pose, s) else [])
-            new = fit(cues, pose, c, d, one).pose
-            moved = (rotation_error_deg(new, pose) > p.extra_step_deg
-                     or np.linalg.norm(new[:3, 3] - pose[:3, 3]) > p.extra_step * d)
-            pose = new
-            if k >= len(p.region_scales) - 1 and not moved:
-                break
-        return pose
-
-    def _reanchor(self, pose):
-        """Lift the tracked pixels onto the model at ``pose`` again: points seeded at a pose the edges
-        have since corrected would otherwise keep pulling back towards it."""
-        tr = self.tracks
-        hit, _, X, n = cast(self.caster.scene, pose, self.camera, tr.x)
-        if hit.sum() >= self.params.min_points:
-            self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
-
-    def _edges_at(self, frame: Frame) -> list:
-        """[the silhouette-edge cue on ``frame``, prepared at the current pose] on every
-        ``edge_every``-th tracked frame, else [] (also without the cue or out of view)."""
-        e, p = self.edges, self.params
-        self._frames_tracked += 1
-        if e is None or self._frames_tracked % max(p.edge_every, 1):
-            return []
-        roi = object_roi(self.model, self.pose, self.camera, 2 * (p.edge_params.search + p.lk_window))
-        if roi is None:
-            return []
-        self._edge_steps += 1
-        return [e] if e.prepare(Frame(frame.grey, self.camera, roi=roi), self.pose) else []
-
-    def _refine_step(self, frame: Frame):
-        t0 = time.perf_counter()
-        res = self.refiner.refine(frame.bgr, self.pose, self.params.registration_iterations)
-        self.stats.registrations += 1
-        self.stats.add("refine", (time.perf_counter() - t0) * 1e3)
-        self._registered_now = True
-        if res.score >= self.refiner.params.min_q and self.model.in_view(res.pose, self.camera):
-            self.pose = self.last_good = res.pose
-            self.score = float(res.score)
-        else:
-            self._lose(res.score)
-
-    def _health_at(self, frame: Frame, pose, points: float = 1.0, prepared: bool = False) -> Health:
-        """:class:`Health` at ``pose`` in ``frame`` (``prepared``: the edge cue already has this frame)."""
-        e, edge = self.edges, 0.0
-        if e is not None:
-            roi = object_roi(self.model, pose, self.camera, 2 * self.params.edge_params.search)
-            ef = e.frame if prepared else Frame(frame.grey, self.camera, roi=roi) if roi is not None else None
-            edge = e.score(ef, pose) if ef is not None else 0.0
-        region = self.region.score(frame, pose) if self.region is not None else 0.0
-        return Health(edge=edge, region=region, points=points)
