@@ -144,7 +144,7 @@ def run_real(args):
     ests, onboard = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         for meth in methods:
-            folder = args.feature_cache if meth == "dinov2" and args.feature_cache else tmp
+            folder = args.feature_cache if meth != "classical" and args.feature_cache else tmp
             for oid in sorted({t.obj_id for t in targets}):
                 mp = gt.PoseEstimator.Params(cache_dir=folder, method=meth, **params)
                 t0 = time.perf_counter()
@@ -152,8 +152,9 @@ def run_real(args):
                 t1 = time.perf_counter()
                 ests[meth, oid] = gt.PoseEstimator.create(models[oid], camera, mp)
                 # a --feature-cache built in an earlier run: its build time is stored with it
-                built = first.features.templates.build_s if first.features is not None and \
-                    first.features.templates.from_cache else t1 - t0
+                built = t1 - t0
+                if first.features is not None and first.features.templates.from_cache:
+                    built = first.features.templates.build_s + (built if meth == "combined" else 0.0)
                 onboard[meth, oid] = (built, time.perf_counter() - t1)
                 print(f"[estimate_real] onboarded {meth} {oid}: {built:.1f} s built, {onboard[meth, oid][1]:.2f} s "
                       "cached", file=sys.stderr, flush=True)
@@ -185,8 +186,9 @@ def run_real(args):
                            oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9,
                            retrieved_rot=[rotation_error_sym(c.pose, t, symmetries(t.obj_id, m))
                                           for c in res.retrieved])
-                if meth == "dinov2":
+                if meth != "classical":
                     row.update(feature_stage(est, res, t, m))
+                if meth == "dinov2":
                     row["learned"] = learned_rerank(scorer[t.obj_id], images[t.im_id], box, res, t, m, camera, pts)
                 out[meth, name].append(row)
         print(f"[estimate_real] {k + 1}/{len(targets)}", file=sys.stderr, flush=True)
@@ -231,7 +233,8 @@ def main():
     ap.add_argument("--frames", type=int, default=None, help="first N dev frames (default: all)")
     ap.add_argument("--max-targets", type=int, default=120, help="random subset of the targets (0: all)")
     ap.add_argument("--objects", default="", help="only these LM-O object ids, e.g. 1,5,6,8 (default: all)")
-    ap.add_argument("--methods", default="classical", help="coarse stages to compare in the same run: classical,dinov2")
+    ap.add_argument("--methods", default="classical", help="coarse stages to compare in the same run: "
+                                                             "classical,dinov2,combined")
     ap.add_argument("--feature-cache", default=None, help="keep the DINOv2 templates in this folder (default: a "
                                                           "temporary one: built and timed in the run)")
     ap.add_argument("--top-k", type=int, default=gt.PoseEstimator.Params.top_k, help="hypotheses retrieved and screened")
@@ -311,7 +314,7 @@ def main():
              f"learned score: mean cosine of DINOv2 block-8 tokens of the render at the pose and of the photo "
              f"inside the silhouette (224 px box crop), re-ranking the best {SCORE_TOP} refined hypotheses by q",
              f"synthetic: {args.synthetic} random poses per mesh over real photos, rbot camera"]
-    head = HEADING + (", classical and DINOv2 (issue 19)" if "dinov2" in methods else "")
+    head = HEADING + (", classical and DINOv2 (issue 19)" if set(methods) - {"classical"} else "")
     publish(args.doc, head + (", untextured LM-O models" if args.untextured else ""), notes, tables)
 
 

@@ -148,6 +148,9 @@ def evaluate(res, t0s, targets, models, camera, points, terms):
         if any(x is not None for x in v):
             a = np.array([np.nan if x is None else x for x in v], float)
             term_auroc[k] = auroc(np.nan_to_num(a, nan=float(np.nanmedian(a))), success)
+    if "dinov2" in term_auroc:  # the refiner's score plus the learned one, equal weights (no fitting)
+        a = np.array([t.get("dinov2", np.nan) for t in terms], float)
+        term_auroc["score+dinov2"] = auroc(scores + np.nan_to_num(a, nan=-1.0), success)
     return dict(auroc_terms=term_auroc, auroc_ideal=auroc(-np.array(e_ideal), success),
                 n=len(res), add_recall=100.0 * success.mean(), ar_mspd=mspd_recall(e_mspd, camera.width),
                 ar_mssd=mssd_recall(e_mssd, np.array(diam)), rot_med=float(np.median(e_rot)),
@@ -257,10 +260,11 @@ def main():
                       f"{fmt(r['auroc'], '.3f')} / >= {AUROC_TARGET:g}", f"{r['agree']:.0f} / >= {AGREE_TARGET:g}",
                       f"{r['ms']:.0f} / <= {MS_TARGET:g}", "yes" if all(met) else "no"])
     term_rows = [[r["variant"], f"{r['level']} deg", r["method"], fmt(r["auroc"], ".3f")]
-                 + [fmt(r["auroc_terms"].get(k), ".3f") for k in TERMS] + [fmt(r["auroc_ideal"], ".3f")]
+                 + [fmt(r["auroc_terms"].get(k), ".3f") for k in TERMS + ("score+dinov2",)]
+                 + [fmt(r["auroc_ideal"], ".3f")]
                  for r in rows if r["auroc_terms"]]
     term_table = markdown_table(["model", "error", "method", "score", "contour agreement", "region", "interior edges",
-                                 "DINOv2 feature agreement", "ideal"], term_rows)
+                                 "DINOv2 feature agreement", "score + DINOv2", "ideal"], term_rows)
     target_table = markdown_table(["model", "error", "method", "ADD(-S) %", "AR_MSPD", "AUROC", "ok=success %",
                                    "ms", "all met"], trows)
     n_frames = len({t.im_id for t in targets})

@@ -1,4 +1,6 @@
 """gotrack_cv.pose.foundpose: DINOv2 templates, retrieval and PnP on rendered data with known poses."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -73,3 +75,22 @@ def test_estimator_method_dinov2(box, camera):
     assert rotation_error_deg(res.pose, T) < 10.0 and res.timings["encoder_ms"] > 0
     with pytest.raises(InvalidInputError, match="method"):
         g.PoseEstimator.create(box, camera, g.PoseEstimator.Params(method="dino"))
+
+
+def test_estimator_method_combined_mixes_both_coarse_stages(box, camera, tmp_path):
+    """method="combined": top_k hypotheses = the classical ones, the last n_learned replaced by
+    DINOv2 PnP poses; the refined winner is right and bad n_learned values are refused."""
+    from gotrack_cv.pose.onboarding import OnboardingParams
+    p = g.PoseEstimator.Params(method="combined", learned=FeatureParams(**PARAMS), n_learned=1, top_k=3,
+                               onboarding=OnboardingParams(n_views=12, n_inplane=4), cache_dir=str(tmp_path))
+    est = g.PoseEstimator.create(box, camera, p)
+    assert est.features is not None and est.templates is not None
+    T = _template_in_camera(est.features, 9, camera, at=(0.04, 0.05))
+    img, bb = _scene(box, camera, T, seed=5)
+    res = est.estimate(img, bb)
+    learned = [c for c in res.retrieved if c.inplane == 0 and c.scale == 1.0]  # the DINOv2 candidates
+    assert 2 <= len(res.retrieved) <= 3 and len(learned) >= 1 and res.timings["encoder_ms"] > 0
+    assert rotation_error_deg(res.pose, T) < 10.0
+    for bad in (0, 3):
+        with pytest.raises(InvalidInputError, match="n_learned"):
+            g.PoseEstimator.create(box, camera, replace(p, n_learned=bad))

@@ -100,8 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--box", required=True, help="the object's box in pixels: x,y,w,h")
     p.add_argument("--out", help="JSON output {pose, score, ok, hypotheses, ...}")
     p.add_argument("--overlay", help="overlay image (.png): box and estimated pose")
-    p.add_argument("--method", choices=("classical", "dinov2"), default="classical",
-                   help="coarse stage: classical templates (default) or DINOv2 features (needs `gotrack-cv models fetch dinov2`)")
+    p.add_argument("--method", choices=("classical", "dinov2", "combined"), default="classical",
+                   help="coarse stage: classical templates (default), DINOv2 features (needs `gotrack-cv models fetch "
+                        "dinov2`) or both")
     p.set_defaults(func=cmd_estimate)
 
     p = sub.add_parser("eval", help="evaluate on a BOP-format scene or split folder")

@@ -63,7 +63,7 @@ class EstimateResult:
     result for each of them and ``refined`` the final Refiner result for each of them (same
     order; for the ``n_full`` refined fully the better-scoring of that and the screening; both
     empty with ``top_k=0``), ``full`` the indices (into ``retrieved``) refined fully,
-    ``timings`` ms per stage; ``features`` (method "dinov2") the learned coarse stage's
+    ``timings`` ms per stage; ``features`` (methods "dinov2", "combined") the learned coarse stage's
     :class:`~gotrack_cv.pose.foundpose.FeatureStage` (retrieval scores, PnP hypotheses, query crop).
     """
 
@@ -79,6 +79,7 @@ class EstimateResult:
     features: object = None
 
 
+METHODS = ("classical", "dinov2", "combined")  # PoseEstimator.Params.method
 MAX_BOX_FACTOR = 4.0  # a box side larger than this many image sides is refused
 MIN_BOX_PX = 4.0  # a box side smaller than this (px) is refused: no pose can be read from it
 MIN_BOX_INSIDE = 0.5  # a box with less than this share of its area inside the image is refused
@@ -162,7 +163,8 @@ class PoseEstimator:
     class Params:
         """Retrieval and refinement settings."""
 
-        method: str = "classical"         # coarse stage: "classical" (LINE-2D + colour cues) or "dinov2" (FoundPose-style, gotrack_cv.pose.foundpose)
+        method: str = "classical"         # coarse stage: "classical" (LINE-2D + colour cues), "dinov2" (FoundPose-style, gotrack_cv.pose.foundpose) or "combined" (both)
+        n_learned: int = 3                # "combined": of the top_k hypotheses, this many are DINOv2 PnP poses, the rest classical
         learned: FeatureParams = field(default_factory=FeatureParams)  # the "dinov2" method's templates, retrieval and PnP
         onboarding: OnboardingParams = field(default_factory=OnboardingParams)  # template set (cache key)
         cache_dir: str | None = None      # template cache folder (None: $GOTRACK_CV_CACHE/templates or ~/.cache/gotrack_cv/templates)
@@ -206,14 +208,17 @@ class PoseEstimator:
         self.params = p = params or PoseEstimator.Params()
         if p.top_k < 0 or p.n_full < 0 or p.n_rerank < 1 or p.box_px < 16:
             raise InvalidInputError(f"params: top_k >= 0, n_full >= 0, n_rerank >= 1, box_px >= 16 required, got {p}")
-        if p.method not in ("classical", "dinov2"):
-            raise InvalidInputError(f"params.method: expected 'classical' or 'dinov2', got {p.method!r}")
+        if p.method not in METHODS:
+            raise InvalidInputError(f"params.method: expected one of {', '.join(map(repr, METHODS))}, got {p.method!r}")
+        if p.method == "combined" and not 0 < p.n_learned < max(p.top_k, 1):
+            raise InvalidInputError(f"params.n_learned: 1 .. top_k - 1 for method 'combined', got {p.n_learned} "
+                                    f"(top_k {p.top_k})")
         t0 = time.perf_counter()
         self.features: FeatureEstimator | None = None
         self.templates: Templates | None = None
-        if p.method == "dinov2":
+        if p.method in ("dinov2", "combined"):
             self.features = FeatureEstimator(model, camera, p.learned, p.light, p.cache_dir, p.use_cache, p.progress)
-        else:
+        if p.method in ("classical", "combined"):
             self._classical_templates()
         self.onboarding_s = time.perf_counter() - t0
         self.refiner = refiner if refiner is not None else (
@@ -314,10 +319,25 @@ class PoseEstimator:
 
     def _retrieve(self, img, box, n, tm) -> list[Candidate]:
         p = self.params
-        if self.features is not None:  # "dinov2": PnP hypotheses (template index as view, inplane 0)
-            tm["features"] = stage = self.features.hypotheses(img, box, tm)
-            c = (p.learned.crop_px - 1) / 2.0
-            return [Candidate(k, 0, q, 1.0, (c, c), T) for k, q, T in self.features.poses(stage, n, p.min_view_gap_deg)]
+        if p.method == "classical":
+            return self._retrieve_classical(img, box, n, tm)
+        if p.method == "dinov2":
+            return self._retrieve_learned(img, box, n, tm)
+        learned = self._retrieve_learned(img, box, min(p.n_learned, n - 1), tm) if n > 1 else []
+        learned_ms = tm.pop("retrieval_ms", 0.0)
+        out = self._retrieve_classical(img, box, n, tm)[:max(n - len(learned), 1)]
+        tm["retrieval_ms"] += learned_ms
+        return out + [c for c in learned if all(_rot_deg(c.pose, o.pose) >= p.min_view_gap_deg for o in out)]
+
+    def _retrieve_learned(self, img, box, n, tm) -> list[Candidate]:
+        """The DINOv2 stage's PnP hypotheses (template index as view, inplane 0)."""
+        p = self.params
+        tm["features"] = stage = self.features.hypotheses(img, box, tm)
+        c = (p.learned.crop_px - 1) / 2.0
+        return [Candidate(k, 0, q, 1.0, (c, c), T) for k, q, T in self.features.poses(stage, n, p.min_view_gap_deg)]
+
+    def _retrieve_classical(self, img, box, n, tm) -> list[Candidate]:
+        p = self.params
         t0 = time.perf_counter()
         crop = self.box_crop(box)
         crop_img = crop.warp(img)
