@@ -55,18 +55,48 @@ def test_bad_input(box, camera, two):
     mt = g.MultiTracker.create(camera)
     with pytest.raises(GoTrackError, match="before add"):
         mt.update(frames[0])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        metres = g.ObjectModel(box.vertices / 1000.0, box.faces, name="box_in_metres")
-    with pytest.raises(InvalidInputError, match="units"):
-        mt.add(metres, frames[0], poses[0][0])  # mesh in m, pose in mm
     behind = poses[0][0].copy()
     behind[2, 3] = -behind[2, 3]
     with pytest.raises(InvalidInputError, match="behind the camera"):
         mt.add(box, frames[0], behind)
+    with pytest.raises(InvalidInputError, match="box"):
+        mt.add(box, frames[0], (10.0, 10.0, -5.0, 20.0))  # refused before any estimator is built
     with pytest.raises(g.InvalidTypeError, match="camera"):
         g.MultiTracker.create("camera")
     assert len(mt) == 0
+    # the single tracker's unit rule: a mesh in m with a pose in mm is warned about, as init does
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        metres = g.ObjectModel(box.vertices / 1000.0, box.faces, name="box_in_metres")
+    with pytest.warns(UserWarning, match="units"):
+        mt.add(metres, frames[0], poses[0][0])
+    with pytest.warns(UserWarning, match="units"):
+        g.TrackerGoTrack.create(metres, camera).init(frames[0], poses[0][0])
+
+
+def test_add_takes_a_box(box, blob, camera, two):
+    # a box goes to the object's estimator (here one that knows the answer), with no units question
+    frames, poses = two
+
+    class Known:
+        def __init__(self, pose):
+            self.pose, self.boxes = pose, []
+
+        def estimate(self, image, box):
+            self.boxes.append(box)
+            return self
+
+    est = Known(poses[1][0])
+    mt = g.MultiTracker.create(camera)
+    mt.add(box, frames[0], poses[0][0])
+    b = g.box_from_pose(blob, camera, poses[1][0])
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*units")
+        assert mt.add(blob, frames[0], b, estimator=est) == 1
+    assert est.boxes == [b]
+    for i in range(1, 5):
+        (ok_a, _), (ok_b, pose_b) = mt.update(frames[i])
+        assert ok_a and ok_b and rotation_error_deg(pose_b, poses[1][i]) < 3.0
 
 
 def test_objects_occlude_each_other(box, blob, camera):

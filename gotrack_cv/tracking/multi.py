@@ -11,12 +11,11 @@ background.  A lost object re-acquires on its own; it never stops the others.
 from __future__ import annotations
 
 import time
-import warnings
 
 import numpy as np
 
 from ..core.camera import Camera
-from ..core.errors import GoTrackError, InvalidInputError, InvalidTypeError
+from ..core.errors import GoTrackError, InvalidTypeError
 from .f2f import Frame, lk_moves, object_roi
 from ..core.model import ObjectModel
 from .track import TrackerGoTrack
@@ -48,24 +47,19 @@ class MultiTracker:
     def __len__(self) -> int:
         return len(self.trackers)
 
-    def add(self, model: ObjectModel, frame, pose, params: "TrackerGoTrack.Params | None" = None) -> int:
+    def add(self, model: ObjectModel, frame, pose, params: "TrackerGoTrack.Params | None" = None,
+            estimator=None) -> int:
         """Start tracking ``model`` in ``frame`` at ``pose``: 4x4 model->camera (model units), or a
-        2D box ``(x, y, w, h)`` in pixels that the object's tracker hands to its estimator, as
-        :meth:`TrackerGoTrack.init` does; returns the object's index in :meth:`update`'s results.
-        Raises for a pose behind the camera, a mesh whose units do not match the pose's (e.g.
-        metres vs millimetres: the object would span a few pixels or fill the view; a box has no
-        units), a malformed box, or a frame of the wrong size."""
+        2D box ``(x, y, w, h)`` in pixels that the object's tracker hands to its estimator
+        (``estimator``: an object or factory as ``TrackerGoTrack(..., estimator=)`` takes; default
+        :func:`gotrack_cv.tracking.from_box.box_estimator`); returns the object's index in
+        :meth:`update`'s results.  The single tracker's rules, in its :meth:`TrackerGoTrack.init`:
+        raises for a pose behind the camera or with NaNs, a malformed box or a frame of the wrong
+        size; warns when mesh and pose seem to be in different units (e.g. m vs mm; a box has no
+        units)."""
         if not isinstance(model, ObjectModel):
             raise InvalidTypeError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
-        tracker = TrackerGoTrack(model, self.camera, params or self.params)
-        if np.size(pose) != 4:  # a box has no units: its tracker's estimator gives the pose
-            T = tracker.model.check_pose(pose)
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                model.check_units(T, self.camera)
-            if caught:
-                raise InvalidInputError(f"pose: object {model.name!r}: {caught[0].message}")
-            pose = T
+        tracker = TrackerGoTrack(model, self.camera, params or self.params, estimator=estimator)
         fr = Frame(frame, self.camera, "frame")
         if self._frame is not None and np.array_equal(self._frame.grey, fr.grey):
             fr = self._frame  # same frame: the objects share its Lucas-Kanade call
