@@ -66,6 +66,7 @@ METHODS = {
     "contour+interior": _refiner(joint=dict(score_weights=(1.0, 0.0, 1.0))),  # score: mean of the two terms
     "any-gain": _refiner(min_score=0.0),                           # ok whenever the score beats the start's
     "far-start": _refiner(joint=dict(region=far_start_params().joint.region)),  # the estimator's region statistics
+    "learned-ok": _refiner(learned_ok=1.1),                        # ok also needs score + DINOv2 agreement >= 1.1
 }
 
 
@@ -167,6 +168,8 @@ def fmt(x, spec=".1f"):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=50, help="photos of the split (all visible objects of each)")
+    ap.add_argument("--skip-frames", type=int, default=0, help="start after this many photos of the split (a held-out "
+                                                                  "set for a threshold chosen on the first ones)")
     ap.add_argument("--split", default="dev", choices=("dev", "test"),
                     help="dev (im_id < 600, for development) or test (held out: acceptance only)")
     ap.add_argument("--methods", default="none,rapid,ours", help=f"comma list of {list(METHODS)}")
@@ -190,7 +193,9 @@ def main():
     levels = [int(v) for v in args.levels.split(",")]
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
 
-    targets = real_data.lmo_targets(min_visib=0.1, max_frames=args.frames, split=args.split)
+    targets = real_data.lmo_targets(min_visib=0.1, max_frames=args.frames + args.skip_frames, split=args.split)
+    skipped = sorted({t.im_id for t in targets})[:args.skip_frames]
+    targets = [t for t in targets if t.im_id not in skipped]
     if args.objects:
         keep = {int(o) for o in args.objects.split(",")}
         targets = [t for t in targets if t.obj_id in keep]
@@ -269,7 +274,8 @@ def main():
                                    "ms", "all met"], trows)
     n_frames = len({t.im_id for t in targets})
     notes = [
-        f"Data: LM-O test scene 000002 (real 640x480 photos), split `{args.split}`, {n_frames} photos, "
+        f"Data: LM-O test scene 000002 (real 640x480 photos), split `{args.split}`, {n_frames} photos"
+        f"{f' after its first {args.skip_frames}' if args.skip_frames else ''}, "
         f"{len(targets)} targets (visible fraction >= 0.1; objects "
         + ", ".join(f"{o}: {sum(t.obj_id == o for t in targets)}" for o in sorted({t.obj_id for t in targets}))
         + "); GT perturbed by exactly the stated rotation (random axis) and translation (random direction), "

@@ -15,6 +15,7 @@ from ..core.render import RaycastRenderer
 from ..core.timing import Timings
 from ..fit.joint import JointFit, JointParams, ScoreTerms
 from .base import Refinement, RefinerBase
+from .learned_score import FeatureAgreement
 from .register import RegisterParams, RegistrationRefiner
 
 
@@ -27,10 +28,13 @@ class RefineResult(Refinement):
     at ``pose``; ``iterations`` counts Gauss-Newton steps and registrations; ``registration`` the
     best of the registrations from the fitted pose.  ``ok``: the best candidate beats
     ``score_start`` and scores at least ``Params.min_score`` (``min_score_registered`` when it is
-    the refit of a registration with q >= ``joint.trust_q``).
+    the refit of a registration with q >= ``joint.trust_q``), and, with ``Params.learned_ok``,
+    ``score`` + ``learned`` (the DINOv2 feature agreement of render and photo) reaches it; a pose
+    that fails only that check is returned refined, with ``ok=False``.
     """
 
     terms: ScoreTerms | None = None
+    learned: float | None = None  # DINOv2 feature agreement at ``pose`` (only with Params.learned_ok)
 
 
 class Refiner(RefinerBase):
@@ -56,6 +60,7 @@ class Refiner(RefinerBase):
         joint: JointParams = field(default_factory=JointParams)  # the joint fit's cues, scales, registrations, score
         min_score: float = 0.65            # ok needs JointFit.score >= this (best ok=success on LM-O dev) ...
         min_score_registered: float = 0.4  # ... or this for the refit of a registration with q >= joint.trust_q
+        learned_ok: float | None = None    # ok also needs score + DINOv2 agreement >= this (None: off; 1.1 on LM-O dev; ~2 encoder runs; needs `gotrack-cv models fetch dinov2`)
 
     def __init__(self, model, camera, params: "Refiner.Params | None" = None, renderer=None):
         super().__init__(model, camera, params, "GoTrack's registration loop is gotrack_cv.RegistrationRefiner")
@@ -63,6 +68,9 @@ class Refiner(RefinerBase):
         self.registrar = RegistrationRefiner(model, camera, RegistrationRefiner.Params(**p.registration_settings()),
                                              renderer)
         self._joint: JointFit | None = None
+        self._agreement = None
+        if p.learned_ok is not None:
+            self._agreement = FeatureAgreement(model, camera)  # loads the encoder now: a missing model fails here
 
     @property
     def joint(self) -> JointFit:
@@ -125,4 +133,11 @@ class Refiner(RefinerBase):
             out.reason = f"score {score:.2f} below min_score {min_score:g} (returned unchanged)"
         else:
             out.pose, out.score, out.ok, out.terms = best, score, True, terms
+            if self._agreement is not None:
+                with tm.stage("learned"):
+                    out.learned = float(self._agreement.score(img, [best])[0])
+                if score + out.learned < p.learned_ok:
+                    out.ok = False
+                    out.reason = (f"score {score:.2f} + DINOv2 agreement {out.learned:.2f} below learned_ok "
+                                  f"{p.learned_ok:g} (refined pose returned, not trusted)")
         return out
