@@ -27,6 +27,12 @@ def burst(box, camera):
     return list(rbot_sequence(box, camera, n_frames=36, seed=5, params=MotionParams(bursts_per_200=6.0)))
 
 
+@pytest.fixture(scope="module")
+def grey_burst(grey_box, camera):
+    """The burst's motion with the untextured box."""
+    return list(rbot_sequence(grey_box, camera, n_frames=36, seed=5, params=MotionParams(bursts_per_200=6.0)))
+
+
 def run(tracker, frames):
     tracker.init(frames[0].bgr, frames[0].pose)
     out = [tracker.update(f.bgr) for f in frames[1:]]
@@ -70,6 +76,8 @@ def test_loss_is_reported_and_recovered(box, camera, slow_sequence):
         events.append(tr.last_event)
         if 15 <= i < 19:
             assert not ok and tr.score < 0.5 and tr.last_event == "lost"
+            # the points and their frame stay those of the last tracked frame (Lucas-Kanade from there re-acquires)
+            assert tr.last_grey.max() > 0 and len(tr.tracked_pixels) >= tr.params.min_points
         if tr.last_event == "reacquired":
             assert rotation_error_deg(pose, f.pose) < 3.0
     assert all(oks[:14])
@@ -234,14 +242,32 @@ def test_motion_has_rbot_statistics(box, camera):
     assert x2["trans_mean"] == pytest.approx(2 * st["trans_mean"], rel=0.05)
 
 
-def test_tracking_survives_a_burst(box, camera, burst):
-    st = motion_stats(np.stack([f.pose for f in burst]), box.center)
+def test_tracking_survives_a_burst(grey_box, camera, grey_burst):
+    # an untextured object: Lucas-Kanade finds little to hold on to, the prediction and the contour cues must
+    burst = grey_burst
+    st = motion_stats(np.stack([f.pose for f in burst]), grey_box.center)
     assert st["trans_max"] > 12.0 and st["rot_max"] > 4.0  # the burst is in the sequence
-    tr = g.TrackerGoTrack.create(box, camera)
+    tr = g.TrackerGoTrack.create(grey_box, camera)
     tr.init(burst[0].bgr, burst[0].pose)
     out = [tr.update(f.bgr) for f in burst[1:]]
     assert all(cm_deg_success(p, f.pose) for (_, p), f in zip(out, burst[1:]))
     assert sum(ok for ok, _ in out) >= 0.9 * len(out)
+
+
+def test_tracking_goes_on_when_the_points_fail(grey_box, camera):
+    # RBOT's noisy variant with a burst on an untextured object: Gaussian noise starves
+    # Lucas-Kanade (most points fail their forward-backward check) while the contour still holds;
+    # the region and edge cues carry the fit and the loss detector, not the point count, decides
+    frames = list(rbot_sequence(grey_box, camera, n_frames=30, seed=5, variant="noisy",
+                                params=MotionParams(bursts_per_200=6.0)))
+    tr = g.TrackerGoTrack.create(grey_box, camera)
+    tr.init(frames[0].bgr, frames[0].pose)
+    starved = 0
+    for f in frames[1:]:
+        ok, pose = tr.update(f.bgr)
+        assert tr.last_event != "lost" and cm_deg_success(pose, f.pose)
+        starved += tr.health.points < tr.params.tau_i
+    assert starved >= 3  # the points really failed on several frames
 
 
 def test_a_misaligned_pose_is_reported_within_a_few_frames(grey_box, camera, burst):

@@ -5,8 +5,9 @@ Built from what the fit sees at its pose, every tracked frame (:class:`Health`):
 separation (the colour statistics inside the projected contour against outside), the edge cue's
 agreement (share of the contour on image edges), the share of tracked points that stay fit
 inliers, and how far the separation fell below its running level while tracking went well.  A
-logistic model of these (:class:`LossParams`, calibrated on the failures of
-benchmarks/track_rbot.py: see its weights) gives the tracker's ``score`` in [0, 1]; ``ok`` is
+logistic model of these (:class:`LossParams`, weights set by hand: fitted on the failures of
+benchmarks/track_rbot.py ``--calibrate`` they degenerate to a constant, docs/METHOD.md) gives the
+tracker's ``score`` in [0, 1]; ``ok`` is
 ``score >= threshold``; ``lose_after`` frames not ok in a row declare the object lost, so that
 re-acquisition starts within a few frames of a misalignment.
 """
@@ -32,7 +33,7 @@ class Health:
 
 @dataclass
 class LossParams:
-    """Settings of :class:`LossDetector` (weights: benchmarks/track_rbot.py --calibrate)."""
+    """Settings of :class:`LossDetector` (weights set by hand; benchmarks/track_rbot.py --calibrate fits them)."""
 
     weights: tuple = (4.0, 6.0, 2.0, -6.0)  # logistic weights of (edge, region, points, drop)
     bias: float = -5.0            # ... and its bias

@@ -90,10 +90,6 @@ class FrameStep:
         points_failed = inl.sum() < p.min_points or ratio < p.tau_i
         if not self.model.in_view(pose, self.camera) or (self.region is None and points_failed):
             return self._lose(ratio)
-        keep = np.flatnonzero(use)[inl]
-        self.tracks = tr.moved(keep, moved)
-        self._velocity = pose @ invert(self.pose)
-        self.pose = pose
         lost = False
         if self.region is not None:
             self.health = self._health_at(frame, pose, ratio, prepared=bool(edges))
@@ -104,6 +100,14 @@ class FrameStep:
             edge_ok = self.score >= p.min_score
         else:
             self.score, edge_ok = ratio, False
+        self.ok = self.score >= (p.loss.threshold if self.region is not None else p.min_score)
+        if lost or (points_failed and not self.ok):  # the points and the detector both give up: at once
+            self.pose = pose  # the estimate re-acquisition may start from; the tracks and their
+            return self._lose(self.score)  # frame stay those of the last tracked frame
+        keep = np.flatnonzero(use)[inl]
+        self.tracks = tr.moved(keep, moved)
+        self._velocity = pose @ invert(self.pose)
+        self.pose = pose
         if edges and p.reanchor and self._edge_steps % max(p.reanchor_every, 1) == 0 and edge_ok:
             self._reanchor(pose)
         self._grey = frame.grey
@@ -111,11 +115,8 @@ class FrameStep:
         self._since_reg += 1
         if self._reg_interval and self._since_reg >= self._reg_interval:
             self._correct(frame)
-        self.ok = self.score >= (p.loss.threshold if self.region is not None else p.min_score)
         if len(self.tracks) < p.replenish * self._seeded and (self.ok or self.region is None):
             self.tracks = self._seed(frame, self.pose, self.tracks, occluders)  # not at a pose in doubt
-        if lost or (points_failed and not self.ok):  # the points and the detector both give up: at once
-            return self._lose(self.score)
         if self.ok:
             self.last_good = self.pose
             if self.region is not None:
