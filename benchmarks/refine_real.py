@@ -42,6 +42,7 @@ HEADING = "Refinement on real photographs (benchmarks/refine_real.py)"
 LEVELS = (5, 15, 30)                       # degrees and mm
 TARGETS = {5: (99.0, 0.95), 15: (80.0, 0.88), 30: (50.0, 0.65)}  # ADD(-S) %, AR_MSPD (issue 9)
 AUROC_TARGET, AGREE_TARGET, MS_TARGET = 0.90, 90.0, 150.0
+LEARNED_OK = 1.1  # the threshold of Refiner.Params.learned_ok evaluated with --learned-score
 
 
 def _refiner(joint=None, **params):
@@ -66,7 +67,6 @@ METHODS = {
     "contour+interior": _refiner(joint=dict(score_weights=(1.0, 0.0, 1.0))),  # score: mean of the two terms
     "any-gain": _refiner(min_score=0.0),                           # ok whenever the score beats the start's
     "far-start": _refiner(joint=dict(region=far_start_params().joint.region)),  # the estimator's region statistics
-    "learned-ok": _refiner(learned_ok=1.1),                        # ok also needs score + DINOv2 agreement >= 1.1
 }
 
 
@@ -149,10 +149,13 @@ def evaluate(res, t0s, targets, models, camera, points, terms):
         if any(x is not None for x in v):
             a = np.array([np.nan if x is None else x for x in v], float)
             term_auroc[k] = auroc(np.nan_to_num(a, nan=float(np.nanmedian(a))), success)
+    learned_agree = None
     if "dinov2" in term_auroc:  # the refiner's score plus the learned one, equal weights (no fitting)
-        a = np.array([t.get("dinov2", np.nan) for t in terms], float)
-        term_auroc["score+dinov2"] = auroc(scores + np.nan_to_num(a, nan=-1.0), success)
-    return dict(auroc_terms=term_auroc, auroc_ideal=auroc(-np.array(e_ideal), success),
+        a = np.nan_to_num(np.array([t.get("dinov2", np.nan) for t in terms], float), nan=-1.0)
+        term_auroc["score+dinov2"] = auroc(scores + a, success)
+        # what Refiner.Params(learned_ok=LEARNED_OK) reports: the same refinement, ok also gated
+        learned_agree = 100.0 * ((ok & (scores + a >= LEARNED_OK)) == success).mean()
+    return dict(auroc_terms=term_auroc, auroc_ideal=auroc(-np.array(e_ideal), success), learned_agree=learned_agree,
                 n=len(res), add_recall=100.0 * success.mean(), ar_mspd=mspd_recall(e_mspd, camera.width),
                 ar_mssd=mssd_recall(e_mssd, np.array(diam)), rot_med=float(np.median(e_rot)),
                 trans_med=float(np.median(e_tr)), ms=float(np.mean(t0s)), ok=100.0 * ok.mean(),
@@ -266,10 +269,11 @@ def main():
                       f"{r['ms']:.0f} / <= {MS_TARGET:g}", "yes" if all(met) else "no"])
     term_rows = [[r["variant"], f"{r['level']} deg", r["method"], fmt(r["auroc"], ".3f")]
                  + [fmt(r["auroc_terms"].get(k), ".3f") for k in TERMS + ("score+dinov2",)]
-                 + [fmt(r["auroc_ideal"], ".3f")]
+                 + [fmt(r["auroc_ideal"], ".3f"), fmt(r["agree"], ".0f"), fmt(r["learned_agree"], ".0f")]
                  for r in rows if r["auroc_terms"]]
     term_table = markdown_table(["model", "error", "method", "score", "contour agreement", "region", "interior edges",
-                                 "DINOv2 feature agreement", "score + DINOv2", "ideal"], term_rows)
+                                 "DINOv2 feature agreement", "score + DINOv2", "ideal", "ok=success %",
+                                 f"ok=success % with learned_ok {LEARNED_OK:g}"], term_rows)
     target_table = markdown_table(["model", "error", "method", "ADD(-S) %", "AR_MSPD", "AUROC", "ok=success %",
                                    "ms", "all met"], trows)
     n_frames = len({t.im_id for t in targets})
