@@ -159,7 +159,7 @@ def run_real(args):
                 print(f"[estimate_real] onboarded {meth} {oid}: {built:.1f} s built, {onboard[meth, oid][1]:.2f} s "
                       "cached", file=sys.stderr, flush=True)
     scorer = {}
-    if "dinov2" in methods:
+    if not args.no_learned_score:
         enc = Encoder(block=8)
         scorer = {oid: FeatureAgreement(models[oid], camera, enc) for oid in {t.obj_id for t in targets}}
     out = {(meth, name): [] for meth in methods for name in ("GT box", "jittered box")}
@@ -188,7 +188,7 @@ def run_real(args):
                                           for c in res.retrieved])
                 if meth != "classical":
                     row.update(feature_stage(est, res, t, m))
-                if meth == "dinov2":
+                if scorer:
                     row["learned"] = learned_rerank(scorer[t.obj_id], images[t.im_id], box, res, t, m, camera, pts)
                 out[meth, name].append(row)
         print(f"[estimate_real] {k + 1}/{len(targets)}", file=sys.stderr, flush=True)
@@ -240,6 +240,7 @@ def main():
     ap.add_argument("--top-k", type=int, default=gt.PoseEstimator.Params.top_k, help="hypotheses retrieved and screened")
     ap.add_argument("--n-full", type=int, default=gt.PoseEstimator.Params.n_full, help="of them, refined fully")
     ap.add_argument("--untextured", action="store_true", help="grey LM-O models (the CAD case)")
+    ap.add_argument("--no-learned-score", action="store_true", help="skip the DINOv2 re-ranking table (no encoder runs)")
     ap.add_argument("--synthetic", type=int, default=20, help="synthetic scenes per mesh (0: skip)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--doc", default=None, help="write the results section into this markdown file")
@@ -285,7 +286,7 @@ def main():
     if learned:
         ws = list(learned[0][1]["learned"])
         tables.append(markdown_table(
-            ["box (dinov2): pick among the best %d refined by q" % SCORE_TOP]
+            ["box: pick among the best %d refined by q" % SCORE_TOP]
             + [("q alone" if w == 0 else "learned score alone" if w == "alone" else f"q + {w:g} x learned score")
                + ": AR_MSPD / ADD(-S) %" for w in ws],
             [[label(k)] + [f"{f(r['learned'][w][0])} / {f(r['learned'][w][1], '.1f')}" for w in ws] for k, r in learned]))
