@@ -14,7 +14,7 @@ visibility and certainty on those tokens.  Stages (each resumable, all under --w
     eval     the validation metrics of an exported decoder (--init) on this work folder's validation shards
 
     pip install -e .[train]
-    nice -n 5 python models/train_gotrack.py all --pairs 4000 --objects 160 --steps 2400  # the shipped model (its card)
+    nice -n 5 python models/train_gotrack.py all --pairs 1550 --objects 64 --steps 1200  # the shipped model (its card)
 
 Everything is deterministic given --seed (pair i is drawn from (seed, i); the last two token shards
 are the validation set; the batch of step k from (seed, k), so a resumed run draws the same batches
@@ -415,9 +415,9 @@ def main():
     ap.add_argument("--work", type=Path, default=WORK, help="cache folder (meshes, pairs, tokens, checkpoints)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pairs", type=int, default=4000, help="training pairs to render (multiple of 50)")
-    ap.add_argument("--objects", type=int, default=160, help="training meshes")
+    ap.add_argument("--objects", type=int, default=64, help="training meshes")
     ap.add_argument("--minutes", type=float, default=90.0, help="wall-clock budget of the stage(s)")
-    ap.add_argument("--steps", type=int, default=2400, help="training steps (batches of --batch pairs)")
+    ap.add_argument("--steps", type=int, default=1200, help="training steps (batches of --batch pairs)")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--dim", type=int, default=96, help="decoder width")
     ap.add_argument("--blocks", type=int, default=1, help="decoder blocks per branch")
