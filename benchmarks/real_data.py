@@ -8,6 +8,8 @@
 - ViSP ``mbt/cube``: 218 consecutive real 640x480 grey frames of a hand-moved 84 mm cube, its bare
   8-corner CAD model, intrinsics and the frame-0 pose, from Debian's ``visp-images-data`` (GPL-2,
   ``apt-get download``).
+- ViSP ``mbt-depth/Castle-simu`` (same package): 40 rendered 640x480 grey frames of a small castle
+  with a ground-truth model->camera pose per frame, its two-part CAD model and intrinsics.
 """
 from __future__ import annotations
 
@@ -167,7 +169,7 @@ def _read_cao(path) -> tuple[np.ndarray, np.ndarray]:
     n_faces = int(lines[i]); i += 1
     tris = []
     for k in range(n_faces):
-        f = [int(v) for v in lines[i + k].split()]
+        f = [int(v) for v in lines[i + k].split() if "=" not in v]  # drop "name=..." attributes
         idx = f[1:1 + f[0]]
         tris += [[idx[0], idx[j], idx[j + 1]] for j in range(1, len(idx) - 1)]
     return V, np.array(tris)
@@ -175,12 +177,14 @@ def _read_cao(path) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass
 class VispSequence:
-    """A real ViSP sequence: ``frames`` paths, ``model`` (mm), ``camera``, ``pose0`` (model->camera, mm)."""
+    """A ViSP sequence: ``frames`` paths, ``model`` (mm), ``camera``, ``pose0`` (model->camera, mm),
+    ``poses_gt`` (model->camera per frame, mm) where the sequence has ground truth."""
 
     frames: list
     model: gt.ObjectModel
     camera: gt.Camera
     pose0: np.ndarray
+    poses_gt: list | None = None
 
     def image(self, i: int) -> np.ndarray:
         return cv2.imread(str(self.frames[i]), cv2.IMREAD_GRAYSCALE)
@@ -205,6 +209,56 @@ def visp_cube() -> VispSequence:
     pos = np.array([float(v) for v in (mbt / "cube.0.pos").read_text().split()[:6]])
     pose0 = pose_from_rvec_tvec(pos[3:], pos[:3] * 1000.0)
     return VispSequence(frames, model, camera, pose0)
+
+
+def _visp_camera(xml_path, frame0) -> gt.Camera:
+    """Pinhole camera from a ViSP tracker config (``<px> <py> <u0> <v0>``) and a frame's size."""
+    xml = Path(xml_path).read_text()
+    val = {k: float(xml.split(f"<{k}>")[1].split(f"</{k}>")[0]) for k in ("px", "py", "u0", "v0")}
+    h, w = cv2.imread(str(frame0), cv2.IMREAD_GRAYSCALE).shape
+    return gt.Camera([[val["px"], 0, val["u0"]], [0, val["py"], val["v0"]], [0, 0, 1]], w, h)
+
+
+def visp_castle_simu() -> VispSequence:
+    """ViSP ``mbt-depth/Castle-simu``: 40 rendered 640x480 grey frames (``Images/Image_0001..0040``)
+    of a small castle (a 98 mm tower with a floor polygon beside it; the scene also shows a ViSP cube
+    and props the model leaves out), with a ground-truth pose per frame.
+
+    Conventions, read from the files and checked by projection: ``Config/chateau.xml`` gives
+    px = py = 700, u0 = 320, v0 = 240.  ``CameraPose/Camera_NNN.txt`` (NNN = the image's number) is a
+    4x4 homogeneous matrix in metres that maps model points into the camera frame, i.e. ViSP's cMo
+    = model->camera, used as given (not inverted): projecting the model's 14 vertices with it lands
+    them on Canny edges of the frame (median 1.0-1.5 px to the nearest edge on frames 1 and 20, all
+    in front of the camera and inside the image), while its inverse puts most of them outside the
+    image (median ~90-140 px).  ``Models/chateau.cao`` only ``load()``s its two parts
+    (``chateau_parts/chateau_floor.cao``: one hexagonal face; ``chateau_tower.cao``: four walls, no
+    roof), which are read and joined here; metres are converted to mm.  The depth maps are not used."""
+    root = visp_dir().parent / "mbt-depth" / "Castle-simu"
+    Vs, Fs, n = [], [], 0
+    T0 = np.loadtxt(root / "CameraPose" / "Camera_001.txt")
+    eye = -T0[:3, :3].T @ T0[:3, 3]                      # frame-0 camera centre in the model frame
+    for part in ("chateau_floor", "chateau_tower"):
+        V, F = _read_cao(root / "Models" / "chateau_parts" / f"{part}.cao")
+        # outward normals: walls away from the part's centroid; a single face (the floor) towards the
+        # frame-0 camera (the .cao winding is not promised)
+        c = V.mean(0)
+        for t in F:
+            nrm = np.cross(V[t[1]] - V[t[0]], V[t[2]] - V[t[0]])
+            away = eye - V[t].mean(0) if part.endswith("floor") else V[t].mean(0) - c
+            if np.dot(nrm, away) < 0:
+                t[[1, 2]] = t[[2, 1]]
+        Vs.append(V)
+        Fs.append(F + n)
+        n += len(V)
+    model = gt.ObjectModel(np.concatenate(Vs) * 1000.0, np.concatenate(Fs), name="visp_castle")
+    frames = sorted((root / "Images").glob("Image_*.pgm"))
+    poses = []
+    for f in frames:
+        T = np.loadtxt(root / "CameraPose" / f"Camera_{int(f.stem.split('_')[1]):03d}.txt")
+        T[:3, 3] *= 1000.0
+        poses.append(T)
+    camera = _visp_camera(root / "Config" / "chateau.xml", frames[0])
+    return VispSequence(frames, model, camera, poses[0], poses)
 
 
 def contour_edge_distance(image_gray, mask, edges=None) -> float:

@@ -10,6 +10,10 @@ estimate to the nearest Canny edge; the given frame-0 pose scores 1.8 px), "alig
 
     python benchmarks/track_real.py --frames 40                       # quick look
     python benchmarks/track_real.py --doc docs/BENCHMARKS.md          # full run, writes the section
+
+``--sequence castle-simu``: ViSP's rendered ``mbt-depth/Castle-simu`` (40 frames, a ground-truth
+pose per frame, ``real_data.visp_castle_simu``), scored against the ground truth instead; its own
+section (``HEADING_CASTLE``), no contact sheet.
 """
 from __future__ import annotations
 
@@ -28,12 +32,15 @@ import gotrack_cv as gt  # noqa: E402
 import real_data  # noqa: E402
 from common import ROOT, markdown_table, publish  # noqa: E402
 from peers import CvRapid, Static  # noqa: E402
+from gotrack_cv.core.geometry import rotation_error_deg, translation_error  # noqa: E402
 
 HEADING = "Tracking on a real video (benchmarks/track_real.py)"
 ALIGNED_PX = 3.0
 RAPID = (128, 10, 2)  # search lines, search radius px, compute() calls per frame (docs/FIELD_NOTES.md)
 OURS, RAPID_NAME, STATIC = "ours", "cv2.rapid Rapid", "static (floor)"
 SHEET = "docs/track_real_cube.png"
+HEADING_CASTLE = "Tracking with ground truth: ViSP Castle-simu (benchmarks/track_real.py --sequence castle-simu)"
+WITHIN = ((50.0, 5.0), (20.0, 2.0))  # (mm, deg) thresholds of the ground-truth table
 
 
 def make_methods(seq):
@@ -138,14 +145,76 @@ def contact_sheet(frames, recs, renderer, camera, n=8, width=200):
     return gt.viz.contact_sheet(tiles, cols=4, width=width, labels=labels)
 
 
+def gt_errors(rec, poses_gt):
+    """Per-frame rotation (deg) and translation (mm) error of ``rec``'s poses against ``poses_gt[1:]``."""
+    rot = [rotation_error_deg(T[:3, :3], G[:3, :3]) for T, G in zip(rec["poses"], poses_gt[1:])]
+    tra = [translation_error(T[:3, 3], G[:3, 3]) for T, G in zip(rec["poses"], poses_gt[1:])]
+    return np.array(rot), np.array(tra)
+
+
+def main_castle(args):
+    """Castle-simu: every method from the ground-truth frame-0 pose, scored against the ground truth."""
+    seq = real_data.visp_castle_simu()
+    n = args.frames or len(seq.frames)
+    frames = [seq.image(i) for i in range(n)]
+    edges = [cv2.Canny(cv2.GaussianBlur(f, (3, 3), 0), 50, 150) for f in frames]
+    renderer = gt.RaycastRenderer(seq.model)
+    d_gt = [real_data.contour_edge_distance(frames[k], renderer.render(seq.poses_gt[k], seq.camera, roi=True).mask,
+                                            edges[k]) for k in range(1, n)]
+    methods = {k: v for k, v in make_methods(seq).items() if k in args.methods.split(",")}
+    recs = run({name: make() for name, make in methods.items()}, frames, seq, renderer, edges)
+    rapid_ms = float(np.mean(recs[RAPID_NAME]["ms"])) if RAPID_NAME in recs else None
+    rows = []
+    for name, rec in recs.items():
+        rot, tra = gt_errors(rec, seq.poses_gt)
+        ms = float(np.mean(rec["ms"]))
+        within = [fmt(100 * np.mean((tra <= mm) & (rot <= deg))) for mm, deg in WITHIN]
+        rows.append([name, *within, fmt(float(np.median(rot)), ".2f"), fmt(float(np.median(tra)), ".1f"),
+                     fmt(float(rot.max()), ".1f"), fmt(float(tra.max()), ".1f"), fmt(100 * np.mean(rec["ok"])),
+                     fmt(float(np.median(rec["dist"])), ".2f"), fmt(ms, ".2f"), fmt(ms / rapid_ms if rapid_ms else None, ".2f"),
+                     ", ".join(f"{k} {v}" for k, v in sorted(Counter(e for e in rec["event"] if e).items())) or "-"])
+    table = markdown_table(["method", *[f"within {mm / 10:g} cm / {deg:g} deg %" for mm, deg in WITHIN],
+                            "median rot deg", "median trans mm", "max rot deg", "max trans mm", "ok %",
+                            "median px", "ms mean", "x Rapid", "events"], rows)
+    z = [G[2, 3] for G in seq.poses_gt[:n]]
+    notes = [f"Data: ViSP `mbt-depth/Castle-simu` (Debian visp-images-data), {n} rendered "
+             f"{seq.camera.width}x{seq.camera.height} grey frames with a ground-truth pose each; model: the "
+             f"tower and floor parts of `chateau.cao` ({seq.model.diameter:.0f} mm diagonal, {len(seq.model.faces)} "
+             f"triangles, no texture; the cube and props in the scene are not in it), {min(z):.0f}-{max(z):.0f} mm "
+             "from the camera. Every method starts from the ground-truth frame-0 pose and tracks frames 1.."
+             f"{n - 1}; the methods run interleaved frame by frame. Times: wall ms per `update()`, compare only "
+             "as ratios within this run (shared machine).",
+             "Conventions (`real_data.visp_castle_simu`): `CameraPose/Camera_NNN.txt` is ViSP's cMo in metres "
+             "(model->camera, used as given: the model's vertices then land on the image's Canny edges, "
+             "median 1.0-1.5 px; its inverse puts them off the image); intrinsics px = py = 700, u0 = 320, "
+             "v0 = 240 from `Config/chateau.xml`.",
+             f"Within X cm / Y deg: translation error <= X and rotation error <= Y against the ground truth. "
+             f"5 cm is {500 / seq.model.diameter * 10:.0f} % of the model's diagonal (loose for this small scene), "
+             "hence also the tighter 2 cm / 2 deg. median px: the contour-to-edge distance of the track_real "
+             f"cube table (the ground-truth poses themselves score median {np.median(d_gt):.2f} px here: the "
+             "floor's outline meets props and shadows, so px is only a secondary score).",
+             f"cv2.rapid Rapid: {RAPID[0]} search lines, {RAPID[1]} px, {RAPID[2]} one-iteration compute() calls "
+             "per frame, on the same mesh."]
+    if OURS in recs:
+        st = recs[OURS]["stats"]
+        notes.append(f"Ours, stats: {st['frames']} updates, {st['f2f_accepted']} frame-to-frame, "
+                     f"{st['registrations']} registrations, {st['reacquisitions']} re-acquisitions, "
+                     f"{st['lost_frames']} lost")
+    publish(args.doc, HEADING_CASTLE, notes, [table])
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=0, help="use only the first N frames (0: all 218)")
+    ap.add_argument("--sequence", choices=("cube", "castle-simu"), default="cube",
+                    help="ViSP mbt/cube (real, scored against image edges) or mbt-depth/Castle-simu (ground truth)")
+    ap.add_argument("--frames", type=int, default=0, help="use only the first N frames (0: all of the sequence)")
     ap.add_argument("--methods", default=",".join((OURS, RAPID_NAME, STATIC)), help="comma-separated subset")
     ap.add_argument("--sheet", default=SHEET, help="contact sheet PNG path ('' for none)")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
     args = ap.parse_args()
     warnings.filterwarnings("ignore", message=".*renders mid-grey.*")
+    if args.sequence == "castle-simu":
+        return main_castle(args)
     seq = real_data.visp_cube()
     n = args.frames or len(seq.frames)
     frames = [seq.image(i) for i in range(n)]
