@@ -134,3 +134,26 @@ def test_gotrack_as_the_refiners_registration_does_no_harm(box):
     assert np.isfinite(res.pose).all() and (res.ok and res.score >= params.min_q or np.array_equal(res.pose, p0))
     blank = ref.refine(np.zeros_like(frame.bgr), p0)
     assert not blank.ok and np.array_equal(blank.pose, p0)
+
+
+@needs_net
+def test_tracker_registrations_and_reacquisition_through_gotrack(box):
+    """TrackerGoTrack with the network as its registration matcher (init, periodic registrations and
+    re-acquisition after the camera is covered): ok=False while covered, tracking again after, never
+    an exception."""
+    import gotrack_cv as gt
+    from gotrack_cv.core.geometry import rotation_error_deg
+    from gotrack_cv.data.synthetic import make_sequence, rbot_camera
+    from gotrack_cv.matchers.gotrack import GoTrackMatcher
+
+    cam = rbot_camera()
+    frames = list(make_sequence(box, cam, n_frames=14, seed=4, rot_speed_deg=1.0))
+    reg = gt.RegistrationRefiner.Params(matcher="gotrack", matcher_kwargs=dict(encoder=str(DINO)), hypotheses_deg=0.0)
+    tr = gt.TrackerGoTrack.create(box, cam, gt.TrackerGoTrack.Params(refiner=reg, init_iterations=2))
+    assert isinstance(tr.refiner.matcher, GoTrackMatcher)
+    assert tr.init(frames[0].bgr, frames[0].pose)
+    out = [tr.update(np.zeros_like(f.bgr) if 5 <= i < 8 else f.bgr) for i, f in enumerate(frames[1:], 1)]
+    assert not any(ok for ok, _ in out[4:7])  # covered
+    ok, pose = out[-1]
+    assert ok and rotation_error_deg(pose, frames[-1].pose) < 5.0
+    assert tr.stats.registrations >= 1 and tr.stats.reacquisitions >= 1
