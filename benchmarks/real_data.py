@@ -10,6 +10,8 @@
   ``apt-get download``).
 - ViSP ``mbt-depth/Castle-simu`` (same package): 40 rendered 640x480 grey frames of a small castle
   with a ground-truth model->camera pose per frame, its two-part CAD model and intrinsics.
+- ViSP ``mbt-depth/castel`` (same package): 30 real 640x480 grey frames of that castle, its
+  four-part CAD model, intrinsics and the frame-0 pose (no per-frame ground truth).
 """
 from __future__ import annotations
 
@@ -219,6 +221,27 @@ def _visp_camera(xml_path, frame0) -> gt.Camera:
     return gt.Camera([[val["px"], 0, val["u0"]], [0, val["py"], val["v0"]], [0, 0, 1]], w, h)
 
 
+def _cao_parts(folder, parts, T0, name) -> gt.ObjectModel:
+    """The ``parts`` (``folder/<part>.cao``, metres) joined into one model in mm.  Outward normals
+    (the .cao winding is not promised): a closed part's faces away from its centroid, a part that is
+    one polygon (floor, door, slope: len(V) - 2 fan triangles) towards the camera of ``T0``
+    (model->camera, metres)."""
+    Vs, Fs, n = [], [], 0
+    eye = -T0[:3, :3].T @ T0[:3, 3]                      # frame-0 camera centre in the model frame
+    for part in parts:
+        V, F = _read_cao(Path(folder) / f"{part}.cao")
+        c = V.mean(0)
+        for t in F:
+            nrm = np.cross(V[t[1]] - V[t[0]], V[t[2]] - V[t[0]])
+            away = eye - V[t].mean(0) if len(F) == len(V) - 2 else V[t].mean(0) - c
+            if np.dot(nrm, away) < 0:
+                t[[1, 2]] = t[[2, 1]]
+        Vs.append(V)
+        Fs.append(F + n)
+        n += len(V)
+    return gt.ObjectModel(np.concatenate(Vs) * 1000.0, np.concatenate(Fs), name=name)
+
+
 def visp_castle_simu() -> VispSequence:
     """ViSP ``mbt-depth/Castle-simu``: 40 rendered 640x480 grey frames (``Images/Image_0001..0040``)
     of a small castle (a 98 mm tower with a floor polygon beside it; the scene also shows a ViSP cube
@@ -234,23 +257,8 @@ def visp_castle_simu() -> VispSequence:
     (``chateau_parts/chateau_floor.cao``: one hexagonal face; ``chateau_tower.cao``: four walls, no
     roof), which are read and joined here; metres are converted to mm.  The depth maps are not used."""
     root = visp_dir().parent / "mbt-depth" / "Castle-simu"
-    Vs, Fs, n = [], [], 0
     T0 = np.loadtxt(root / "CameraPose" / "Camera_001.txt")
-    eye = -T0[:3, :3].T @ T0[:3, 3]                      # frame-0 camera centre in the model frame
-    for part in ("chateau_floor", "chateau_tower"):
-        V, F = _read_cao(root / "Models" / "chateau_parts" / f"{part}.cao")
-        # outward normals: walls away from the part's centroid; a single face (the floor) towards the
-        # frame-0 camera (the .cao winding is not promised)
-        c = V.mean(0)
-        for t in F:
-            nrm = np.cross(V[t[1]] - V[t[0]], V[t[2]] - V[t[0]])
-            away = eye - V[t].mean(0) if part.endswith("floor") else V[t].mean(0) - c
-            if np.dot(nrm, away) < 0:
-                t[[1, 2]] = t[[2, 1]]
-        Vs.append(V)
-        Fs.append(F + n)
-        n += len(V)
-    model = gt.ObjectModel(np.concatenate(Vs) * 1000.0, np.concatenate(Fs), name="visp_castle")
+    model = _cao_parts(root / "Models" / "chateau_parts", ("chateau_floor", "chateau_tower"), T0, "visp_castle")
     frames = sorted((root / "Images").glob("Image_*.pgm"))
     poses = []
     for f in frames:
@@ -259,6 +267,31 @@ def visp_castle_simu() -> VispSequence:
         poses.append(T)
     camera = _visp_camera(root / "Config" / "chateau.xml", frames[0])
     return VispSequence(frames, model, camera, poses[0], poses)
+
+
+CASTEL_PARTS = ("chateau_floor", "chateau_tower", "chateau_front_door", "chateau_slope")
+
+
+def visp_castel() -> VispSequence:
+    """ViSP ``mbt-depth/castel``: 30 consecutive REAL 640x480 grey frames (``castel/image_0000..0029``,
+    an RGB-D camera's colour stream) of the physical model castle, no per-frame ground truth.
+
+    Conventions, read from the files and checked by projection: ``chateau.xml`` gives px = py =
+    615.17, u0 = 312.19, v0 = 243.44.  ``chateau.0.pos`` is the frame-0 pose as 6 numbers, a
+    translation in metres then a theta-u rotation (rad), of ViSP's cMo = model->camera: with it the
+    model's vertices lie 0.22-0.38 m in front of the camera, 22 of 24 inside the image, on the
+    tower's corners in frame 0; its inverse, or the rotation read first, puts all of them behind the
+    camera or off the image.  ``chateau.cao`` ``load()``s four parts (``chateau_parts/``: the
+    hexagonal floor, the tower's four walls, the front-door wall, the slope), joined here; metres
+    are converted to mm.  ``chateau.init`` (4 points to click) and the depth images are not used."""
+    root = visp_dir().parent / "mbt-depth" / "castel"
+    pos = np.loadtxt(root / "chateau.0.pos")
+    T0 = pose_from_rvec_tvec(pos[3:], pos[:3])
+    model = _cao_parts(root / "chateau_parts", CASTEL_PARTS, T0, "visp_castel")
+    frames = sorted((root / "castel").glob("image_*.pgm"))
+    pose0 = T0.copy()
+    pose0[:3, 3] *= 1000.0
+    return VispSequence(frames, model, _visp_camera(root / "chateau.xml", frames[0]), pose0)
 
 
 def contour_edge_distance(image_gray, mask, edges=None) -> float:

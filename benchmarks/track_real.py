@@ -11,6 +11,9 @@ estimate to the nearest Canny edge; the given frame-0 pose scores 1.8 px), "alig
     python benchmarks/track_real.py --frames 40                       # quick look
     python benchmarks/track_real.py --doc docs/BENCHMARKS.md          # full run, writes the section
 
+``--sequence castel``: ViSP's real ``mbt-depth/castel`` (30 frames of a model castle,
+``real_data.visp_castel``), scored like the cube; its own section (``HEADING_CASTEL``), no contact sheet.
+
 ``--sequence castle-simu``: ViSP's rendered ``mbt-depth/Castle-simu`` (40 frames, a ground-truth
 pose per frame, ``real_data.visp_castle_simu``), scored against the ground truth instead; its own
 section (``HEADING_CASTLE``), no contact sheet.
@@ -40,6 +43,7 @@ RAPID = (128, 10, 2)  # search lines, search radius px, compute() calls per fram
 OURS, RAPID_NAME, STATIC = "ours", "cv2.rapid Rapid", "static (floor)"
 SHEET = "docs/track_real_cube.png"
 HEADING_CASTLE = "Tracking with ground truth: ViSP Castle-simu (benchmarks/track_real.py --sequence castle-simu)"
+HEADING_CASTEL = "Tracking on a real video: ViSP castel (benchmarks/track_real.py --sequence castel)"
 WITHIN = ((50.0, 5.0), (20.0, 2.0))  # (mm, deg) thresholds of the ground-truth table
 
 
@@ -205,8 +209,9 @@ def main_castle(args):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sequence", choices=("cube", "castle-simu"), default="cube",
-                    help="ViSP mbt/cube (real, scored against image edges) or mbt-depth/Castle-simu (ground truth)")
+    ap.add_argument("--sequence", choices=("cube", "castel", "castle-simu"), default="cube",
+                    help="ViSP mbt/cube or mbt-depth/castel (real, scored against image edges) or "
+                         "mbt-depth/Castle-simu (ground truth)")
     ap.add_argument("--frames", type=int, default=0, help="use only the first N frames (0: all of the sequence)")
     ap.add_argument("--methods", default=",".join((OURS, RAPID_NAME, STATIC)), help="comma-separated subset")
     ap.add_argument("--sheet", default=SHEET, help="contact sheet PNG path ('' for none)")
@@ -215,7 +220,8 @@ def main():
     warnings.filterwarnings("ignore", message=".*renders mid-grey.*")
     if args.sequence == "castle-simu":
         return main_castle(args)
-    seq = real_data.visp_cube()
+    castel = args.sequence == "castel"
+    seq = real_data.visp_castel() if castel else real_data.visp_cube()
     n = args.frames or len(seq.frames)
     frames = [seq.image(i) for i in range(n)]
     edges = [cv2.Canny(cv2.GaussianBlur(f, (3, 3), 0), 50, 150) for f in frames]
@@ -233,8 +239,10 @@ def main():
             for name, r in res.items()]
     table = markdown_table(["method", "init ok", "ok %", "aligned %", "ok = aligned %", "median px", "ms mean",
                             "ms f2f-only", "ms max", "x Rapid", "events", "lost for good"], rows)
-    notes = [f"Data: ViSP `mbt/cube` (Debian visp-images-data), {n} real {seq.camera.width}x{seq.camera.height} "
-             f"grey frames, bare cube CAD model ({seq.model.diameter:.0f} mm diagonal, {len(seq.model.faces)} "
+    what = ("`mbt-depth/castel`", "four-part castle CAD model (`chateau.cao`: floor, tower walls, front-door "
+            "wall, slope; ") if castel else ("`mbt/cube`", "bare cube CAD model (")
+    notes = [f"Data: ViSP {what[0]} (Debian visp-images-data), {n} real {seq.camera.width}x{seq.camera.height} "
+             f"grey frames, {what[1]}{seq.model.diameter:.0f} mm diagonal, {len(seq.model.faces)} "
              "triangles, no texture); every method starts from the given frame-0 pose and tracks frames 1.."
              f"{n - 1}. Times are wall ms per `update()` on grey frames read before tracking; the methods "
              "run interleaved frame by frame, so that the machine's load affects them alike.",
@@ -250,7 +258,19 @@ def main():
                      f"{st['registrations']} registrations, {st['reacquisitions']} re-acquisitions, "
                      f"{st['lost_frames']} lost; mean ms by stage: "
                      + (", ".join(f"{k} {v:.2f}" for k, v in st["stage_ms"].items()) or "-"))
-    if args.sheet and len(recs) == len(make_methods(seq)):
+    if castel:
+        notes.append("Conventions (`real_data.visp_castel`): `chateau.0.pos` is the frame-0 cMo (model->camera) as "
+                     "a translation in metres then a theta-u rotation (rad), used as given: the model's vertices then "
+                     "lie 0.22-0.38 m in front of the camera on the tower's corners (its inverse, or the rotation "
+                     "read first, puts them behind the camera or off the image); intrinsics px = py = 615.17, "
+                     "u0 = 312.19, v0 = 243.44 from `chateau.xml`. The model leaves out the crenellations, ramparts "
+                     "and props, and parts of its outline (the front wall's foot, the slope) lie on weak or no "
+                     "Canny edges, which the mean over the outline counts in full.")
+        rel = ", ".join(f"{name} {fmt(100 * np.mean(np.array(rec['dist']) <= d0 + ALIGNED_PX))} %"
+                        for name, rec in recs.items())
+        notes.append(f"The given frame-0 pose itself scores {d0:.2f} px against the {ALIGNED_PX:g} px of aligned; as "
+                     f"a relative score, frames within {ALIGNED_PX:g} px of that (<= {d0 + ALIGNED_PX:.2f} px): {rel}.")
+    if args.sheet and not castel and len(recs) == len(make_methods(seq)):
         sheet = contact_sheet(frames, recs, renderer, seq.camera)
         path = ROOT / args.sheet
         cv2.imwrite(str(path), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
@@ -263,7 +283,7 @@ def main():
                               [covered(seq, frames, 100, 15)])
         tables += [f"Time while lost (`budget_ms` = {gt.TrackerGoTrack.Params().budget_ms:g}): the same run with "
                    "15 black frames; lost updates include the first one back.", lost]
-    publish(args.doc, HEADING, notes, tables)
+    publish(args.doc, HEADING_CASTEL if castel else HEADING, notes, tables)
 
 
 if __name__ == "__main__":
