@@ -214,13 +214,14 @@ def main():
 
     rows, t_start = [], time.perf_counter()
     bar = tqdm(total=len(variants) * len(levels) * len(methods) * len(targets), desc="refine", unit="pose")
+    if args.learned_score:  # one encoder for every variant
+        from gotrack_cv.learned.dinov2 import Encoder
+        from gotrack_cv.pose.learned_score import FeatureAgreement
+        enc = Encoder(block=8)
     for variant in variants:
         models = base if variant == "textured" else {oid: untextured(m) for oid, m in base.items()}
         refiners = {m: {oid: METHODS[m](mod, camera) for oid, mod in models.items()} for m in methods}
         if args.learned_score:
-            from gotrack_cv.learned.dinov2 import Encoder
-            from gotrack_cv.pose.learned_score import FeatureAgreement
-            enc = Encoder(block=8)
             agree = {oid: FeatureAgreement(mod, camera, enc) for oid, mod in models.items()}
         first = {}
         for t in targets:

@@ -40,6 +40,8 @@ from gotrack_cv.core.geometry import rotation_error_deg, translation_error  # no
 HEADING = "Tracking on a real video (benchmarks/track_real.py)"
 ALIGNED_PX = 3.0
 RAPID = (128, 10, 2)  # search lines, search radius px, compute() calls per frame (docs/FIELD_NOTES.md)
+RAPID_NOTE = (f"cv2.rapid Rapid: {RAPID[0]} search lines, {RAPID[1]} px, {RAPID[2]} one-iteration compute() calls "
+              "per frame, on the same mesh.")
 OURS, RAPID_NAME, STATIC = "ours", "cv2.rapid Rapid", "static (floor)"
 SHEET = "docs/track_real_cube.png"
 HEADING_CASTLE = "Tracking with ground truth: ViSP Castle-simu (benchmarks/track_real.py --sequence castle-simu)"
@@ -126,6 +128,12 @@ def covered(seq, frames, start: int, n: int):
             regs, "-" if back is None else back, fmt(tr.stats.reacquire_ms / max(len(lost_ms), 1), ".1f")]
 
 
+def _ours_note(st) -> str:
+    """The note line with our tracker's counters (``TrackerGoTrack.stats.as_dict()``)."""
+    return (f"Ours, stats: {st['frames']} updates, {st['f2f_accepted']} frame-to-frame, "
+            f"{st['registrations']} registrations, {st['reacquisitions']} re-acquisitions, {st['lost_frames']} lost")
+
+
 def fmt(x, spec=".1f"):
     return "-" if x is None else format(x, spec)
 
@@ -197,13 +205,9 @@ def main_castle(args):
              "hence also the tighter 2 cm / 2 deg. median px: the contour-to-edge distance of the track_real "
              f"cube table (the ground-truth poses themselves score median {np.median(d_gt):.2f} px here: the "
              "floor's outline meets props and shadows, so px is only a secondary score).",
-             f"cv2.rapid Rapid: {RAPID[0]} search lines, {RAPID[1]} px, {RAPID[2]} one-iteration compute() calls "
-             "per frame, on the same mesh."]
+             RAPID_NOTE]
     if OURS in recs:
-        st = recs[OURS]["stats"]
-        notes.append(f"Ours, stats: {st['frames']} updates, {st['f2f_accepted']} frame-to-frame, "
-                     f"{st['registrations']} registrations, {st['reacquisitions']} re-acquisitions, "
-                     f"{st['lost_frames']} lost")
+        notes.append(_ours_note(recs[OURS]["stats"]))
     publish(args.doc, HEADING_CASTLE, notes, [table])
 
 
@@ -250,13 +254,10 @@ def main():
              "silhouette at the estimate to the nearest Canny edge, 3x3 blur, 50/150; the given frame-0 pose "
              f"scores {d0:.2f} px). ok = aligned %: frames whose `ok` equals aligned. Lost for good: the final "
              "run of non-aligned frames is longer than 10 frames.",
-             f"cv2.rapid Rapid: {RAPID[0]} search lines, {RAPID[1]} px, {RAPID[2]} one-iteration compute() calls "
-             "per frame, on the same mesh. The machine is shared: compare times only as ratios within this run."]
+             RAPID_NOTE + " The machine is shared: compare times only as ratios within this run."]
     if OURS in recs:
         st = recs[OURS]["stats"]
-        notes.append(f"Ours, stats: {st['frames']} updates, {st['f2f_accepted']} frame-to-frame, "
-                     f"{st['registrations']} registrations, {st['reacquisitions']} re-acquisitions, "
-                     f"{st['lost_frames']} lost; mean ms by stage: "
+        notes.append(_ours_note(st) + "; mean ms by stage: "
                      + (", ".join(f"{k} {v:.2f}" for k, v in st["stage_ms"].items()) or "-"))
     if castel:
         notes.append("Conventions (`real_data.visp_castel`): `chateau.0.pos` is the frame-0 cMo (model->camera) as "
