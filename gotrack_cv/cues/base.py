@@ -67,21 +67,23 @@ def projection_jacobian(P_cam: np.ndarray, c_cam: np.ndarray, K: np.ndarray) -> 
     P = np.asarray(P_cam, np.float64)
     X, Y, Z = P[:, 0], P[:, 1], np.maximum(P[:, 2], 1e-9)
     fx, fy = K[0, 0], K[1, 1]
-    # d(u, v) / dP
-    du = np.stack([fx / Z, np.zeros_like(Z), -fx * X / Z ** 2], 1)
-    dv = np.stack([np.zeros_like(Z), fy / Z, -fy * Y / Z ** 2], 1)
+    # d(u, v) / dP = (a, 0, b), (0, c, d)
+    Z2 = Z ** 2
+    a, b = fx / Z, -fx * X / Z2
+    c, d = fy / Z, -fy * Y / Z2
     # dP / d(w, v): -[P - c]x for the rotation, identity for the translation; du . (w x q) =
-    # w . (q x du), written out (du[1] = dv[0] = 0; np.cross is several times slower on these sizes)
+    # w . (q x du), written out (np.cross is several times slower on these sizes)
     q = P - c_cam
+    q0, q1, q2 = q[:, 0], q[:, 1], q[:, 2]
     J = np.empty((len(P), 2, 6))
-    J[:, 0, 0] = q[:, 1] * du[:, 2]
-    J[:, 0, 1] = q[:, 2] * du[:, 0] - q[:, 0] * du[:, 2]
-    J[:, 0, 2] = -q[:, 1] * du[:, 0]
-    J[:, 1, 0] = q[:, 1] * dv[:, 2] - q[:, 2] * dv[:, 1]
-    J[:, 1, 1] = -q[:, 0] * dv[:, 2]
-    J[:, 1, 2] = q[:, 0] * dv[:, 1]
-    J[:, 0, 3:] = du
-    J[:, 1, 3:] = dv
+    J[:, 0, 0] = q1 * b
+    J[:, 0, 1] = q2 * a - q0 * b
+    J[:, 0, 2] = -q1 * a
+    J[:, 1, 0] = q1 * d - q2 * c
+    J[:, 1, 1] = -q0 * d
+    J[:, 1, 2] = q0 * c
+    J[:, 0, 3], J[:, 0, 4], J[:, 0, 5] = a, 0.0, b
+    J[:, 1, 3], J[:, 1, 4], J[:, 1, 5] = 0.0, c, d
     return J
 
 

@@ -61,6 +61,11 @@ class EdgeParams:
     weight: float = 1.0           # weight of the cue in the joint fit
 
 
+def _finite(a: np.ndarray) -> np.ndarray:
+    """``np.nan_to_num(a)``, without its cost when every value is finite already."""
+    return a if np.isfinite(a).all() else np.nan_to_num(a)
+
+
 class EdgeModality(Modality):
     """Silhouette-contour-to-image-edge residuals for :func:`gotrack_cv.fit.optimize.fit`.
 
@@ -85,6 +90,7 @@ class EdgeModality(Modality):
         self.frame: Frame | None = None    # the frame of the last prepare (residuals search its edges)
         self.X = np.zeros((0, 3))          # contour samples, model coordinates
         self.N = np.zeros((0, 3))          # their outward 3D normals, model coordinates
+        self._X_probe = self.X             # "views": X moved along N by the normal probe (_project)
         self.scale = 1.0
 
     # -- image side ---------------------------------------------------------------------------------
@@ -181,13 +187,25 @@ class EdgeModality(Modality):
             return np.zeros((0, 3)), np.zeros((0, 3))
         return X, N
 
-    def _project(self, pose, X, N):
-        """Camera points (N, 3), pixels (N, 2) and 2D unit normals (N, 2) of samples ``X``, ``N``."""
-        P = transform_points(pose, X)
-        uv = self.camera.project(P)
-        step = self.camera.project(transform_points(pose, X + N * (NORMAL_PROBE * self.model.diameter))) - uv
-        n = step / np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-12)
-        return P, np.nan_to_num(uv), np.nan_to_num(n)
+    def _project(self, pose, X, N, X_probe=None):
+        """Camera points (N, 3), pixels (N, 2) and 2D unit normals (N, 2) of samples ``X``, ``N``
+        (``X_probe``: ``X`` moved along ``N`` by the normal probe, when already known)."""
+        if X_probe is None:
+            X_probe = X + N * (NORMAL_PROBE * self.model.diameter)
+        R, t = pose[:3, :3].T, pose[:3, 3]
+        P = X @ R + t
+        if self.camera.dist is None:  # Camera.project, both point sets at once
+            K = self.camera.K.T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                uvw = P @ K
+                uv = uvw[:, :2] / uvw[:, 2:3]
+                uvw = (X_probe @ R + t) @ K
+                step = uvw[:, :2] / uvw[:, 2:3] - uv
+        else:
+            uv = self.camera.project(P)
+            step = self.camera.project(X_probe @ R + t) - uv
+        n = step / np.maximum(np.sqrt((step * step).sum(1))[:, None], 1e-12)
+        return P, _finite(uv), _finite(n)
 
     def prepare(self, frame: Frame, pose: np.ndarray, scale: float = 1.0) -> int:
         """Contour samples at ``pose`` for search lines ``scale`` px apart in ``frame`` (a
@@ -197,6 +215,7 @@ class EdgeModality(Modality):
             self.X, _, self.normals = self._rendered_contour(pose, scale)
         else:
             self.X, self.N = self.contour(pose)
+            self._X_probe = self.X + self.N * (NORMAL_PROBE * self.model.diameter)
         self.scale = float(scale)
         return len(self.X)
 
@@ -205,37 +224,41 @@ class EdgeModality(Modality):
         if self.views is None:
             P = transform_points(pose, self.X)
             return P, np.nan_to_num(self.camera.project(P)), self.normals
-        return self._project(pose, self.X, self.N)
+        return self._project(pose, self.X, self.N, self._X_probe)
 
     # -- correspondence search ------------------------------------------------------------------------
     def search(self, frame: Frame, uv: np.ndarray, normals: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance (px, along the normal) from each of ``uv`` (N, 2) to the nearest
         qualifying edge of ``frame`` on its search line, and whether one was found (N,) bool."""
         p = self.params
-        if not len(uv):
+        N = len(uv)
+        if not N:
             return np.zeros(0), np.zeros(0, bool)
         g = self.gradients(frame, scale)
         offs = np.arange(-p.search, p.search + 1) * scale                       # (S,)
-        q = uv[:, None, :] - self.offset(frame) + offs[None, :, None] * normals[:, None, :]   # (N, S, 2)
-        s = sample_bilinear(g, q[..., 0].ravel(), q[..., 1].ravel(), cv2.BORDER_CONSTANT).reshape(
-            len(uv), len(offs), 2)
-        along = np.abs((s * normals[:, None, :]).sum(2))                         # |g . n|
-        mag = np.linalg.norm(s, axis=2)
-        aligned = along >= np.cos(np.radians(p.orient_deg)) * mag
-        strong = along >= np.maximum(p.min_contrast, p.relative_peak * along.max(1, keepdims=True))
-        peak = np.ones_like(aligned)
-        peak[:, 1:] &= along[:, 1:] >= along[:, :-1]
-        peak[:, :-1] &= along[:, :-1] >= along[:, 1:]
-        cand = aligned & strong & peak
-        found = cand.any(1)
-        dist = np.where(cand, np.abs(offs)[None], np.inf)
-        k = np.argmin(dist, axis=1)
+        S = len(offs)
+        # the search lines as (S, N) arrays: each operation runs over all lines at once
+        o = self.offset(frame)
+        nx, ny = normals[:, 0], normals[:, 1]
+        qx = (uv[:, 0] - o[0])[None] + offs[:, None] * nx[None]
+        qy = (uv[:, 1] - o[1])[None] + offs[:, None] * ny[None]
+        s = sample_bilinear(g, qx.ravel(), qy.ravel(), cv2.BORDER_CONSTANT)
+        sx, sy = s[:, 0].reshape(S, N), s[:, 1].reshape(S, N)
+        along = np.abs(sx * nx + sy * ny)                                       # |g . n|
+        cand = along >= np.cos(np.radians(p.orient_deg)) * np.sqrt(sx * sx + sy * sy)  # aligned ...
+        cand &= along >= np.maximum(p.min_contrast, p.relative_peak * along.max(0))  # ... strong ...
+        cand[1:] &= along[1:] >= along[:-1]                                     # ... a peak
+        cand[:-1] &= along[:-1] >= along[1:]
+        found = cand.any(0)
+        # the candidate nearest to the contour (of two at the same distance: the inner one)
+        k = np.argmin(np.where(cand, np.abs(offs)[:, None], np.inf), axis=0)
         # sub-sample position of the peak: parabola through the neighbours
-        kk = np.clip(k, 1, len(offs) - 2)
-        a, b, c = (along[np.arange(len(uv)), kk + d] for d in (-1, 0, 1))
+        kk = np.minimum(np.maximum(k, 1), S - 2)
+        i = np.arange(N)
+        a, b, c = along[kk - 1, i], along[kk, i], along[kk + 1, i]
         den = a - 2 * b + c
         sub = np.where((k == kk) & (np.abs(den) > 1e-9), 0.5 * (a - c) / np.where(den == 0, 1, den), 0.0)
-        return (offs[k] + np.clip(sub, -0.5, 0.5) * scale), found
+        return offs[k] + np.minimum(np.maximum(sub, -0.5), 0.5) * scale, found
 
     def residuals(self, pose: np.ndarray) -> Residuals:
         if not len(self.X) or self.frame is None:
@@ -249,7 +272,7 @@ class EdgeModality(Modality):
         c = pose[:3, :3] @ self.model.center + pose[:3, 3]
         Jp = projection_jacobian(P, c, self.camera.K)                 # (N, 2, 6)
         J = np.einsum("nk,nkj->nj", n, Jp) / sigma
-        u = np.clip(np.abs(r) / p.tukey, 0, 1)
+        u = np.minimum(np.abs(r) / p.tukey, 1)
         w = np.where(found & front, (1 - u * u) ** 2, 0.0)
         if p.normalize:
             w *= 100.0 / max(len(r), 1)

@@ -104,6 +104,9 @@ class RegionModality(Modality):
         self.views = sparse_views(model, p.viewpoints, p.n_lines, p.view_distance)
         self.hist_f = self.hist_b = None
         self.lines: _Lines | None = None
+        self._lut = None  # (hist_f, hist_b, pf LUT, log-odds LUT) of _luts
+        self._views_used: dict = {}  # view -> its contour points in use (_view)
+        self._last_lines = None  # (crop, pose, _Lines) of the last _lines_at
         self._step = 0.5 - p.function_amplitude * np.tanh(
             (np.arange(p.function_length) + 0.5 - p.function_length / 2) / (2 * p.function_slope))
 
@@ -125,27 +128,40 @@ class RegionModality(Modality):
             fr.cache[key] = out
         return out
 
+    def _view(self, v: int):
+        """(X, N, fg, bg) of the contour points of sparse view ``v`` in use (fg > 0), kept per view."""
+        got = self._views_used.get(v)
+        if got is None:
+            used = self.views.fg[v] > 0
+            got = self._views_used[v] = (self.views.X[v][used], self.views.N[v][used], self.views.fg[v][used],
+                                         self.views.bg[v][used])
+        return got
+
     def _lines_at(self, pose, crop) -> _Lines | None:
-        """Lines of the nearest sparse view, placed at ``pose`` in ``crop``; None when out of view."""
+        """Lines of the nearest sparse view, placed at ``pose`` in ``crop``; None when out of view
+        (the last answer is kept: the score and the learning of one frame ask at the same pose)."""
         if crop is None:
             return None
+        last = self._last_lines
+        if last is not None and last[0] is crop and np.array_equal(last[1], pose):
+            return last[2]
         v = self.views.nearest(pose, self.model.center)
-        used = self.views.fg[v] > 0
-        if used.sum() < 8:
+        X, N, fg, bg = self._view(v)
+        if len(X) < 8:
             return None
         T_c = crop.pose_to_crop(pose)
-        X = self.views.X[v][used]
-        P = transform_points(T_c, X)
+        P = X @ T_c[:3, :3].T + T_c[:3, 3]
         if (P[:, 2] <= 0).any():
             return None
         K = crop.camera.K
         c = P[:, :2] / P[:, 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
-        n3 = self.views.N[v][used] @ T_c[:3, :3].T
-        norm = np.linalg.norm(n3[:, :2], axis=1)
+        n3 = N @ T_c[:3, :3].T
+        norm = np.sqrt((n3[:, :2] * n3[:, :2]).sum(1))
         ok = norm > 0.3  # normals nearly along the viewing ray give no usable 2D direction
         px = K[0, 0] / P[ok, 2]
-        return _Lines(crop, X[ok], c[ok], n3[ok, :2] / norm[ok, None],
-                      self.views.fg[v][used][ok] * px, self.views.bg[v][used][ok] * px)
+        out = _Lines(crop, X[ok], c[ok], n3[ok, :2] / norm[ok, None], fg[ok] * px, bg[ok] * px)
+        self._last_lines = crop, np.array(pose, np.float64), out
+        return out
 
     @staticmethod
     def _sample(img, c, n, offsets):
@@ -154,7 +170,11 @@ class RegionModality(Modality):
         x = np.rint(c[:, :1] + offsets[None] * n[:, :1]).astype(np.int32)
         y = np.rint(c[:, 1:] + offsets[None] * n[:, 1:]).astype(np.int32)
         inside = (x >= 0) & (x < W) & (y >= 0) & (y < H)
-        return img[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)], inside
+        np.minimum(np.maximum(x, 0, out=x), W - 1, out=x)
+        np.minimum(np.maximum(y, 0, out=y), H - 1, out=y)
+        y *= W
+        y += x
+        return np.take(img.reshape(H * W, *img.shape[2:]), y, axis=0), inside
 
     # -- colour statistics --------------------------------------------------------------------------
     @staticmethod
@@ -225,6 +245,16 @@ class RegionModality(Modality):
         """Foreground probability of every colour bin."""
         return ((hf + 1e-6) / (hf + hb + 2e-6)).astype(np.float32)
 
+    def _luts(self, hf, hb) -> tuple[np.ndarray, np.ndarray]:
+        """(foreground probability, its log odds clipped to [1e-4, 1 - 1e-4]) of every colour bin,
+        float32; computed once per pair of histograms (they change only in start and learn)."""
+        got = self._lut
+        if got is None or got[0] is not hf or got[1] is not hb:
+            pf = self._pf_lut(hf, hb)
+            q = np.clip(pf, 1e-4, 1 - 1e-4)
+            got = self._lut = hf, hb, pf, np.log(q / (1 - q))
+        return got[2], got[3]
+
     # -- correspondence lines -------------------------------------------------------------------------
     def prepare(self, frame: Frame, pose, scale: float = 1) -> int:
         """Correspondence lines at ``pose`` in ``frame`` with segments of ``scale`` crop px (rounded
@@ -242,14 +272,15 @@ class RegionModality(Modality):
         s = max(int(round(scale)), 1)
         offsets = np.arange(L * s) + 0.5 - L * s / 2
         v, inside = self._sample(bins, ln.c, ln.n, offsets)
-        pf = self._pf_lut(self.hist_f, self.hist_b)[v]
         # a line needs its central window in the crop; samples beyond the crop carry no information
+        # (log odds 0: probability 0.5)
         mid = slice((L * s) // 2 - (F * s) // 2, (L * s) // 2 + (F * s) // 2)
         valid = inside[:, mid].all(1)
-        pf = np.clip(np.where(inside, pf, 0.5)[valid], 1e-4, 1 - 1e-4).reshape(-1, L, s)
+        logit = self._luts(self.hist_f, self.hist_b)[1][v[valid]]
+        logit[~inside[valid]] = 0.0
         # segment probability from the pixels' log odds (product of independent pixels)
-        logit = np.log(pf / (1 - pf)).sum(2)
-        seg_f = 1.0 / (1.0 + np.exp(-np.clip(logit, -30, 30)))
+        logit = logit.reshape(-1, L, s).sum(2)
+        seg_f = 1.0 / (1.0 + np.exp(-np.minimum(np.maximum(logit, -30), 30)))
         # posterior over the D contour positions: product over the F segments around each
         log_post = np.zeros((len(seg_f), D))
         for o in range(F):
@@ -299,6 +330,6 @@ class RegionModality(Modality):
         valid = inside.all(1)
         if not valid.any():
             return 0.0
-        pf = self._pf_lut(hf, hb)[v[valid]]
+        pf = self._luts(hf, hb)[0][v[valid]]
         contrast = pf[:, :k].mean(1) - pf[:, k:].mean(1)
         return float(np.clip(contrast, 0.0, 1.0).mean() * valid.mean())

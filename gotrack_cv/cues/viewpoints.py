@@ -17,6 +17,7 @@ image border cuts the silhouette.  The tracker's edge cue therefore uses views f
 """
 from __future__ import annotations
 
+import math
 import warnings
 import weakref
 from dataclasses import asdict, dataclass
@@ -61,7 +62,7 @@ class SparseViews:
         """Index of the view closest to the viewing direction of ``pose``."""
         cam_in_model = -pose[:3, :3].T @ pose[:3, 3]
         d = cam_in_model - center
-        return int(np.argmax(self.dirs @ (d / max(np.linalg.norm(d), 1e-12))))
+        return int(np.argmax(self.dirs @ (d / max(math.sqrt(d.dot(d)), 1e-12))))
 
 
 def contour_points(mask: np.ndarray, n_points: int):

@@ -15,12 +15,16 @@ nearly decoupled, so the prior's two scales mean what they say.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from ..cues.points import PointModality
+
+
+_DIAG = np.diag_indices(6)
 
 
 def apply_update(pose: np.ndarray, theta, center_model) -> np.ndarray:
@@ -108,25 +112,27 @@ def fit(modalities, pose, center_model, diameter: float, params: FitParams | Non
         out.cost, out.information, out.n_residuals = cost, H, n
         if n == 0:
             break
-        A = H + prior + damp + p.damping * np.diag(np.maximum(np.diag(H), 1e-12))
+        A = H + prior + damp
+        A[_DIAG] += p.damping * np.maximum(H[_DIAG], 1e-12)
         try:
             step = -np.linalg.solve(A, g + prior @ total)
         except np.linalg.LinAlgError:
             break
         if not np.isfinite(step).all():
             break
-        rot = np.linalg.norm(step[:3])
+        w, v = step[:3], step[3:]
+        rot = math.sqrt(w.dot(w))
         max_rot = np.radians(p.max_step_rot_deg)
         if rot > max_rot:
             step[:3] *= max_rot / rot
-        tr = np.linalg.norm(step[3:])
+        tr = math.sqrt(v.dot(v))
         max_tr = p.max_step_trans * diameter
         if tr > max_tr:
             step[3:] *= max_tr / tr
         pose = apply_update(pose, step, center)
         total += step
         out.pose, out.iterations = pose.copy(), it + 1
-        if np.degrees(np.linalg.norm(step[:3])) < p.stop_rot_deg and np.linalg.norm(step[3:]) < p.stop_trans * diameter:
+        if np.degrees(math.sqrt(w.dot(w))) < p.stop_rot_deg and math.sqrt(v.dot(v)) < p.stop_trans * diameter:
             break
     if out.iterations and p.final_cost:
         out.cost = normal_equations(modalities, out.pose)[2]
