@@ -157,60 +157,127 @@ def visp_dir() -> Path:
     return mbt
 
 
-def _read_cao(path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (N, 3) and triangles (M, 3) of a ViSP .cao model with points and polygon faces."""
+def _cao_polygons(path) -> tuple[np.ndarray, list, list]:
+    """Vertices (N, 3), polygon faces (lists of vertex indices) and cylinders ``(i, j, radius)``
+    (axis from vertex i to vertex j) of a ViSP .cao model (points, then 3D lines, faces from lines,
+    faces from points, cylinders, circles).  A model with a surface this reader does not read
+    (faces from lines, circles) or with ``load()`` includes is refused, so that no geometry is
+    dropped silently (:func:`_cao_parts` joins includes)."""
     lines = [ln.split("#")[0].strip() for ln in Path(path).read_text().splitlines()]
     lines = [ln for ln in lines if ln]
-    assert lines[0].startswith("V1"), f"{path}: not a ViSP .cao file"
+    if not lines or not lines[0].startswith("V1"):
+        raise ValueError(f"{path}: not a ViSP .cao file")
+    if any(ln.startswith("load(") for ln in lines):
+        raise ValueError(f"{path}: load() includes: read the included parts (real_data._cao_parts)")
     i = 1
     n = int(lines[i]); i += 1
     V = np.array([[float(v) for v in lines[i + k].split()[:3]] for k in range(n)])
     i += n
-    i += 1 + int(lines[i])            # 3D lines
-    i += 1 + int(lines[i])            # 3D faces from lines (none in the mbt models used here)
+    i += 1 + int(lines[i])            # 3D lines: edges for an edge tracker, no surface
+    if int(lines[i]):
+        raise ValueError(f"{path}: faces from lines are not read")
+    i += 1
     n_faces = int(lines[i]); i += 1
-    tris = []
+    polys = []
     for k in range(n_faces):
         f = [int(v) for v in lines[i + k].split() if "=" not in v]  # drop "name=..." attributes
-        idx = f[1:1 + f[0]]
-        tris += [[idx[0], idx[j], idx[j + 1]] for j in range(1, len(idx) - 1)]
-    return V, np.array(tris)
+        polys.append(f[1:1 + f[0]])
+    i += n_faces
+    cylinders = []
+    if i < len(lines):
+        n_cyl = int(lines[i]); i += 1
+        for k in range(n_cyl):
+            c = lines[i + k].split()
+            cylinders.append((int(c[0]), int(c[1]), float(c[2])))
+        i += n_cyl
+    if i < len(lines) and int(lines[i].split()[0]):
+        raise ValueError(f"{path}: circles are not read")
+    return V, polys, cylinders
+
+
+def _read_cao(path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (N, 3) and triangles (M, 3, a fan per polygon) of a ViSP .cao model of polygons
+    (:func:`_cao_polygons`; a cylinder is refused here: :func:`visp_cube` meshes one)."""
+    V, polys, cylinders = _cao_polygons(path)
+    if cylinders:
+        raise ValueError(f"{path}: has cylinders, which this polygon reader does not mesh")
+    return V, np.array([[p[0], p[j], p[j + 1]] for p in polys for j in range(1, len(p) - 1)])
+
+
+def _outward(V, F) -> np.ndarray:
+    """``F`` with each triangle wound away from the centroid of ``V`` (a convex solid's outward
+    normals; the .cao winding is not promised)."""
+    F = np.array(F)
+    c = V.mean(0)
+    for t in F:
+        if np.dot(np.cross(V[t[1]] - V[t[0]], V[t[2]] - V[t[0]]), V[t].mean(0) - c) < 0:
+            t[[1, 2]] = t[[2, 1]]
+    return F
+
+
+def _cylinder(a, b, radius, n: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """A closed cylinder (side and two caps, outward normals) with axis ``a`` -> ``b``: (V, F)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ax = (b - a) / np.linalg.norm(b - a)
+    u = np.cross(ax, [1.0, 0, 0] if abs(ax[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    w = np.cross(ax, u)
+    th = 2 * np.pi * np.arange(n) / n
+    ring = radius * (np.cos(th)[:, None] * u + np.sin(th)[:, None] * w)
+    V = np.concatenate([a + ring, b + ring, [a, b]])
+    k, k1 = np.arange(n), (np.arange(n) + 1) % n
+    F = np.concatenate([np.stack([k, k1, n + k1], 1), np.stack([k, n + k1, n + k], 1),
+                        np.stack([np.full(n, 2 * n), k1, k], 1), np.stack([np.full(n, 2 * n + 1), n + k, n + k1], 1)])
+    return V, _outward(V, F)
 
 
 @dataclass
 class VispSequence:
     """A ViSP sequence: ``frames`` paths, ``model`` (mm), ``camera``, ``pose0`` (model->camera, mm),
-    ``poses_gt`` (model->camera per frame, mm) where the sequence has ground truth."""
+    ``poses_gt`` (model->camera per frame, mm) where the sequence has ground truth; where it has
+    them (castel): ``edge_points`` ((N, 3) mm points every 2 mm along the sides of the model's
+    polygons, (N,) side names, :func:`edge_points_distance`) and ``depth`` (frame index -> (M, 3)
+    sensor points in the colour camera's frame, mm, :func:`depth_agreement`)."""
 
     frames: list
     model: gt.ObjectModel
     camera: gt.Camera
     pose0: np.ndarray
     poses_gt: list | None = None
+    edge_points: tuple | None = None
+    depth: object = None
 
     def image(self, i: int) -> np.ndarray:
         return cv2.imread(str(self.frames[i]), cv2.IMREAD_GRAYSCALE)
 
 
-def visp_cube() -> VispSequence:
-    """ViSP ``mbt/cube``: the CAD model (converted from metres to mm), camera and frame-0 pose."""
+def visp_cube(cylinder: bool = False) -> VispSequence:
+    """ViSP ``mbt/cube``: the CAD model (converted from metres to mm), camera and frame-0 pose.
+
+    ``cylinder``: the model of ``cube_and_cylinder.cao`` instead: the same cube (same eight corners
+    and faces, so the same frame and ``cube.0.pos``) and the cardboard tube standing beside it on the
+    same sheet (a 40 mm-radius cylinder, axis (-170, -30, 0) -> (-170, -30, 250) mm), meshed closed
+    with 64 sides.  The tube is untextured and leaves the image at the top."""
     mbt = visp_dir()
-    V, F = _read_cao(mbt / "cube.cao")
-    # outward normals: orient each triangle away from the centroid (the .cao winding is not promised)
-    c = V.mean(0)
-    for t in F:
-        n = np.cross(V[t[1]] - V[t[0]], V[t[2]] - V[t[0]])
-        if np.dot(n, V[t].mean(0) - c) < 0:
-            t[[1, 2]] = t[[2, 1]]
-    model = gt.ObjectModel(V * 1000.0, F, name="visp_cube")
-    xml = (mbt / "cube.xml").read_text()
-    val = {k: float(xml.split(f"<{k}>")[1].split(f"</{k}>")[0]) for k in ("px", "py", "u0", "v0")}
+    if cylinder:
+        V, polys, cyl = _cao_polygons(mbt / "cube_and_cylinder.cao")
+        used = sorted({v for p in polys for v in p})
+        F = _outward(V[used], [[used.index(p[0]), used.index(p[j]), used.index(p[j + 1])]
+                               for p in polys for j in range(1, len(p) - 1)])
+        parts = [(V[used], F)] + [_cylinder(V[i], V[j], r) for i, j, r in cyl]
+        Vs, Fs, n = [], [], 0
+        for Vp, Fp in parts:
+            Vs.append(Vp)
+            Fs.append(Fp + n)
+            n += len(Vp)
+        model = gt.ObjectModel(np.concatenate(Vs) * 1000.0, np.concatenate(Fs), name="visp_cube_cylinder")
+    else:
+        V, F = _read_cao(mbt / "cube.cao")
+        model = gt.ObjectModel(V * 1000.0, _outward(V, F), name="visp_cube")
     frames = sorted((mbt / "cube").glob("image*.pgm"))
-    h, w = cv2.imread(str(frames[0]), cv2.IMREAD_GRAYSCALE).shape
-    camera = gt.Camera([[val["px"], 0, val["u0"]], [0, val["py"], val["v0"]], [0, 0, 1]], w, h)
     pos = np.array([float(v) for v in (mbt / "cube.0.pos").read_text().split()[:6]])
     pose0 = pose_from_rvec_tvec(pos[3:], pos[:3] * 1000.0)
-    return VispSequence(frames, model, camera, pose0)
+    return VispSequence(frames, model, _visp_camera(mbt / "cube.xml", frames[0]), pose0)
 
 
 def _visp_camera(xml_path, frame0) -> gt.Camera:
@@ -240,6 +307,21 @@ def _cao_parts(folder, parts, T0, name) -> gt.ObjectModel:
         Fs.append(F + n)
         n += len(V)
     return gt.ObjectModel(np.concatenate(Vs) * 1000.0, np.concatenate(Fs), name=name)
+
+
+def _cao_sides(folder, parts, step: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``step`` mm along the sides of every polygon of the ``parts`` (metres in the files,
+    mm out) and each point's side name ``part.face.side``."""
+    pts, names = [], []
+    for part in parts:
+        V, polys, _ = _cao_polygons(Path(folder) / f"{part}.cao")
+        for j, poly in enumerate(polys):
+            for s in range(len(poly)):
+                a, b = V[poly[s]] * 1000.0, V[poly[(s + 1) % len(poly)]] * 1000.0
+                t = np.linspace(0.0, 1.0, max(2, int(np.linalg.norm(b - a) / step) + 1))[:, None]
+                pts.append(a + (b - a) * t)
+                names += [f"{part}.{j}.{s}"] * len(t)
+    return np.concatenate(pts), np.array(names)
 
 
 def visp_castle_simu() -> VispSequence:
@@ -291,18 +373,96 @@ def visp_castel() -> VispSequence:
     frames = sorted((root / "castel").glob("image_*.pgm"))
     pose0 = T0.copy()
     pose0[:3, 3] *= 1000.0
-    return VispSequence(frames, model, _visp_camera(root / "chateau.xml", frames[0]), pose0)
+    return VispSequence(frames, model, _visp_camera(root / "chateau.xml", frames[0]), pose0,
+                        edge_points=_cao_sides(root / "chateau_parts", CASTEL_PARTS),
+                        depth=lambda i: _castel_depth(root, frames[i]))
+
+
+# The castel sequence's depth camera (an SR300): intrinsics as chateau_depth.xml gives them, the
+# distortion of its deprojection and the depth unit as ViSP's own castel tracking example uses them.
+CASTEL_DEPTH_K = (476.053619, 476.053497, 311.484558, 246.283234)  # fx, fy, cx, cy
+CASTEL_DEPTH_DIST = (0.165056542, -0.0508309528, 0.00435937941, 0.00541406544, 0.250085592)
+CASTEL_DEPTH_UNIT_MM = 0.124986647
+
+
+def _castel_depth(root, frame) -> np.ndarray:
+    """The depth image beside ``frame`` (``depth_image_NNNN.bin``: uint32 height, width, then uint16
+    little-endian) as (M, 3) points (mm) in the colour camera's frame (``depth_M_color.txt``: colour
+    -> depth camera, metres; the SR300's inverse Brown-Conrady deprojection)."""
+    raw = (Path(frame).parent / Path(frame).name.replace("image_", "depth_image_")).with_suffix(".bin").read_bytes()
+    h, w = (int(v) for v in np.frombuffer(raw[:8], "<u4"))
+    z = np.frombuffer(raw[8:8 + 2 * h * w], "<u2").reshape(h, w) * CASTEL_DEPTH_UNIT_MM
+    fx, fy, cx, cy = CASTEL_DEPTH_K
+    k1, k2, p1, p2, k3 = CASTEL_DEPTH_DIST
+    v, u = np.mgrid[0:h, 0:w]
+    x, y = (u - cx) / fx, (v - cy) / fy
+    r2 = x * x + y * y
+    f = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
+    P = np.stack([z * (x * f + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)),
+                  z * (y * f + 2 * p2 * x * y + p1 * (r2 + 2 * y * y)), z], -1).reshape(-1, 3)
+    P = P[P[:, 2] > 0]
+    d_M_c = np.loadtxt(Path(root) / "depth_M_color.txt")
+    c_M_d = np.linalg.inv(d_M_c)
+    return P @ c_M_d[:3, :3].T + c_M_d[:3, 3] * 1000.0
+
+
 
 
 def contour_edge_distance(image_gray, mask, edges=None) -> float:
     """Mean distance (px) from the outer contour of ``mask`` to the nearest Canny edge of the image
     (3x3 Gaussian blur, thresholds 50/150): the per-frame alignment score of the real-video
-    benchmarks (<= 3 px: aligned).  ``inf`` for an empty mask."""
+    benchmarks (<= 3 px: aligned).  Contour pixels on the image's border row or column are not the
+    object's outline (it leaves the image there) and are left out.  ``inf`` for an empty mask."""
     if edges is None:
         edges = cv2.Canny(cv2.GaussianBlur(image_gray, (3, 3), 0), 50, 150)
     cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not cs:
         return float("inf")
     pts = np.concatenate([c[:, 0] for c in cs])
+    H, W = mask.shape
+    pts = pts[(pts[:, 0] > 0) & (pts[:, 0] < W - 1) & (pts[:, 1] > 0) & (pts[:, 1] < H - 1)]
+    if not len(pts):
+        return float("inf")
     dist = cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, 5)
     return float(dist[pts[:, 1], pts[:, 0]].mean())
+
+
+def _visible(rendering, uv, z, tol_mm: float = 3.0) -> np.ndarray:
+    """Which projected model points (pixels ``uv``, depth ``z``) are inside the image and not behind
+    the rendered surface (3x3 neighbourhood, so that points on the silhouette count)."""
+    H, W = rendering.mask.shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1) & (z > 0)
+    far = cv2.dilate(np.where(rendering.mask, rendering.depth, np.inf).astype(np.float32), np.ones((3, 3), np.uint8))
+    ui = np.clip(np.round(uv).astype(int), 0, [W - 1, H - 1])
+    return inside & (z <= far[ui[:, 1], ui[:, 0]] + tol_mm)
+
+
+def edge_points_distance(image_gray, pose, camera, renderer, points, edges=None) -> np.ndarray:
+    """Distance (px, bilinear) from each visible model point of ``points`` ((N, 3), model units) at
+    ``pose`` to the nearest Canny edge of the image (as :func:`contour_edge_distance`); NaN for a
+    hidden point or one outside the image."""
+    if edges is None:
+        edges = cv2.Canny(cv2.GaussianBlur(image_gray, (3, 3), 0), 50, 150)
+    dist = cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, 5)
+    Xc = points @ pose[:3, :3].T + pose[:3, 3]
+    uv = camera.project(Xc)
+    vis = _visible(renderer.render(pose, camera), uv, Xc[:, 2])
+    out = np.full(len(points), np.nan)
+    if vis.any():
+        m = cv2.remap(dist, uv[vis, 0].astype(np.float32)[:, None], uv[vis, 1].astype(np.float32)[:, None],
+                      cv2.INTER_LINEAR)
+        out[vis] = m.ravel()
+    return out
+
+
+def depth_agreement(sensor_points, pose, camera, renderer) -> float:
+    """Median |sensor depth - model depth| (mm) over the sensor points (colour camera frame, mm) that
+    project onto the model rendered at ``pose``; NaN when none does."""
+    uv = camera.project(sensor_points)
+    r = renderer.render(pose, camera)
+    H, W = r.mask.shape
+    ui = np.round(uv).astype(int)
+    ok = (ui[:, 0] >= 0) & (ui[:, 0] < W) & (ui[:, 1] >= 0) & (ui[:, 1] < H)
+    ui, z = ui[ok], sensor_points[ok, 2]
+    on = r.mask[ui[:, 1], ui[:, 0]]
+    return float(np.median(np.abs(z[on] - r.depth[ui[on, 1], ui[on, 0]]))) if on.any() else float("nan")

@@ -106,6 +106,36 @@ def summary(rec):
                 lost_for_good=lfg)
 
 
+def castel_scores(seq, frames, edges, recs, renderer):
+    """The castel table: each method against the image edges the photo shows and against the depth
+    sensor.  Shown edges: the sides of the model's polygons whose points lie within ``ALIGNED_PX`` of a
+    Canny edge (median) at the given pose on frame 0; per frame, the median px of their visible
+    points (aligned: <= ``ALIGNED_PX``).  Depth: median |sensor - model| depth (mm) on the model's
+    pixels.  Returns (table, side names, frame-0 px and mm of the given pose)."""
+    X, names = seq.edge_points
+    d0 = real_data.edge_points_distance(frames[0], seq.pose0, seq.camera, renderer, X, edges[0])
+    sides = sorted(n for n in set(names[~np.isnan(d0)]) if np.nanmedian(d0[names == n]) <= ALIGNED_PX)
+    S = X[np.isin(names, sides)]
+
+    def px(k, pose):
+        d = real_data.edge_points_distance(frames[k], pose, seq.camera, renderer, S, edges[k])
+        return float(np.nanmedian(d)) if np.sum(~np.isnan(d)) >= 10 else float("inf")
+
+    def mm(k, pose):
+        return real_data.depth_agreement(seq.depth(k), pose, seq.camera, renderer)
+
+    rows = []
+    for name, rec in recs.items():
+        e = np.array([px(k, T) for k, T in enumerate(rec["poses"], 1)])
+        z = np.array([mm(k, T) for k, T in enumerate(rec["poses"], 1)])
+        al, ok = e <= ALIGNED_PX, np.array(rec["ok"])
+        rows.append([name, fmt(100 * al.mean()), fmt(100 * (ok == al).mean()), fmt(float(np.median(e)), ".2f"),
+                     fmt(float(np.max(e)), ".2f"), fmt(float(np.nanmedian(z)), ".1f"), fmt(float(np.nanmax(z)), ".1f")])
+    table = markdown_table(["method", "aligned on shown edges %", "ok = aligned %", "median px", "max px",
+                            "depth median mm", "depth max mm"], rows)
+    return table, sides, px(0, seq.pose0), mm(0, seq.pose0)
+
+
 def covered(seq, frames, start: int, n: int):
     """Ours with the camera covered (black frames) for ``n`` frames from ``start``: a row of the
     lost-time table (lost updates, their mean and max ms, registration steps, frames until
@@ -264,20 +294,35 @@ def main():
                      "a translation in metres then a theta-u rotation (rad), used as given: the model's vertices then "
                      "lie 0.22-0.38 m in front of the camera on the tower's corners (its inverse, or the rotation "
                      "read first, puts them behind the camera or off the image); intrinsics px = py = 615.17, "
-                     "u0 = 312.19, v0 = 243.44 from `chateau.xml`. The model leaves out the crenellations, ramparts "
-                     "and props, and parts of its outline (the front wall's foot, the slope) lie on weak or no "
-                     "Canny edges, which the mean over the outline counts in full.")
+                     "u0 = 312.19, v0 = 243.44 from `chateau.xml`.")
         rel = ", ".join(f"{name} {fmt(100 * np.mean(np.array(rec['dist']) <= d0 + ALIGNED_PX))} %"
                         for name, rec in recs.items())
         notes.append(f"The given frame-0 pose itself scores {d0:.2f} px against the {ALIGNED_PX:g} px of aligned; as "
                      f"a relative score, frames within {ALIGNED_PX:g} px of that (<= {d0 + ALIGNED_PX:.2f} px): {rel}.")
+        castel_table, sides, e0, z0 = castel_scores(seq, frames, edges, recs, renderer)
+        notes.append(
+            "Why the outline score cannot show alignment here: `real_data` reads all of `chateau.cao` (its four "
+            "`load()`ed parts hold points and polygon faces only: no lines, faces from lines, cylinders or "
+            "circles); the model is ViSP's simplified castle, and its outline runs where the photo has no edge: "
+            "the roofless tower's far top edges (the real roof and merlons stand above them), the floor's far "
+            "edges (behind the unmodelled ramparts), the front wall's foot (in the rocks), the slope's far end. "
+            "Where the photo shows the model's edges, the given pose sits on them: the table below scores the "
+            f"{len(sides)} polygon sides within {ALIGNED_PX:g} px (median) of a Canny edge at the given pose on "
+            f"frame 0 ({', '.join(s.replace('chateau_', '') for s in sides)}; part.face.side), median px of their "
+            f"visible points per frame (the given pose: {e0:.2f} px on frame 0), and, independent of the image "
+            "edges, the castel's depth images (the SR300 beside the colour camera: `depth_M_color.txt`, its "
+            "intrinsics from `chateau_depth.xml`, distortion and depth unit as ViSP's castel example uses them): "
+            "median |sensor - model depth| on the model's pixels (the given pose: "
+            f"{z0:.1f} mm on frame 0). Shown edges are chosen with the given pose on frame 0, so they measure "
+            "how each method keeps to where that pose put the model; the static pose shows how far the "
+            "camera moves.")
     if args.sheet and not castel and len(recs) == len(make_methods(seq)):
         sheet = contact_sheet(frames, recs, renderer, seq.camera)
         path = ROOT / args.sheet
         cv2.imwrite(str(path), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         notes.append(f"Contact sheet: [{args.sheet}]({Path(args.sheet).name}) (ours green, cv2.rapid red, static "
                      f"blue; {path.stat().st_size // 1024} KB).")
-    tables = [table]
+    tables = [table] + ([castel_table] if castel else [])
     if OURS in recs and n > 120:
         lost = markdown_table(["ours, camera covered", "lost updates", "ms mean", "ms max", "registration steps",
                                "frames to re-acquire", "re-acquisition ms per lost update"],
