@@ -276,10 +276,10 @@ class RegionModality(Modality):
         # (log odds 0: probability 0.5)
         mid = slice((L * s) // 2 - (F * s) // 2, (L * s) // 2 + (F * s) // 2)
         valid = inside[:, mid].all(1)
-        logit = self._luts(self.hist_f, self.hist_b)[1][v[valid]]
-        logit[~inside[valid]] = 0.0
+        logit = self._luts(self.hist_f, self.hist_b)[1].take(v)
+        logit *= inside
         # segment probability from the pixels' log odds (product of independent pixels)
-        logit = logit.reshape(-1, L, s).sum(2)
+        logit = (logit.reshape(-1, L, s).sum(2) if s > 1 else logit)[valid]
         seg_f = 1.0 / (1.0 + np.exp(-np.minimum(np.maximum(logit, -30), 30)))
         # posterior over the D contour positions: product over the F segments around each
         log_post = np.zeros((len(seg_f), D))
