@@ -1,0 +1,119 @@
+"""The vectorised kernels of the region and edge cues (the tracker's hot path) give exactly what
+the plain formulas give, on a generated image: a change that speeds them up must not change what
+they compute."""
+import cv2
+import numpy as np
+import pytest
+
+from gotrack_cv.core.camera import Camera
+from gotrack_cv.core.geometry import look_at_pose, perturb_pose
+from gotrack_cv.core.imgops import sample_bilinear
+from gotrack_cv.core.model import ObjectModel
+from gotrack_cv.core.render import RaycastRenderer
+from gotrack_cv.cues.base import Frame
+from gotrack_cv.cues.edges import EdgeModality, EdgeParams
+from gotrack_cv.cues.region import RegionModality, RegionParams
+from gotrack_cv.data import images, meshes
+
+CAM = Camera([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], 640, 480)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    box = meshes.textured_box(size=(100.0, 60.0, 40.0), texture_size=64)
+    orange = ObjectModel(box.vertices, box.faces, np.tile([[0.95, 0.55, 0.1]], (len(box.vertices), 1)))
+    pose = look_at_pose([160.0, -220.0, 300.0])
+    pose[:3, 3] += [15.0, 10.0, 60.0]
+    r = RaycastRenderer(orange).render(pose, CAM)
+    img = images.background(640, 480, seed=3).copy()
+    img[r.mask] = r.bgr[r.mask]
+    img = cv2.GaussianBlur(img, (3, 3), 0)
+    return orange, img, pose
+
+
+def _sample(img, c, n, offsets):
+    H, W = img.shape[:2]
+    x = np.rint(c[:, :1] + offsets[None] * n[:, :1]).astype(int)
+    y = np.rint(c[:, 1:] + offsets[None] * n[:, 1:]).astype(int)
+    inside = (x >= 0) & (x < W) & (y >= 0) & (y < H)
+    return img[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)], inside
+
+
+def _posterior(region, bins, ln, scale):
+    """The contour posterior's (mean, sigma) per valid line, written out as in SRT3D."""
+    p = region.params
+    F, D = p.function_length, p.distribution_length
+    L, s = F + D - 1, scale
+    v, inside = _sample(bins, ln.c, ln.n, np.arange(L * s) + 0.5 - L * s / 2)
+    pf = ((region.hist_f + 1e-6) / (region.hist_f + region.hist_b + 2e-6)).astype(np.float32)[v]
+    mid = slice((L * s) // 2 - (F * s) // 2, (L * s) // 2 + (F * s) // 2)
+    valid = inside[:, mid].all(1)
+    pf = np.clip(np.where(inside, pf, 0.5)[valid], 1e-4, 1 - 1e-4).reshape(-1, L, s)
+    seg = 1.0 / (1.0 + np.exp(-np.clip(np.log(pf / (1 - pf)).sum(2), -30, 30)))
+    log_post = np.zeros((len(seg), D))
+    for o in range(F):
+        h = region._step[o]
+        log_post += np.log(h * seg[:, o:o + D] + (1 - h) * (1 - seg[:, o:o + D]))
+    post = np.exp(log_post - log_post.max(1, keepdims=True))
+    post /= post.sum(1, keepdims=True)
+    pos = (np.arange(D) - (D - 1) / 2) * s
+    mean = post @ pos
+    var = post @ pos ** 2 - mean ** 2
+    return mean, np.sqrt(np.maximum(var, 0) + (p.min_sigma_px * s) ** 2)
+
+
+def test_region_lines_and_score_match_the_plain_formulas(scene):
+    model, img, pose = scene
+    region = RegionModality(model, CAM, RegionParams(viewpoints=300, reuse_crop=True))
+    frame = Frame(img, CAM)
+    region.start(frame, perturb_pose(pose, np.random.default_rng(0), 4.0, 4.0))
+    rng = np.random.default_rng(1)
+    for k, T in enumerate([pose] + [perturb_pose(pose, rng, 6.0, 6.0) for _ in range(3)]):
+        if k == 2:
+            region.learn(frame, T, 0.5)   # new histograms: the kernels must follow them
+        crop, bins = region._binned(frame, T)
+        ln = region._lines_at(T, crop)
+        for s in (1, 2, 4, 8):
+            assert region.prepare(frame, T, s) > 50
+            mean, sigma = _posterior(region, bins, ln, s)
+            assert np.array_equal(region.lines.mean, mean) and np.array_equal(region.lines.sigma, sigma)
+        k6 = region.params.score_px
+        v, inside = _sample(bins, ln.c, ln.n, np.r_[-np.arange(k6, 0, -1) + 0.5, np.arange(k6) + 0.5])
+        ok = inside.all(1)
+        pf = ((region.hist_f + 1e-6) / (region.hist_f + region.hist_b + 2e-6)).astype(np.float32)[v[ok]]
+        want = float(np.clip(pf[:, :k6].mean(1) - pf[:, k6:].mean(1), 0, 1).mean() * ok.mean())
+        assert region.score(frame, T) == want
+
+
+def test_edge_search_matches_the_plain_formulas(scene):
+    model, img, pose = scene
+    edges = EdgeModality(model, CAM, EdgeParams(contour="views", viewpoints=300, search=6, min_contrast=12.0))
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    rng = np.random.default_rng(2)
+    for T in [pose] + [perturb_pose(pose, rng, 3.0, 5.0) for _ in range(3)]:
+        frame = Frame(grey, CAM, roi=edges.roi_around(T, 30))
+        edges.prepare(frame, T)
+        _, uv, n = edges._samples_at(T)
+        for scale in (1.0, 2.0):
+            d, found = edges.search(frame, uv, n, scale)
+            # the plain formulas: (N, S, 2) samples, the nearest aligned, strong, peaked edge
+            p = edges.params
+            offs = np.arange(-p.search, p.search + 1) * scale
+            q = uv[:, None, :] - edges.offset(frame) + offs[None, :, None] * n[:, None, :]
+            g = sample_bilinear(edges.gradients(frame, scale), q[..., 0].ravel(), q[..., 1].ravel(),
+                                cv2.BORDER_CONSTANT).reshape(len(uv), len(offs), 2)
+            along = np.abs((g * n[:, None, :]).sum(2))
+            aligned = along >= np.cos(np.radians(p.orient_deg)) * np.linalg.norm(g, axis=2)
+            strong = along >= np.maximum(p.min_contrast, p.relative_peak * along.max(1, keepdims=True))
+            peak = np.ones_like(aligned)
+            peak[:, 1:] &= along[:, 1:] >= along[:, :-1]
+            peak[:, :-1] &= along[:, :-1] >= along[:, 1:]
+            cand = aligned & strong & peak
+            k = np.argmin(np.where(cand, np.abs(offs)[None], np.inf), axis=1)
+            kk = np.clip(k, 1, len(offs) - 2)
+            a, b, c = (along[np.arange(len(uv)), kk + j] for j in (-1, 0, 1))
+            den = a - 2 * b + c
+            sub = np.where((k == kk) & (np.abs(den) > 1e-9), 0.5 * (a - c) / np.where(den == 0, 1, den), 0.0)
+            assert found.sum() > 0.3 * len(found)
+            assert np.array_equal(found, cand.any(1))
+            assert np.array_equal(d, offs[k] + np.clip(sub, -0.5, 0.5) * scale)
