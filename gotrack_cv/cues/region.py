@@ -158,8 +158,12 @@ class RegionModality(Modality):
         n3 = N @ T_c[:3, :3].T
         norm = np.sqrt((n3[:, :2] * n3[:, :2]).sum(1))
         ok = norm > 0.3  # normals nearly along the viewing ray give no usable 2D direction
-        px = K[0, 0] / P[ok, 2]
-        out = _Lines(crop, X[ok], c[ok], n3[ok, :2] / norm[ok, None], fg[ok] * px, bg[ok] * px)
+        if ok.all():  # the usual case: no copies
+            px = K[0, 0] / P[:, 2]
+            out = _Lines(crop, X, c, n3[:, :2] / norm[:, None], fg * px, bg * px)
+        else:
+            px = K[0, 0] / P[ok, 2]
+            out = _Lines(crop, X[ok], c[ok], n3[ok, :2] / norm[ok, None], fg[ok] * px, bg[ok] * px)
         self._last_lines = crop, np.array(pose, np.float64), out
         return out
 
@@ -179,8 +183,11 @@ class RegionModality(Modality):
     # -- colour statistics --------------------------------------------------------------------------
     @staticmethod
     def _bins(bgr: np.ndarray) -> np.ndarray:
-        q = (bgr >> (8 - BINS_BITS)).astype(np.int32)
-        return (q[..., 0] << (2 * BINS_BITS)) | (q[..., 1] << BINS_BITS) | q[..., 2]
+        q = bgr >> (8 - BINS_BITS)
+        out = q[..., 0].astype(np.int32) << (2 * BINS_BITS)
+        out |= q[..., 1].astype(np.int32) << BINS_BITS
+        out |= q[..., 2]
+        return out
 
     def _histograms(self, bins, ln: _Lines):
         """Normalised foreground / background histograms from the pixels along the lines: up to
@@ -279,22 +286,26 @@ class RegionModality(Modality):
         logit = self._luts(self.hist_f, self.hist_b)[1].take(v)
         logit *= inside
         # segment probability from the pixels' log odds (product of independent pixels)
-        logit = (logit.reshape(-1, L, s).sum(2) if s > 1 else logit)[valid]
+        keep = slice(None) if valid.all() else valid  # the usual case: no copies
+        logit = (logit.reshape(-1, L, s).sum(2) if s > 1 else logit)[keep]
         seg_f = 1.0 / (1.0 + np.exp(-np.minimum(np.maximum(logit, -30), 30)))
-        # posterior over the D contour positions: product over the F segments around each
-        log_post = np.zeros((len(seg_f), D))
+        # posterior over the D contour positions: product over the F segments around each (in
+        # (position, line) layout: every operation runs over all lines at once)
+        seg_t = np.ascontiguousarray(seg_f.T)
+        log_post = np.zeros((D, len(seg_f)))
         for o in range(F):
             h = self._step[o]
-            sf = seg_f[:, o:o + D]
+            sf = seg_t[o:o + D]
             log_post += np.log(h * sf + (1 - h) * (1 - sf))
+        log_post = np.ascontiguousarray(log_post.T)
         log_post -= log_post.max(1, keepdims=True)
         post = np.exp(log_post)
         post /= post.sum(1, keepdims=True)
         pos = (np.arange(D) - (D - 1) / 2) * s
         mean = post @ pos
         var = post @ (pos ** 2) - mean ** 2
-        self.lines = ln = _Lines(ln.crop, ln.X[valid], ln.c[valid], ln.n[valid], ln.fg[valid], ln.bg[valid],
-                                 mean, np.sqrt(np.maximum(var, 0) + (p.min_sigma_px * s) ** 2))
+        sigma = np.sqrt(np.maximum(var, 0) + (p.min_sigma_px * s) ** 2)
+        self.lines = ln = _Lines(ln.crop, ln.X[keep], ln.c[keep], ln.n[keep], ln.fg[keep], ln.bg[keep], mean, sigma)
         return len(mean)
 
     def residuals(self, pose) -> Residuals:
