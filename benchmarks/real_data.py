@@ -237,7 +237,8 @@ class VispSequence:
     ``poses_gt`` (model->camera per frame, mm) where the sequence has ground truth; where it has
     them (castel): ``edge_points`` ((N, 3) mm points every 2 mm along the sides of the model's
     polygons, (N,) side names, :func:`edge_points_distance`) and ``depth`` (frame index -> (M, 3)
-    sensor points in the colour camera's frame, mm, :func:`depth_agreement`)."""
+    sensor points in the colour camera's frame, mm, :func:`depth_agreement`); ``parts``: name ->
+    ObjectModel of the model's parts alone where it joins several (cube and tube)."""
 
     frames: list
     model: gt.ObjectModel
@@ -246,38 +247,50 @@ class VispSequence:
     poses_gt: list | None = None
     edge_points: tuple | None = None
     depth: object = None
+    parts: dict | None = None
 
     def image(self, i: int) -> np.ndarray:
         return cv2.imread(str(self.frames[i]), cv2.IMREAD_GRAYSCALE)
 
 
-def visp_cube(cylinder: bool = False) -> VispSequence:
+def visp_cube(cylinder: bool = False, tube_mm: float = 400.0) -> VispSequence:
     """ViSP ``mbt/cube``: the CAD model (converted from metres to mm), camera and frame-0 pose.
 
     ``cylinder``: the model of ``cube_and_cylinder.cao`` instead: the same cube (same eight corners
-    and faces, so the same frame and ``cube.0.pos``) and the cardboard tube standing beside it on the
-    same sheet (a 40 mm-radius cylinder, axis (-170, -30, 0) -> (-170, -30, 250) mm), meshed closed
-    with 64 sides.  The tube is untextured and leaves the image at the top."""
+    and faces, so the same frame and ``cube.0.pos``) and the untextured cardboard tube standing beside
+    it on the same sheet (a 40 mm-radius cylinder on the axis (-170, -30, 0) -> (-170, -30, 250) mm),
+    meshed closed with 64 sides; ``parts`` holds the two alone.  The tube is drawn ``tube_mm`` long
+    (default 400): in the photos it goes on out of the image on every frame, while the .cao's
+    250 mm end (ViSP's edge tracker uses a cylinder's two side lines only) would put a cap outline
+    up to 34 px inside the image where the photo has none; at 400 mm the end stays >= 185 px above
+    the image at the cube's tracked poses.  Checked: the .cao's cylinder lands on the tube (its outline
+    within 1.9 px median of Canny 20/60 edges, p90 2.7 px, over the 218 frames at the cube-only
+    model's tracked poses: the tube moves with the cube; at Canny 50/150 the tube's sides against the
+    grey wall show few edges)."""
     mbt = visp_dir()
     if cylinder:
         V, polys, cyl = _cao_polygons(mbt / "cube_and_cylinder.cao")
         used = sorted({v for p in polys for v in p})
         F = _outward(V[used], [[used.index(p[0]), used.index(p[j]), used.index(p[j + 1])]
                                for p in polys for j in range(1, len(p) - 1)])
-        parts = [(V[used], F)] + [_cylinder(V[i], V[j], r) for i, j, r in cyl]
+        parts = {"cube": gt.ObjectModel(V[used] * 1000.0, F, name="visp_cube")}
+        for k, (i, j, r) in enumerate(cyl):
+            end = V[i] + (V[j] - V[i]) * tube_mm / (1000.0 * np.linalg.norm(V[j] - V[i]))
+            parts[f"tube{k or ''}"] = gt.ObjectModel(*_cylinder(V[i] * 1000.0, end * 1000.0, r * 1000.0), name="tube")
         Vs, Fs, n = [], [], 0
-        for Vp, Fp in parts:
-            Vs.append(Vp)
-            Fs.append(Fp + n)
-            n += len(Vp)
-        model = gt.ObjectModel(np.concatenate(Vs) * 1000.0, np.concatenate(Fs), name="visp_cube_cylinder")
+        for m in parts.values():
+            Vs.append(m.vertices)
+            Fs.append(m.faces + n)
+            n += len(m.vertices)
+        model = gt.ObjectModel(np.concatenate(Vs), np.concatenate(Fs), name="visp_cube_cylinder")
     else:
         V, F = _read_cao(mbt / "cube.cao")
         model = gt.ObjectModel(V * 1000.0, _outward(V, F), name="visp_cube")
     frames = sorted((mbt / "cube").glob("image*.pgm"))
     pos = np.array([float(v) for v in (mbt / "cube.0.pos").read_text().split()[:6]])
     pose0 = pose_from_rvec_tvec(pos[3:], pos[:3] * 1000.0)
-    return VispSequence(frames, model, _visp_camera(mbt / "cube.xml", frames[0]), pose0)
+    return VispSequence(frames, model, _visp_camera(mbt / "cube.xml", frames[0]), pose0,
+                        parts=parts if cylinder else None)
 
 
 def _visp_camera(xml_path, frame0) -> gt.Camera:

@@ -11,8 +11,14 @@ estimate to the nearest Canny edge; the given frame-0 pose scores 1.8 px), "alig
     python benchmarks/track_real.py --frames 40                       # quick look
     python benchmarks/track_real.py --doc docs/BENCHMARKS.md          # full run, writes the section
 
+``--sequence cube-cylinder``: the same frames with ``cube_and_cylinder.cao`` (the cube and the
+untextured tube beside it, ``real_data.visp_cube(cylinder=True)``); aligned scores the cube part's
+outline as above, the tube's outline is reported beside it; its own section (``HEADING_CUBE_TUBE``).
+
 ``--sequence castel``: ViSP's real ``mbt-depth/castel`` (30 frames of a model castle,
-``real_data.visp_castel``), scored like the cube; its own section (``HEADING_CASTEL``), no contact sheet.
+``real_data.visp_castel``), scored like the cube and, since that model's outline runs where the
+photo has no edge, against the model edges the photo shows and against the depth sensor
+(``castel_scores``); its own section (``HEADING_CASTEL``) and picture (``CASTEL_SHEET``).
 
 ``--sequence castle-simu``: ViSP's rendered ``mbt-depth/Castle-simu`` (40 frames, a ground-truth
 pose per frame, ``real_data.visp_castle_simu``), scored against the ground truth instead; its own
@@ -43,17 +49,26 @@ RAPID = (128, 10, 2)  # search lines, search radius px, compute() calls per fram
 RAPID_NOTE = (f"cv2.rapid Rapid: {RAPID[0]} search lines, {RAPID[1]} px, {RAPID[2]} one-iteration compute() calls "
               "per frame, on the same mesh.")
 OURS, RAPID_NAME, STATIC = "ours", "cv2.rapid Rapid", "static (floor)"
+OURS_CUBE = "ours, cube part only"
 SHEET = "docs/track_real_cube.png"
+CASTEL_SHEET = "docs/track_real_castel.png"
 HEADING_CASTLE = "Tracking with ground truth: ViSP Castle-simu (benchmarks/track_real.py --sequence castle-simu)"
 HEADING_CASTEL = "Tracking on a real video: ViSP castel (benchmarks/track_real.py --sequence castel)"
+HEADING_CUBE_TUBE = ("Tracking on a real video with an untextured part: ViSP cube and tube "
+                     "(benchmarks/track_real.py --sequence cube-cylinder)")
+TUBE_CANNY = (20, 60)  # Canny thresholds of the tube's outline score (its sides are faint at 50/150)
 WITHIN = ((50.0, 5.0), (20.0, 2.0))  # (mm, deg) thresholds of the ground-truth table
 
 
 def make_methods(seq):
-    """name -> fresh tracker with ``init(frame, pose)`` / ``update(frame)``."""
-    return {OURS: lambda: gt.TrackerGoTrack.create(seq.model, seq.camera),
-            RAPID_NAME: lambda: CvRapid(cv2.rapid.Rapid_create, seq.model, seq.camera, *RAPID),
-            STATIC: Static}
+    """name -> fresh tracker with ``init(frame, pose)`` / ``update(frame)``; where the model joins
+    parts (cube and tube), also ours on the cube part alone (``OURS_CUBE``), as a baseline in the same run."""
+    out = {OURS: lambda: gt.TrackerGoTrack.create(seq.model, seq.camera),
+           RAPID_NAME: lambda: CvRapid(cv2.rapid.Rapid_create, seq.model, seq.camera, *RAPID),
+           STATIC: Static}
+    if seq.parts:
+        out[OURS_CUBE] = lambda: gt.TrackerGoTrack.create(seq.parts["cube"], seq.camera)
+    return out
 
 
 def lost_for_good(aligned) -> int | None:
@@ -111,7 +126,7 @@ def castel_scores(seq, frames, edges, recs, renderer):
     sensor.  Shown edges: the sides of the model's polygons whose points lie within ``ALIGNED_PX`` of a
     Canny edge (median) at the given pose on frame 0; per frame, the median px of their visible
     points (aligned: <= ``ALIGNED_PX``).  Depth: median |sensor - model| depth (mm) on the model's
-    pixels.  Returns (table, side names, frame-0 px and mm of the given pose)."""
+    pixels.  Returns (table, side names, their points, frame-0 px and mm of the given pose)."""
     X, names = seq.edge_points
     d0 = real_data.edge_points_distance(frames[0], seq.pose0, seq.camera, renderer, X, edges[0])
     sides = sorted(n for n in set(names[~np.isnan(d0)]) if np.nanmedian(d0[names == n]) <= ALIGNED_PX)
@@ -133,7 +148,52 @@ def castel_scores(seq, frames, edges, recs, renderer):
                      fmt(float(np.max(e)), ".2f"), fmt(float(np.nanmedian(z)), ".1f"), fmt(float(np.nanmax(z)), ".1f")])
     table = markdown_table(["method", "aligned on shown edges %", "ok = aligned %", "median px", "max px",
                             "depth median mm", "depth max mm"], rows)
-    return table, sides, px(0, seq.pose0), mm(0, seq.pose0)
+    return table, sides, S, px(0, seq.pose0), mm(0, seq.pose0)
+
+
+def castel_picture(frames, edges, seq, renderer, S, recs, width=400):
+    """Frame 0 at the given pose (its outline green within ``ALIGNED_PX`` of a Canny edge, red farther;
+    the shown edges' points cyan) beside the last frame (ours green, cv2.rapid red)."""
+    img = cv2.cvtColor(frames[0], cv2.COLOR_GRAY2BGR)
+    mask = renderer.render(seq.pose0, seq.camera, roi=True).mask
+    dist = cv2.distanceTransform((edges[0] == 0).astype(np.uint8), cv2.DIST_L2, 5)
+    for c in cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)[0]:
+        for x, y in c[:, 0]:
+            cv2.circle(img, (int(x), int(y)), 1, (0, 220, 0) if dist[y, x] <= ALIGNED_PX else (0, 0, 255), -1)
+    d = real_data.edge_points_distance(frames[0], seq.pose0, seq.camera, renderer, S, edges[0])
+    for u, v in seq.camera.project(S @ seq.pose0[:3, :3].T + seq.pose0[:3, 3])[~np.isnan(d)]:
+        cv2.circle(img, (int(round(u)), int(round(v))), 2, (255, 255, 0), -1)
+    last = cv2.cvtColor(frames[-1], cv2.COLOR_GRAY2BGR)
+    for name, color in ((OURS, (0, 220, 0)), (RAPID_NAME, (0, 0, 255))):
+        if name in recs:
+            last = gt.viz.draw_contour(last, renderer.render(recs[name]["poses"][-1], seq.camera, roi=True).mask, color, 2)
+    return gt.viz.contact_sheet([img, last], cols=2, width=width,
+                                labels=["#0 given pose: outline on / off edges, shown edges",
+                                        f"#{len(frames) - 1} ours green, cv2.rapid red"])
+
+
+def tube_notes(seq, frames, recs, d0) -> list:
+    """The cube-and-tube run's notes: what "aligned" scores there, and each method's tube outline
+    (:data:`TUBE_CANNY` edges): median px over the frames and the share within ``ALIGNED_PX``."""
+    r = gt.RaycastRenderer(seq.parts["tube"])
+    faint = [cv2.Canny(cv2.GaussianBlur(f, (3, 3), 0), *TUBE_CANNY) for f in frames]
+    t0 = real_data.contour_edge_distance(frames[0], r.render(seq.pose0, seq.camera, roi=True).mask, faint[0])
+    out = []
+    for name, rec in recs.items():
+        d = []
+        for k, pose in enumerate(rec["poses"], 1):
+            try:
+                d.append(real_data.contour_edge_distance(frames[k], r.render(pose, seq.camera, roi=True).mask, faint[k]))
+            except gt.InvalidInputError:
+                d.append(float("inf"))
+        out.append(f"{name} {fmt(float(np.median(d)), '.2f')} px, {fmt(100 * np.mean(np.array(d) <= ALIGNED_PX))} %")
+    return [f"Every method but `{OURS_CUBE}` (the cube section's tracker and model, as a baseline in this run) "
+            "tracks the joined cube-and-tube model (`real_data.visp_cube(cylinder=True)`: the tube is "
+            "untextured, 40 mm in radius, and fills most of the silhouette); aligned scores the cube part's outline "
+            f"at the estimate exactly as the cube section does (Canny 50/150; the given pose: {d0:.2f} px), "
+            "since the tube's sides against the grey wall give few edges at those thresholds.",
+            f"The tube's outline at the estimate against Canny {TUBE_CANNY[0]}/{TUBE_CANNY[1]} edges (the given pose: "
+            f"{t0:.2f} px), median over the frames and share within {ALIGNED_PX:g} px: " + "; ".join(out) + "."]
 
 
 def covered(seq, frames, start: int, n: int):
@@ -203,7 +263,7 @@ def main_castle(args):
     renderer = gt.RaycastRenderer(seq.model)
     d_gt = [real_data.contour_edge_distance(frames[k], renderer.render(seq.poses_gt[k], seq.camera, roi=True).mask,
                                             edges[k]) for k in range(1, n)]
-    methods = {k: v for k, v in make_methods(seq).items() if k in args.methods.split(",")}
+    methods = {k: v for k, v in make_methods(seq).items() if not args.methods or k in args.methods.split(",")}
     recs = run({name: make() for name, make in methods.items()}, frames, seq, renderer, edges)
     rapid_ms = float(np.mean(recs[RAPID_NAME]["ms"])) if RAPID_NAME in recs else None
     rows = []
@@ -243,25 +303,25 @@ def main_castle(args):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sequence", choices=("cube", "castel", "castle-simu"), default="cube",
-                    help="ViSP mbt/cube or mbt-depth/castel (real, scored against image edges) or "
-                         "mbt-depth/Castle-simu (ground truth)")
+    ap.add_argument("--sequence", choices=("cube", "cube-cylinder", "castel", "castle-simu"), default="cube",
+                    help="ViSP mbt/cube (with the cube model, or the cube-and-tube model), mbt-depth/castel "
+                         "(real, scored against image edges) or mbt-depth/Castle-simu (ground truth)")
     ap.add_argument("--frames", type=int, default=0, help="use only the first N frames (0: all of the sequence)")
-    ap.add_argument("--methods", default=",".join((OURS, RAPID_NAME, STATIC)), help="comma-separated subset")
+    ap.add_argument("--methods", default="", help="comma-separated subset (default: all of the sequence's)")
     ap.add_argument("--sheet", default=SHEET, help="contact sheet PNG path ('' for none)")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
     args = ap.parse_args()
     warnings.filterwarnings("ignore", message=".*renders mid-grey.*")
     if args.sequence == "castle-simu":
         return main_castle(args)
-    castel = args.sequence == "castel"
-    seq = real_data.visp_castel() if castel else real_data.visp_cube()
+    castel, tube = args.sequence == "castel", args.sequence == "cube-cylinder"
+    seq = real_data.visp_castel() if castel else real_data.visp_cube(cylinder=tube)
     n = args.frames or len(seq.frames)
     frames = [seq.image(i) for i in range(n)]
     edges = [cv2.Canny(cv2.GaussianBlur(f, (3, 3), 0), 50, 150) for f in frames]
-    renderer = gt.RaycastRenderer(seq.model)
+    renderer = gt.RaycastRenderer(seq.parts["cube"] if tube else seq.model)  # what "aligned" scores
     d0 = real_data.contour_edge_distance(frames[0], renderer.render(seq.pose0, seq.camera, roi=True).mask, edges[0])
-    methods = {k: v for k, v in make_methods(seq).items() if k in args.methods.split(",")}
+    methods = {k: v for k, v in make_methods(seq).items() if not args.methods or k in args.methods.split(",")}
     recs = run({name: make() for name, make in methods.items()}, frames, seq, renderer, edges)
     res = {name: summary(rec) for name, rec in recs.items()}
     rapid_ms = res[RAPID_NAME]["ms_mean"] if RAPID_NAME in res else None
@@ -274,7 +334,8 @@ def main():
     table = markdown_table(["method", "init ok", "ok %", "aligned %", "ok = aligned %", "median px", "ms mean",
                             "ms f2f-only", "ms max", "x Rapid", "events", "lost for good"], rows)
     what = ("`mbt-depth/castel`", "four-part castle CAD model (`chateau.cao`: floor, tower walls, front-door "
-            "wall, slope; ") if castel else ("`mbt/cube`", "bare cube CAD model (")
+            "wall, slope; ") if castel else ("`mbt/cube`", "cube-and-tube CAD model (`cube_and_cylinder.cao`: "
+            "the bare cube and a 40 mm-radius cylinder, drawn 400 mm long; ") if tube else ("`mbt/cube`", "bare cube CAD model (")
     notes = [f"Data: ViSP {what[0]} (Debian visp-images-data), {n} real {seq.camera.width}x{seq.camera.height} "
              f"grey frames, {what[1]}{seq.model.diameter:.0f} mm diagonal, {len(seq.model.faces)} "
              "triangles, no texture); every method starts from the given frame-0 pose and tracks frames 1.."
@@ -299,7 +360,7 @@ def main():
                         for name, rec in recs.items())
         notes.append(f"The given frame-0 pose itself scores {d0:.2f} px against the {ALIGNED_PX:g} px of aligned; as "
                      f"a relative score, frames within {ALIGNED_PX:g} px of that (<= {d0 + ALIGNED_PX:.2f} px): {rel}.")
-        castel_table, sides, e0, z0 = castel_scores(seq, frames, edges, recs, renderer)
+        castel_table, sides, S, e0, z0 = castel_scores(seq, frames, edges, recs, renderer)
         notes.append(
             "Why the outline score cannot show alignment here: `real_data` reads all of `chateau.cao` (its four "
             "`load()`ed parts hold points and polygon faces only: no lines, faces from lines, cylinders or "
@@ -316,7 +377,15 @@ def main():
             f"{z0:.1f} mm on frame 0). Shown edges are chosen with the given pose on frame 0, so they measure "
             "how each method keeps to where that pose put the model; the static pose shows how far the "
             "camera moves.")
-    if args.sheet and not castel and len(recs) == len(make_methods(seq)):
+    if castel and args.sheet:
+        path = ROOT / (CASTEL_SHEET if args.sheet == SHEET else args.sheet)
+        cv2.imwrite(str(path), castel_picture(frames, edges, seq, renderer, S, recs), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        notes.append(f"Picture: [{path.name}]({path.name}) (frame 0 at the given pose: its outline green where a "
+                     f"Canny edge is within {ALIGNED_PX:g} px, red where none is; cyan: the shown edges' points; the "
+                     f"last frame with ours green and cv2.rapid red; {path.stat().st_size // 1024} KB).")
+    if tube:
+        notes += tube_notes(seq, frames, recs, d0)
+    if args.sheet and args.sequence == "cube" and len(recs) == len(make_methods(seq)):
         sheet = contact_sheet(frames, recs, renderer, seq.camera)
         path = ROOT / args.sheet
         cv2.imwrite(str(path), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
@@ -329,7 +398,7 @@ def main():
                               [covered(seq, frames, 100, 15)])
         tables += [f"Time while lost (`budget_ms` = {gt.TrackerGoTrack.Params().budget_ms:g}): the same run with "
                    "15 black frames; lost updates include the first one back.", lost]
-    publish(args.doc, HEADING_CASTEL if castel else HEADING, notes, tables)
+    publish(args.doc, HEADING_CASTEL if castel else HEADING_CUBE_TUBE if tube else HEADING, notes, tables)
 
 
 if __name__ == "__main__":
