@@ -242,8 +242,9 @@ class EdgeModality(Modality):
         nx, ny = normals[:, 0], normals[:, 1]
         qx = (uv[:, 0] - o[0])[None] + offs[:, None] * nx[None]
         qy = (uv[:, 1] - o[1])[None] + offs[:, None] * ny[None]
-        s = sample_bilinear(g, qx.ravel(), qy.ravel(), cv2.BORDER_CONSTANT)
-        sx, sy = s[:, 0].reshape(S, N), s[:, 1].reshape(S, N)
+        # bilinear gradient samples (as imgops.sample_bilinear, without its flat map)
+        sx, sy = (c.astype(np.float32, copy=False) for c in cv2.split(cv2.remap(
+            g, qx.astype(np.float32), qy.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)))
         along = np.abs(sx * nx + sy * ny)                                       # |g . n|
         cand = along >= np.cos(np.radians(p.orient_deg)) * np.sqrt(sx * sx + sy * sy)  # aligned ...
         cand &= along >= np.maximum(p.min_contrast, p.relative_peak * along.max(0))  # ... strong ...

@@ -76,6 +76,11 @@ class _Lines:
     sigma: np.ndarray | None = None  # (N,) posterior standard deviation (crop px)
 
 
+def _and(mask: np.ndarray | None, cond: np.ndarray) -> np.ndarray:
+    """``mask & cond`` (``mask`` None: all True)."""
+    return cond if mask is None else mask & cond
+
+
 class RegionModality(Modality):
     """ICG-style region cue for one object (see the module docstring).
 
@@ -169,13 +174,20 @@ class RegionModality(Modality):
 
     @staticmethod
     def _sample(img, c, n, offsets):
-        """``img`` at ``c + offsets * n`` (nearest pixel), (N, len(offsets)) and an in-crop mask."""
+        """``img`` at ``c + offsets * n`` (nearest pixel), (N, len(offsets)), and an in-crop mask
+        (None: every sample is in the crop)."""
         H, W = img.shape[:2]
         x = np.rint(c[:, :1] + offsets[None] * n[:, :1]).astype(np.int32)
         y = np.rint(c[:, 1:] + offsets[None] * n[:, 1:]).astype(np.int32)
-        inside = (x >= 0) & (x < W) & (y >= 0) & (y < H)
-        np.minimum(np.maximum(x, 0, out=x), W - 1, out=x)
-        np.minimum(np.maximum(y, 0, out=y), H - 1, out=y)
+        # the rounded samples run monotonically along each line: when both ends of every line are
+        # in the crop, so is every sample (the usual case)
+        ends = np.concatenate([x[:, [0, -1]], y[:, [0, -1]]], 1)
+        if ends.min() >= 0 and ends[:, :2].max() < W and ends[:, 2:].max() < H:
+            inside = None
+        else:
+            inside = (x >= 0) & (x < W) & (y >= 0) & (y < H)
+            np.minimum(np.maximum(x, 0, out=x), W - 1, out=x)
+            np.minimum(np.maximum(y, 0, out=y), H - 1, out=y)
         y *= W
         y += x
         return np.take(img.reshape(H * W, *img.shape[2:]), y, axis=0), inside
@@ -209,14 +221,15 @@ class RegionModality(Modality):
             if sign < 0 and p.fg_core > 0:
                 offs = np.arange(max(int(np.ceil(extent.max())), 1)) + 0.5
                 v, inside = self._sample(bins, ln.c, ln.n, sign * offs)
-                keep = inside & (offs[None] < extent[:, None]) & (offs[None] >= p.fg_core * extent[:, None])
+                keep = _and(inside, (offs[None] < extent[:, None]) & (offs[None] >= p.fg_core * extent[:, None]))
             elif sign > 0 and p.bg_gap_px > 0:
                 offs = np.arange(p.band_px) + 0.5 + p.bg_gap_px
                 v, keep = self._sample(bins, ln.c, ln.n, offs)
+                keep = np.ones(v.shape, bool) if keep is None else keep
             else:
                 offs = np.arange(p.band_px) + 0.5
                 v, inside = self._sample(bins, ln.c, ln.n, sign * offs)
-                keep = inside & (offs[None] < np.maximum(extent[:, None], 1.0))
+                keep = _and(inside, offs[None] < np.maximum(extent[:, None], 1.0))
             h = np.bincount(v[keep], minlength=n).astype(np.float64)
             out.append(h / max(h.sum(), 1.0))
         return out
@@ -282,11 +295,13 @@ class RegionModality(Modality):
         # a line needs its central window in the crop; samples beyond the crop carry no information
         # (log odds 0: probability 0.5)
         mid = slice((L * s) // 2 - (F * s) // 2, (L * s) // 2 + (F * s) // 2)
-        valid = inside[:, mid].all(1)
         logit = self._luts(self.hist_f, self.hist_b)[1].take(v)
-        logit *= inside
+        keep = slice(None)  # the usual case (every line in the crop): no copies
+        if inside is not None:
+            logit *= inside
+            valid = inside[:, mid].all(1)
+            keep = keep if valid.all() else valid
         # segment probability from the pixels' log odds (product of independent pixels)
-        keep = slice(None) if valid.all() else valid  # the usual case: no copies
         logit = (logit.reshape(-1, L, s).sum(2) if s > 1 else logit)[keep]
         seg_f = 1.0 / (1.0 + np.exp(-np.minimum(np.maximum(logit, -30), 30)))
         # posterior over the D contour positions: product over the F segments around each (in
@@ -338,9 +353,9 @@ class RegionModality(Modality):
         k = self.params.score_px
         offsets = np.r_[-np.arange(k, 0, -1) + 0.5, np.arange(k) + 0.5]
         v, inside = self._sample(bins, ln.c, ln.n, offsets)
-        valid = inside.all(1)
+        valid = np.ones(len(v), bool) if inside is None else inside.all(1)
         if not valid.any():
             return 0.0
-        pf = self._luts(hf, hb)[0][v[valid]]
+        pf = self._luts(hf, hb)[0][v if inside is None else v[valid]]
         contrast = pf[:, :k].mean(1) - pf[:, k:].mean(1)
         return float(np.clip(contrast, 0.0, 1.0).mean() * valid.mean())
