@@ -23,7 +23,7 @@ from ..core.geometry import pose_from_rt
 from ..core.render import Light, RaycastRenderer
 from .domain_gap import GapRenderer
 from .images import PHOTOS, photo
-from .synthetic import Corruption, SceneRenderer, rbot_camera
+from .synthetic import Corruption, SceneRenderer, composite, rbot_camera
 
 MOTION_VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion", "domain_gap")
 
@@ -92,12 +92,26 @@ def rbot_trajectory(model, camera: Camera, n_frames: int, seed: int = 0,
     half = np.r_[np.maximum(0.75 * half_xy, 0.05 * model.diameter), 0.5 * (z1 - z0)]
     path = _closed_path(rng, half)
     path[:, 2] += zc
+    centres = _walk(path, step, rng)
+    return _poses(_rotations(rng, turn), centres, model.center)
+
+
+def _walk(path: np.ndarray, step: np.ndarray, rng, start: float | None = None) -> np.ndarray:
+    """(n, 3) points along the closed polyline ``path``, ``step[i]`` (arc length) apart, from
+    ``start`` (a share of the loop; None: a random one)."""
     seg = np.linalg.norm(np.diff(np.vstack([path, path[:1]]), axis=0), axis=1)
     arc = np.r_[0.0, np.cumsum(seg)]
-    s = (rng.uniform(0, arc[-1]) + np.cumsum(step)) % arc[-1]
+    s0 = rng.uniform(0, arc[-1]) if start is None else start * arc[-1]
+    s = (s0 + np.cumsum(step)) % arc[-1]
     idx = np.searchsorted(arc, s, side="right") - 1
     frac = ((s - arc[idx]) / np.maximum(seg[idx % len(seg)], 1e-12))[:, None]
-    centres = path[idx % len(path)] * (1 - frac) + path[(idx + 1) % len(path)] * frac
+    return path[idx % len(path)] * (1 - frac) + path[(idx + 1) % len(path)] * frac
+
+
+def _rotations(rng, turn: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) orientations from a random one, turning by ``turn[i]`` rad at frame ``i`` about a
+    smoothly changing random axis."""
+    n = len(turn)
     t = np.arange(n, dtype=np.float64)
     fa = rng.uniform(0.004, 0.02, (3, 3))
     pa = rng.uniform(0, 2 * np.pi, (3, 3))
@@ -105,12 +119,17 @@ def rbot_trajectory(model, camera: Camera, n_frames: int, seed: int = 0,
     axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
     q = rng.normal(size=4)
     R = _quat_to_R(q / np.linalg.norm(q))
-    poses = np.empty((n, 4, 4))
+    out = np.empty((n, 3, 3))
     for i in range(n):
         if i:
             R = cv2.Rodrigues(axis[i] * turn[i])[0] @ R
-        poses[i] = pose_from_rt(R, centres[i] - R @ model.center)
-    return poses
+        out[i] = R
+    return out
+
+
+def _poses(Rs, centres, center) -> np.ndarray:
+    """(n, 4, 4) model->camera poses with orientations ``Rs`` and the model's ``center`` at ``centres``."""
+    return np.stack([pose_from_rt(R, c - R @ center) for R, c in zip(Rs, centres)])
 
 
 def _quat_to_R(q) -> np.ndarray:
@@ -118,6 +137,78 @@ def _quat_to_R(q) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+# the crossing scene's motion: RBOT's bursts and profiles, slower (small objects seen close up)
+CROSSING_MOTION = MotionParams(trans_mean=4.0, rot_mean_deg=1.5, burst_trans=9.5, burst_rot_deg=3.4)
+
+
+def crossing_trajectories(models, camera: Camera, n_frames: int, seed: int = 0,
+                          params: MotionParams | None = None, overlap: float = 0.6) -> list[np.ndarray]:
+    """Per object (n_frames, 4, 4) model->camera poses of objects that cross and cover one another:
+    each swings back and forth across the view in its own lane (lanes side by side in random
+    order, at a random slant within 20 deg of the image's rows), at its own depth (in random order
+    from ``params.distance[0]`` on, each 0.7 x the sum of the two bounding radii behind the one
+    before), starting spread along their lanes, so that objects in neighbouring lanes pass in
+    front of one another; neighbouring
+    lanes lie ``1 - overlap`` of the two objects' projected bounding radii apart (the front one
+    covers part of the other, never all of it).  Speed and rotation follow the profiles of
+    :func:`rbot_trajectory` (default :data:`CROSSING_MOTION`: mean 4 mm and 1.5 deg per frame), one
+    set of bursts for all objects."""
+    p = params or CROSSING_MOTION
+    rng = np.random.default_rng(seed)
+    n, K = int(n_frames), len(models)
+    n_b = int(round(p.bursts_per_200 * n / 200.0))
+    bursts = np.sort(rng.uniform(5, max(n - 5, 6), n_b)) if n_b else np.zeros(0)
+    r = np.array([m.radius for m in models])
+    z, order = np.zeros(K), rng.permutation(K)
+    z[order[0]] = p.distance[0]
+    for a, b in zip(order, order[1:]):
+        z[b] = z[a] + 0.7 * (r[a] + r[b])
+    f = float(np.mean(np.diag(camera.K)[:2]))
+    rho = f * r / z  # projected bounding radii (px)
+    lanes, at = rng.permutation(K), 0.0
+    off = np.zeros(K)
+    for a, b in zip(lanes, lanes[1:]):
+        at += (1 - overlap) * (rho[a] + rho[b])
+        off[b] = at
+    off -= 0.5 * (off.min() + off.max())
+    slant = np.radians(rng.uniform(-20, 20))
+    d, e = np.array([np.cos(slant), np.sin(slant)]), np.array([-np.sin(slant), np.cos(slant)])
+    half = np.array([camera.width, camera.height]) * 0.5
+    u = np.linspace(0, 2 * np.pi, 4096, endpoint=False)
+    out = []
+    for k, m in enumerate(models):
+        step = _profile(n, p.trans_mean * p.speed, p.burst_trans * p.speed, bursts, p.burst_frames, rng)
+        turn = np.radians(_profile(n, p.rot_mean_deg * p.speed, p.burst_rot_deg * p.speed, bursts,
+                                   p.burst_frames, rng))
+        step[0] = turn[0] = 0.0
+        # along the lane as far as the bounding disk stays inside the image (px), a little sway across it
+        sway = 0.1 * rho[k]
+        room = (half - np.abs(off[k] * e) - rho[k] - sway * np.abs(e)) / np.maximum(np.abs(d), 1e-9)
+        A = max(0.9 * float(room.min()), rho[k] * 0.2)
+        px = (off[k] * e + A * np.cos(u)[:, None] * d + sway * np.sin(2 * u + rng.uniform(0, 2 * np.pi))[:, None] * e)
+        path = np.c_[px * z[k] / f, np.full(len(u), z[k])]
+        start = (np.flatnonzero(lanes == k)[0] + rng.uniform(0, 0.5)) / K  # spread out, some moving towards each other
+        out.append(_poses(_rotations(rng, turn), _walk(path, step, rng, start), m.center))
+    return out
+
+
+def crossing_sequence(models, camera: Camera | None = None, n_frames: int = 150, seed: int = 0,
+                      params: MotionParams | None = None):
+    """Objects moving along :func:`crossing_trajectories` over a :class:`DriftingBackground`,
+    z-buffered together (:func:`~gotrack_cv.data.synthetic.composite`): (frames [n] BGR, poses per
+    object [(n, 4, 4)], visible (n, K): the share of each object's silhouette no other covers)."""
+    camera = camera or rbot_camera()
+    poses = crossing_trajectories(models, camera, n_frames, seed, params)
+    bg = DriftingBackground(camera.width, camera.height, seed)
+    renderers = [RaycastRenderer(m) for m in models]
+    frames, visible = [], []
+    for i in range(int(n_frames)):
+        img, vis = composite(renderers, camera, [P[i] for P in poses], bg.frame(i))
+        frames.append(img)
+        visible.append(vis)
+    return frames, poses, np.array(visible)
 
 
 def motion_stats(poses, center) -> dict:

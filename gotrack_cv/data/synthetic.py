@@ -170,6 +170,25 @@ VARIANTS = {
 }
 
 
+def composite(renderers, camera: Camera, poses, bg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Objects (one :class:`~gotrack_cv.core.render.RaycastRenderer` each) drawn at ``poses`` over
+    ``bg``, z-buffered (nearer surfaces cover the others), silhouettes softened a little as a real
+    camera's: (BGR image, (K,) visible share of each object's silhouette)."""
+    img, depth = bg.copy(), np.full(bg.shape[:2], np.inf)
+    owner = np.full(bg.shape[:2], -1)
+    area = np.zeros(len(renderers))
+    for k, (r, T) in enumerate(zip(renderers, poses)):
+        out = r.render(T, camera, roi=True)
+        front = out.mask & (out.depth < depth)
+        img[front], depth[front], owner[front] = out.bgr[front], out.depth[front], k
+        area[k] = out.mask.sum()
+    # the outlines: where an object meets the background or another object
+    edge = cv2.morphologyEx(owner.astype(np.float32), cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    img = np.where(edge[..., None], cv2.GaussianBlur(img, (3, 3), 0), img)
+    seen = np.bincount(owner[owner >= 0], minlength=len(renderers))
+    return img, seen / np.maximum(area, 1)
+
+
 def multi_object_sequence(models, camera: Camera, n_frames: int, offsets, seed: int = 0,
                           rot_speed_deg: float = 1.0):
     """Several objects moving side by side over one photo, z-buffered (they occlude each other):
@@ -182,14 +201,7 @@ def multi_object_sequence(models, camera: Camera, n_frames: int, offsets, seed: 
         P[:, :3, 3] += off
         poses.append(P)
     renderers = [RaycastRenderer(m) for m in models]
-    frames = []
-    for i in range(n_frames):
-        img, depth = bg.copy(), np.full(bg.shape[:2], np.inf)
-        for r, P in zip(renderers, poses):
-            out = r.render(P[i], camera, roi=True)
-            front = out.mask & (out.depth < depth)
-            img[front], depth[front] = out.bgr[front], out.depth[front]
-        frames.append(img)
+    frames = [composite(renderers, camera, [P[i] for P in poses], bg)[0] for i in range(n_frames)]
     return frames, poses
 
 

@@ -3,22 +3,133 @@
 
 Per frame the image is validated and converted to grey once; the tracked points of every object
 that was tracked in the previous frame move in one forward-backward Lucas-Kanade call over the
-union of their boxes (one image pyramid for all) when the objects are close together; each
-object's fit then drops its points hidden behind the others whose boxes overlap its own (their
-meshes ray-cast at their current poses), so a tracked object is not mistaken for another's
-background.  A lost object re-acquires on its own; it never stops the others.
+union of their boxes (one image pyramid for all) when the objects are close together.  The
+objects are then fitted front to back, each seeing where the nearer ones (at their new poses, or
+predicted ones for those not yet fitted) cover it, as ICG's occlusion masks: a :class:`Cover`
+drawn from their silhouette outlines (their sparse viewpoint models, no render).  Its tracked
+points, region-cue lines and edge samples hidden there sit out of the fit, of the colour
+statistics it learns and of the loss detector's checks, so an object passing behind another is
+neither pulled onto the other's outline nor declared lost for the part it cannot see.  An object
+hidden but for :data:`MIN_VISIBLE` of its contour is not fitted at all: it coasts (``ok`` False)
+until it comes out.  A lost object re-acquires on its own; it never stops the others.
 """
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
+import cv2
 import numpy as np
 
 from ..core.camera import Camera
 from ..core.errors import GoTrackError, InvalidTypeError
-from .f2f import Frame, lk_moves, object_roi
+from ..core.geometry import transform_points
 from ..core.model import ObjectModel
+from ..cues.edges import EdgeModality
+from ..cues.region import RegionModality
+from .f2f import Frame, lk_moves, object_roi
 from .track import TrackerGoTrack
+
+# a Cover grows the other objects' outlines by this many px: cue samples next to them see them too
+COVER_GROW_PX = 4
+# an object whose contour other objects hide but for this share is not fitted: it coasts (update) ...
+MIN_VISIBLE = 0.35
+# ... its centre moving on at its mean velocity over the frames with at least this share in view
+CLEAR_VISIBLE = 0.8
+
+
+class Cover:
+    """Where other objects hide one object in one frame: over the object's image ``box`` (x0, y0,
+    x1, y1), the distance from the camera centre of the nearest of ``outlines`` ((M, 2) pixels of
+    another object's silhouette outline in order, its centre's distance; :func:`_outline`), each
+    filled and grown by :data:`COVER_GROW_PX` px.  :meth:`hides` tells which image points of the
+    object lie behind one of them.  An occluder is taken at its centre's distance: objects do not
+    interpenetrate, so the one in front is nearer everywhere they overlap."""
+
+    def __init__(self, outlines, box):
+        x0, y0, x1, y1 = box
+        self.origin = np.array([x0, y0], np.float64)
+        self.depth = np.full((y1 - y0, x1 - x0), np.inf, np.float32)
+        for px, dist in outlines:
+            poly = [np.round(px - self.origin).astype(np.int32)]
+            m = np.zeros(self.depth.shape, np.uint8)
+            cv2.fillPoly(m, poly, 1)
+            cv2.polylines(m, poly, True, 1, thickness=2 * COVER_GROW_PX + 1)
+            self.depth[m > 0] = np.minimum(self.depth[m > 0], dist)
+
+    def hides(self, uv, dist) -> np.ndarray:
+        """(N,) bool: image points ``uv`` (N, 2) at distances ``dist`` (N,) from the camera centre
+        (model units) lie behind an occluder."""
+        ij = np.floor(np.asarray(uv, np.float64).reshape(-1, 2) - self.origin).astype(int)
+        H, W = self.depth.shape
+        inside = (ij >= 0).all(1) & (ij[:, 0] < W) & (ij[:, 1] < H)
+        out = np.zeros(len(ij), bool)
+        out[inside] = self.depth[ij[inside, 1], ij[inside, 0]] < np.asarray(dist)[inside]
+        return out
+
+
+def _outline(tracker: TrackerGoTrack, pose, camera: Camera):
+    """((M, 2) pixels of the object's silhouette outline at ``pose``, in order along it, from its
+    cues' sparse viewpoint model; the distance of its centre), or None without such a cue."""
+    cue = tracker.edges if tracker.edges is not None and tracker.edges.views is not None else tracker.region
+    if cue is None:
+        return None
+    views, c = cue.views, tracker.model.center
+    v = views.nearest(pose, c)
+    P = transform_points(pose, views.X[v][views.fg[v] > 0])
+    if len(P) < 3 or (P[:, 2] <= 0).any():
+        return None
+    return camera.project(P), float(np.linalg.norm(pose[:3, :3] @ c + pose[:3, 3]))
+
+
+class _CoveredRegion(RegionModality):
+    """The region cue without the correspondence lines another object hides anywhere from their
+    centre inwards over the band its colour statistics come from (``band_px`` crop px, or the
+    object's own extent): ``cover`` (a :class:`Cover` or None) is set by the MultiTracker."""
+
+    cover: Cover | None = None
+
+    def _lines_at(self, pose, crop):
+        ln = super()._lines_at(pose, crop)
+        if ln is None or self.cover is None:
+            return ln
+        dist = np.linalg.norm(transform_points(pose, ln.X), axis=1)
+        shares = np.linspace(0.0, 1.0, 3)[:, None, None]
+        probes = (ln.c[None] - shares * np.minimum(ln.fg, self.params.band_px)[None, :, None] * ln.n[None]).reshape(-1, 2)
+        hidden = self.cover.hides(ln.crop.crop_to_image(probes), np.tile(dist, len(shares))).reshape(len(shares), -1)
+        keep = ~hidden.any(0)
+        if keep.all():
+            return ln
+        if keep.sum() < 8:
+            return None
+        return replace(ln, X=ln.X[keep], c=ln.c[keep], n=ln.n[keep], fg=ln.fg[keep], bg=ln.bg[keep])
+
+
+class _CoveredEdges(EdgeModality):
+    """The edge cue without the contour samples whose search line (``search`` px either way at
+    scale 1) another object hides (``cover``, as :class:`_CoveredRegion`'s)."""
+
+    cover: Cover | None = None
+
+    def contour(self, pose):
+        X, N = super().contour(pose)
+        keep = self._seen(pose, X, N)
+        return (X, N) if keep is None else (X[keep], N[keep])
+
+    def visible_share(self, pose) -> float:
+        """Share of the contour samples at ``pose`` that no other object hides."""
+        keep = self._seen(pose, *super().contour(pose))
+        return 1.0 if keep is None or not len(keep) else float(keep.mean())
+
+    def _seen(self, pose, X, N):
+        if self.cover is None or not len(X):
+            return None
+        P, uv, n = self._project(pose, X, N)
+        dist = np.linalg.norm(P, axis=1)
+        keep = np.ones(len(X), bool)
+        for k in (-self.params.search, 0, self.params.search):
+            keep &= ~self.cover.hides(uv + k * n, dist)
+        return keep
 
 
 class MultiTracker:
@@ -36,6 +147,8 @@ class MultiTracker:
         self.params = params or TrackerGoTrack.Params()
         self.trackers: list[TrackerGoTrack] = []
         self._frame: Frame | None = None  # the last frame, shared by the objects tracked in it
+        self._clear: dict = {}   # index -> its centre in the last frame if it was in clear view there
+        self._drift: dict = {}   # index -> running mean of its centre's motion per frame in clear view
         self.total_ms = 0.0
         self.frames = 0
 
@@ -60,11 +173,21 @@ class MultiTracker:
         if not isinstance(model, ObjectModel):
             raise InvalidTypeError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
         tracker = TrackerGoTrack(model, self.camera, params or self.params, estimator=estimator)
+        # the object's cues learn to leave out what the other objects hide (a Cover per frame)
+        if tracker.region is not None:
+            tracker.region.__class__ = _CoveredRegion
+        if tracker.edges is not None and tracker.edges.views is not None:
+            tracker.edges.__class__ = _CoveredEdges
         fr = Frame(frame, self.camera, "frame")
         if self._frame is not None and np.array_equal(self._frame.grey, fr.grey):
             fr = self._frame  # same frame: the objects share its Lucas-Kanade call
-        # no point is seeded on this object where another one covers it
-        tracker.init(fr, pose, occluders=[t.occluder() for t in self.trackers if t.tracking])
+        # no point is seeded, no colour learned on this object where another one covers it
+        if np.size(pose) == 16:
+            others = self._occluders(model, np.asarray(pose, np.float64), {j: t.pose for j, t in enumerate(self.trackers)})
+            self._set_cover(tracker, others, np.asarray(pose, np.float64))
+        else:  # a box: the pose comes from the estimator, inside init
+            others = [(j, t.pose) for j, t in enumerate(self.trackers) if t.tracking]
+        tracker.init(fr, pose, occluders=self._scenes(others))
         self._frame = fr
         self.trackers.append(tracker)
         return len(self.trackers) - 1
@@ -77,16 +200,70 @@ class MultiTracker:
         t0 = time.perf_counter()
         fr = Frame(frame, self.camera, "frame")
         moves = self._shared_moves(fr)
-        out = []
-        for i, t in enumerate(self.trackers):
-            mine = object_roi(t.model, t.pose, self.camera, 2 * t.params.lk_window)
-            others = [o.occluder() for j, o in enumerate(self.trackers)
-                      if j != i and o.tracking and _overlap(mine, object_roi(o.model, o.pose, self.camera, 0))]
-            out.append(t.step(fr, others, moves.get(i)))
+        # front to back, each at its predicted pose: the nearer objects' new poses hide the farther ones
+        ahead = {i: t.predicted() if t.tracking else t.pose for i, t in enumerate(self.trackers)}
+        order = sorted(ahead, key=lambda i: (ahead[i] @ np.r_[self.trackers[i].model.center, 1.0])[2])
+        out = {}
+        for i in order:
+            t = self.trackers[i]
+            others = self._occluders(t.model, ahead[i], ahead, skip=i)
+            self._set_cover(t, others, ahead[i])
+            seen = t.edges.visible_share(ahead[i]) if t.tracking and isinstance(t.edges, _CoveredEdges) else 1.0
+            if t.tracking and seen < MIN_VISIBLE:
+                # too little of it to fit: its centre coasts on at the velocity it had in clear
+                # view, its orientation stays (turns estimated from single frames are too noisy to
+                # extrapolate, those of the partly covered frames before are wrong); its points,
+                # colour statistics and loss detector wait until it comes out
+                t.pose = t.pose.copy()
+                t.pose[:3, 3] += self._drift.get(i, 0.0)
+                out[i] = (False, t.pose.copy())
+                self._clear[i] = None
+            else:
+                out[i] = t.step(fr, self._scenes(others), moves.get(i))
+                c = t.pose[:3, :3] @ t.model.center + t.pose[:3, 3]
+                clear = t.tracking and seen >= CLEAR_VISIBLE
+                if clear and self._clear.get(i) is not None:
+                    d = c - self._clear[i]
+                    self._drift[i] = d if i not in self._drift else 0.7 * self._drift[i] + 0.3 * d
+                elif not t.tracking:
+                    self._drift.pop(i, None)
+                self._clear[i] = c if clear else None
+            ahead[i] = t.pose
         self._frame = fr
         self.total_ms += (time.perf_counter() - t0) * 1e3
         self.frames += 1
+        return [out[i] for i in range(len(self.trackers))]
+
+    def _occluders(self, model: ObjectModel, pose, poses: dict, skip: int | None = None) -> list:
+        """(index, pose) of the tracked objects (but ``skip``) at ``poses`` that may hide ``model``
+        at ``pose``: their boxes overlap its own and their bounding spheres reach nearer to the
+        camera than its own does."""
+        mine = object_roi(model, pose, self.camera, 2 * self.params.lk_window)
+        far = np.linalg.norm(pose[:3, :3] @ model.center + pose[:3, 3]) + model.radius
+        out = []
+        for j, o in enumerate(self.trackers):
+            P = poses.get(j)
+            if j == skip or not o.tracking or P is None:
+                continue
+            if np.linalg.norm(P[:3, :3] @ o.model.center + P[:3, 3]) - o.model.radius >= far:
+                continue  # wholly behind it
+            if _overlap(mine, object_roi(o.model, P, self.camera, 0)):
+                out.append((j, P))
         return out
+
+    def _scenes(self, others: list) -> list:
+        """(ray-casting scene, pose) of the objects ``others`` ((index, pose) pairs), for the occlusion tests of points."""
+        return [(self.trackers[j].occluder()[0], P) for j, P in others]
+
+    def _set_cover(self, t: TrackerGoTrack, others: list, pose) -> None:
+        """Give ``t``'s cues the :class:`Cover` of the objects ``others`` (indices, at ``poses``)
+        over its box at ``pose`` (None: nothing covers it)."""
+        box = object_roi(t.model, pose, self.camera, 2 * COVER_GROW_PX) if others else None
+        outlines = [o for o in (_outline(self.trackers[j], P, self.camera) for j, P in others) if o is not None]
+        cover = Cover(outlines, box) if box is not None and outlines else None
+        for cue in (t.region, t.edges):
+            if isinstance(cue, (_CoveredRegion, _CoveredEdges)):
+                cue.cover = cover
 
     def _shared_moves(self, fr: Frame) -> dict:
         """index -> (moved, good) for the Lucas-Kanade objects tracked in the previous frame: one
