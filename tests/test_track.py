@@ -296,3 +296,18 @@ def test_reacquisition_recovers_during_fast_motion(box, camera, burst):
             assert not ok and tr.last_event == "lost"
     assert tr.stats.reacquisitions >= 1
     assert all(ok and s for ok, s in out[-12:])  # found again within a few frames, and says so
+
+
+def test_region_cue_leads_where_the_points_lack_texture(box, camera, sequence):
+    """Lucas-Kanade points on weak texture slide (smooth vertex colours, blur): there the region
+    cue's weight in the joint fit grows to ``region_boost``; on a well textured object the points
+    lead (factor ~1), and ``region_boost=1`` switches it off."""
+    tr = g.TrackerGoTrack.create(box, camera)
+    tr.init(sequence[0].bgr, sequence[0].pose)
+    x = tr.tracked_pixels
+    sharp = g.tracking.f2f.Frame(sequence[0].bgr, camera)
+    smooth = g.tracking.f2f.Frame(cv2.GaussianBlur(sequence[0].bgr, (0, 0), 4), camera)
+    assert tr._region_boost(sharp, x) < 1.5
+    assert tr._region_boost(smooth, x) == pytest.approx(tr.params.region_boost)
+    off = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(region_boost=1.0))
+    assert off._region_boost(smooth, x) == 1.0

@@ -80,7 +80,8 @@ class FrameStep:
         # points first (they carry the motion), then the edges join from there: an edge search
         # started at the previous pose would latch on to whatever edge lies nearest
         pose = fit(points, pred, self.model.center, self.model.diameter, p.fit).pose if with_points else pred
-        pose = self._joint(frame, points + edges, pose)
+        boost = self._region_boost(frame, moved[use] if with_points else moved[:0])
+        pose = self._joint(frame, points + edges, pose, boost)
         inl = mod.errors(pose) < p.threshold if mod is not None else np.zeros(0, bool)
         t3 = time.perf_counter()
         st.add("f2f_flow", (t1 - t0) * 1e3)
@@ -122,17 +123,57 @@ class FrameStep:
             if self.region is not None:
                 self.region.learn(frame, self.pose, p.region_rate)
 
-    def _joint(self, frame: Frame, mods: list, pose) -> np.ndarray:
+    def _region_boost(self, frame: Frame, x: np.ndarray) -> float:
+        """Factor (1 .. ``region_boost``) on the region cue's weight in this frame's joint fit, from
+        the texture under the tracked points at pixels ``x``: the image's corner strength there, the
+        smallest eigenvalue of the gradients' structure tensor over the Lucas-Kanade window
+        (Shi-Tomasi; Lucas-Kanade's position variance grows as its inverse).  Each point counts
+        ``sqrt(lambda / point_texture)`` capped at 1; the factor is one over their mean.  Points on
+        weak texture (smooth vertex colours, blur) slide, so the contour's colour statistics must
+        hold the pose; on a well textured object the points lead as before.  No points: the
+        full factor."""
+        p = self.params
+        if p.point_texture <= 0 or p.region_boost <= 1:
+            return 1.0
+        if not len(x):
+            return float(p.region_boost)
+        tex = float(self._texture(frame, x).mean())
+        return float(np.clip(1.0 / max(tex, 1e-9), 1.0, p.region_boost))
+
+    def _texture(self, frame: Frame, x: np.ndarray) -> np.ndarray:
+        """(N,) ``min(sqrt(lambda / point_texture), 1)`` at pixels ``x`` (:meth:`_region_boost`)."""
+        ref = self.params.point_texture
+        g, b = frame.grey, self.params.lk_window
+        h, w = g.shape[:2]
+        x0, y0 = np.maximum(np.floor(x.min(0)).astype(int) - b, 0)
+        x1, y1 = np.minimum(np.ceil(x.max(0)).astype(int) + b + 1, [w, h])
+        if x1 <= x0 or y1 <= y0:
+            return np.ones(len(x))
+        lam = cv2.cornerMinEigenVal(g[y0:y1, x0:x1], b, ksize=3)
+        u = np.clip(np.rint(x).astype(int) - [x0, y0], 0, [x1 - x0 - 1, y1 - y0 - 1])
+        return np.minimum(np.sqrt(np.maximum(lam[u[:, 1], u[:, 0]], 0.0) / ref), 1.0)
+
+    def _joint(self, frame: Frame, mods: list, pose, boost: float = 1.0) -> np.ndarray:
         """The joint fit from the points' ``pose``: one step per region scale, coarse to fine, on
-        ``mods`` (the points and edges) plus the region cue, then up to ``extra_iterations`` fine
-        steps while a step still moves more than ``extra_step_deg`` / ``extra_step``; without the
-        region cue ``edge_iterations`` steps on ``mods`` when the edges are among them."""
+        ``mods`` (the points and edges) plus the region cue (its weight times ``boost``), then up
+        to ``extra_iterations`` fine steps while a step still moves more than ``extra_step_deg`` /
+        ``extra_step``; without the region cue ``edge_iterations`` steps on ``mods`` when the edges
+        are among them."""
         p, c, d = self.params, self.model.center, self.model.diameter
         one = replace(p.fit, iterations=1, final_cost=False)
         if self.region is None:
             if len(mods) > 1 and p.edge_iterations > 0:  # no closing cost: one edge search less per frame
                 pose = fit(mods, pose, c, d, replace(one, iterations=p.edge_iterations)).pose
             return pose
+        self.region.weight = p.region_weight * boost
+        try:
+            return self._joint_steps(frame, mods, pose)
+        finally:
+            self.region.weight = p.region_weight
+
+    def _joint_steps(self, frame: Frame, mods: list, pose) -> np.ndarray:
+        p, c, d = self.params, self.model.center, self.model.diameter
+        one = replace(p.fit, iterations=1, final_cost=False)
         scales = list(p.region_scales) + [p.region_scales[-1]] * p.extra_iterations
         for k, s in enumerate(scales):
             cues = mods + ([self.region] if self.region.prepare(frame, pose, s) else [])

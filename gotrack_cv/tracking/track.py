@@ -141,6 +141,8 @@ class TrackerGoTrack(FrameStep, Recovery):
         region_params: RegionParams = field(default_factory=lambda: RegionParams(view_distance=10.0, reuse_crop=True))  # its settings (views from 10 radii as the edge cue's; one crop per frame)
         region_scales: tuple = (4, 2, 1)  # its segment lengths (crop px), coarse to fine, one joint step each
         region_weight: float = 1.0   # weight of the region cue against the points
+        region_boost: float = 5.0    # ... times up to this when the points' texture is weak (1: off; tracking/step.py _region_boost)
+        point_texture: float = 2e-3  # corner strength (cv2.cornerMinEigenVal over lk_window) at which a point counts as textured
         region_rate: float = 0.2     # learning rate of its colour statistics on each ok frame (ICG's)
         predict: float = 1.0         # constant-velocity motion prediction: share of the last frame's motion (0: off)
         extra_iterations: int = 2    # at most this many extra fine joint steps, while a step still moves ...
