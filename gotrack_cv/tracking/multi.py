@@ -60,12 +60,11 @@ class Cover:
     def hides(self, uv, dist) -> np.ndarray:
         """(N,) bool: image points ``uv`` (N, 2) at distances ``dist`` (N,) from the camera centre
         (model units) lie behind an occluder."""
-        ij = np.floor(np.asarray(uv, np.float64).reshape(-1, 2) - self.origin).astype(int)
+        uv = np.asarray(uv).reshape(-1, 2)
+        x, y = np.floor(uv[:, 0] - self.origin[0]).astype(np.intp), np.floor(uv[:, 1] - self.origin[1]).astype(np.intp)
         H, W = self.depth.shape
-        inside = (ij >= 0).all(1) & (ij[:, 0] < W) & (ij[:, 1] < H)
-        out = np.zeros(len(ij), bool)
-        out[inside] = self.depth[ij[inside, 1], ij[inside, 0]] < np.asarray(dist)[inside]
-        return out
+        inside = (x >= 0) & (y >= 0) & (x < W) & (y < H)
+        return inside & (self.depth[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)] < dist)
 
 
 def _outline(tracker: TrackerGoTrack, pose, camera: Camera):
@@ -83,8 +82,8 @@ def _outline(tracker: TrackerGoTrack, pose, camera: Camera):
 
 
 class _CoveredRegion(RegionModality):
-    """The region cue without the correspondence lines another object hides anywhere from their
-    centre inwards over the band its colour statistics come from (``band_px`` crop px, or the
+    """The region cue without the correspondence lines another object hides at their centre or at
+    the inner end of the band its colour statistics come from (``band_px`` crop px in, or the
     object's own extent): ``cover`` (a :class:`Cover` or None) is set by the MultiTracker."""
 
     cover: Cover | None = None
@@ -94,7 +93,7 @@ class _CoveredRegion(RegionModality):
         if ln is None or self.cover is None:
             return ln
         dist = np.linalg.norm(transform_points(pose, ln.X), axis=1)
-        shares = np.linspace(0.0, 1.0, 3)[:, None, None]
+        shares = np.array([0.0, 1.0])[:, None, None]
         probes = (ln.c[None] - shares * np.minimum(ln.fg, self.params.band_px)[None, :, None] * ln.n[None]).reshape(-1, 2)
         hidden = self.cover.hides(ln.crop.crop_to_image(probes), np.tile(dist, len(shares))).reshape(len(shares), -1)
         keep = ~hidden.any(0)
