@@ -165,24 +165,19 @@ class FrameStep:
             if len(mods) > 1 and p.edge_iterations > 0:  # no closing cost: one edge search less per frame
                 pose = fit(mods, pose, c, d, replace(one, iterations=p.edge_iterations)).pose
             return pose
+        scales = list(p.region_scales) + [p.region_scales[-1]] * p.extra_iterations
         self.region.weight = p.region_weight * boost
         try:
-            return self._joint_steps(frame, mods, pose)
+            for k, s in enumerate(scales):
+                cues = mods + ([self.region] if self.region.prepare(frame, pose, s) else [])
+                new = fit(cues, pose, c, d, one).pose
+                moved = (rotation_error_deg(new, pose) > p.extra_step_deg
+                         or np.linalg.norm(new[:3, 3] - pose[:3, 3]) > p.extra_step * d)
+                pose = new
+                if k >= len(p.region_scales) - 1 and not moved:
+                    break
         finally:
-            self.region.weight = p.region_weight
-
-    def _joint_steps(self, frame: Frame, mods: list, pose) -> np.ndarray:
-        p, c, d = self.params, self.model.center, self.model.diameter
-        one = replace(p.fit, iterations=1, final_cost=False)
-        scales = list(p.region_scales) + [p.region_scales[-1]] * p.extra_iterations
-        for k, s in enumerate(scales):
-            cues = mods + ([self.region] if self.region.prepare(frame, pose, s) else [])
-            new = fit(cues, pose, c, d, one).pose
-            moved = (rotation_error_deg(new, pose) > p.extra_step_deg
-                     or np.linalg.norm(new[:3, 3] - pose[:3, 3]) > p.extra_step * d)
-            pose = new
-            if k >= len(p.region_scales) - 1 and not moved:
-                break
+            self.region.weight = p.region_weight  # re-acquisition fits the region cue alone at its own weight
         return pose
 
     def _reanchor(self, pose):
