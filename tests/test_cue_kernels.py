@@ -6,29 +6,20 @@ import numpy as np
 import pytest
 
 from gotrack_cv.core.camera import Camera
-from gotrack_cv.core.geometry import look_at_pose, perturb_pose
+from gotrack_cv.core.geometry import perturb_pose
 from gotrack_cv.core.imgops import sample_bilinear
-from gotrack_cv.core.model import ObjectModel
-from gotrack_cv.core.render import RaycastRenderer
 from gotrack_cv.cues.base import Frame
 from gotrack_cv.cues.edges import EdgeModality, EdgeParams
 from gotrack_cv.cues.region import RegionModality, RegionParams
-from gotrack_cv.data import images, meshes
+from scenes import orange_box
 
 CAM = Camera([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], 640, 480)
 
 
 @pytest.fixture(scope="module")
 def scene():
-    box = meshes.textured_box(size=(100.0, 60.0, 40.0), texture_size=64)
-    orange = ObjectModel(box.vertices, box.faces, np.tile([[0.95, 0.55, 0.1]], (len(box.vertices), 1)))
-    pose = look_at_pose([160.0, -220.0, 300.0])
-    pose[:3, 3] += [15.0, 10.0, 60.0]
-    r = RaycastRenderer(orange).render(pose, CAM)
-    img = images.background(640, 480, seed=3).copy()
-    img[r.mask] = r.bgr[r.mask]
-    img = cv2.GaussianBlur(img, (3, 3), 0)
-    return orange, img, pose
+    _, orange, img, pose = orange_box(CAM)
+    return orange, cv2.GaussianBlur(img, (3, 3), 0), pose
 
 
 def _sample(img, c, n, offsets):

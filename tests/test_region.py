@@ -5,14 +5,15 @@ import numpy as np
 import pytest
 
 from gotrack_cv.core.camera import Camera
-from gotrack_cv.data import images, meshes
+from gotrack_cv.data import meshes
 from gotrack_cv.core.errors import InvalidInputError
-from gotrack_cv.core.geometry import look_at_pose, perturb_pose
+from gotrack_cv.core.geometry import perturb_pose
 from gotrack_cv.app.metrics import add
 from gotrack_cv.core.model import ObjectModel
 from gotrack_cv.cues.region import RegionModality, RegionParams
 from gotrack_cv.fit.joint import fit_region
 from gotrack_cv.core.render import RaycastRenderer
+from scenes import orange_box
 
 CAM = Camera([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], 640, 480)
 FAST = RegionParams(viewpoints=300)  # a coarser sparse viewpoint model keeps the tests quick
@@ -20,15 +21,9 @@ FAST = RegionParams(viewpoints=300)  # a coarser sparse viewpoint model keeps th
 
 @pytest.fixture(scope="module")
 def scene():
-    box = meshes.textured_box(size=(100.0, 60.0, 40.0), texture_size=64)
+    box, _, img, pose = orange_box(CAM)
     with pytest.warns(UserWarning, match="no vertex colours"):
         grey = ObjectModel(box.vertices, box.faces)  # the CAD model: no colour
-    orange = ObjectModel(box.vertices, box.faces, np.tile([[0.95, 0.55, 0.1]], (len(box.vertices), 1)))
-    pose = look_at_pose([160.0, -220.0, 300.0])
-    pose[:3, 3] += [15.0, 10.0, 60.0]
-    r = RaycastRenderer(orange).render(pose, CAM)
-    img = images.background(640, 480, seed=3).copy()
-    img[r.mask] = r.bgr[r.mask]
     return grey, img, pose
 
 
