@@ -111,19 +111,27 @@ class GapRenderer:
                     break
         return img
 
-    def frame(self, pose, bg: np.ndarray, index: int = 0) -> Frame:
+    def frame(self, pose, bg: np.ndarray, index: int = 0, occluder=None) -> Frame:
+        """The object at ``pose`` over ``bg`` with the gap's effects; ``occluder``: a callable
+        ``(image, mask) -> (image, visible mask)`` drawing something in front of the object (as
+        :meth:`gotrack_cv.data.synthetic.SceneRenderer.frame` takes), before the camera effects."""
         obj, r = self._object(0, pose)
         ys, xs = np.nonzero(r.mask)
         box = (xs.min(), ys.min(), xs.max(), ys.max()) if len(xs) else (0, 0, 0, 0)
         img = self._clutter(bg.astype(np.float32), box)
         img = np.where(r.mask[..., None], obj, img)
+        visible = r.mask.copy()
+        if occluder is not None:
+            drawn, visible = occluder(np.clip(img, 0, 255).astype(np.uint8), visible)
+            img = drawn.astype(np.float32)
         img *= self.rng.uniform(1 - self.gap.white_balance, 1 + self.gap.white_balance, 3)[None, None]
         if self.gap.blur > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.gap.blur)
         if self.gap.noise > 0:
             img = img + self.rng.normal(0, self.gap.noise, img.shape)
         out = np.clip(img, 0, 255).astype(np.uint8)
-        return Frame(out, np.asarray(pose, np.float64), r.mask, r.mask.copy(), r.depth, 1.0, index)
+        return Frame(out, np.asarray(pose, np.float64), r.mask, visible, r.depth,
+                     float(visible.sum() / max(r.mask.sum(), 1)), index)
 
 
 def make_gap_samples(model, camera: Camera | None = None, n: int = 20, seed: int = 0, gap: Gap | None = None,

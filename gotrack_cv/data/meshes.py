@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from ..core.model import ObjectModel
-from .images import photo, procedural_texture
+from .images import PHOTOS, photo, procedural_texture
 
 
 def _grid(nu: int, nv: int):
@@ -22,14 +22,15 @@ def _grid(nu: int, nv: int):
 
 
 def textured_box(size=(100.0, 70.0, 50.0), seed: int = 0, subdivisions: int = 1, texture_size: int = 768,
-                 name: str = "box") -> ObjectModel:
+                 name: str = "box", texture: np.ndarray | None = None) -> ObjectModel:
     """Box centred at the origin with a different texture on each face (a 3x2 atlas).
 
     Faces are split into ``subdivisions`` x ``subdivisions`` quads.  The texture mixes a real
-    photo (scikit-image samples) and procedural patterns, so every face is distinct.
+    photo (scikit-image samples) and procedural patterns, so every face is distinct; ``texture``:
+    an atlas of one's own (3 faces across, 2 down, as :func:`printed_carton` draws).
     """
     sx, sy, sz = (np.asarray(size, np.float64) / 2.0)
-    tex = procedural_texture(texture_size, seed=seed, photo_share=0.5)
+    tex = procedural_texture(texture_size, seed=seed, photo_share=0.5) if texture is None else texture
     # (origin, axis_u, axis_v) of each face, outward normal = u x v
     faces = [((sx, -sy, -sz), (0, 2 * sy, 0), (0, 0, 2 * sz)), ((-sx, sy, -sz), (0, -2 * sy, 0), (0, 0, 2 * sz)),
              ((sx, sy, -sz), (-2 * sx, 0, 0), (0, 0, 2 * sz)), ((-sx, -sy, -sz), (2 * sx, 0, 0), (0, 0, 2 * sz)),
@@ -45,6 +46,33 @@ def textured_box(size=(100.0, 70.0, 50.0), seed: int = 0, subdivisions: int = 1,
         UV.append(atlas[g_tri])
     return ObjectModel(np.concatenate(V), np.concatenate(F), triangle_uvs=np.concatenate(UV).astype(np.float32),
                        texture=tex, name=name)
+
+
+def printed_carton(size=(180.0, 120.0, 60.0), seed: int = 0, name: str = "carton") -> ObjectModel:
+    """A carton printed like retail packaging: on each face a brand colour, a product photo
+    (scikit-image samples), contrasting bands and printed words, laid out at random per seed; the
+    same box geometry as :func:`textured_box`."""
+    rng = np.random.default_rng(seed)
+    cell = 256
+    atlas = np.zeros((2 * cell, 3 * cell, 3), np.uint8)
+    brand = rng.uniform(30, 235, 3)
+    words = ("FRESH", "ORIGINAL", "NET WT 500g", "NEW", "CRUNCHY", "BIO", "Family size", "No. 1")
+    for k in range(6):
+        face = np.empty((cell, cell, 3), np.uint8)
+        face[:] = np.clip(brand * rng.uniform(0.85, 1.15, 3), 0, 255)
+        y0 = int(rng.uniform(0.05, 0.4) * cell)
+        face[y0:y0 + int(rng.uniform(0.06, 0.15) * cell)] = np.clip(255 - brand, 0, 255)
+        img = photo(PHOTOS[int(rng.integers(len(PHOTOS)))])
+        w = int(rng.uniform(0.35, 0.65) * cell)
+        h = int(w * rng.uniform(0.6, 1.0))
+        x, y = int(rng.uniform(0.05, 0.95 - w / cell) * cell), int(rng.uniform(0.4, 0.95 - h / cell) * cell)
+        face[y:y + h, x:x + w] = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        for j in range(int(rng.integers(1, 3))):
+            colour = tuple(int(c) for c in (255 - brand) * rng.uniform(0.6, 1.0, 3))
+            cv2.putText(face, words[int(rng.integers(len(words)))], (int(0.06 * cell), int((0.16 + 0.16 * j) * cell)),
+                        cv2.FONT_HERSHEY_DUPLEX, rng.uniform(0.6, 1.0), colour, 2, cv2.LINE_AA)
+        atlas[(k // 3) * cell:(k // 3 + 1) * cell, (k % 3) * cell:(k % 3 + 1) * cell] = face
+    return textured_box(size, seed, name=name, texture=atlas)
 
 
 def textured_blob(radius: float = 50.0, triangles: int = 20000, seed: int = 0, bumpiness: float = 0.25,
