@@ -73,44 +73,79 @@ class Recovery:
         self.score = self.loss.score(self.health)
         self.ok = self.score >= self.params.loss.threshold
 
-    def _region_reacquire(self, frame: Frame) -> bool:
-        """A region-cue fit (wide basin, coarse to fine, ICG's step damping) with the statistics
-        learned while tracking, from the last estimate and the last good pose in turn (one per lost
-        update); restarts there when the loss detector calls the result ok.  Skipped where the
-        object's colours are absent around the start (a covered camera: the time goes to the
-        registration steps)."""
+    def _region_fit(self, frame: Frame, T):
+        """The region cue's wide-basin fit (coarse to fine, ICG's step damping) from ``T`` with the
+        statistics learned while tracking: (pose, loss-detector score, :class:`Health`) there, or
+        None where the object's colours are absent around ``T`` (a covered camera: the time goes
+        to the other searches) or the fit leaves the view."""
         p = self.params
-        self._lost_updates += 1
-        T = self.last_good if self._lost_updates % 2 == 0 else self._estimate
         if self.region.score(frame, T) < p.reacquire_min_region:
-            return False
+            return None
         fp = replace(p.fit, iterations=2, final_cost=False, step_rot=p.region_params.step_rot,
                      step_trans=p.region_params.step_trans)
         for s in p.reacquire_scales:
             if not self.region.prepare(frame, T, s):
-                return False
+                return None
             T = fit([self.region], T, self.model.center, self.model.diameter, fp).pose
         if not self.model.in_view(T, self.camera):
-            return False
+            return None
         h = self._health_at(frame, T, 1.0)
         h.drop = 0.0 if self.loss.level is None else max(self.loss.level - h.region, 0.0)
-        score = self.loss.score(h)
-        if score < p.loss.threshold:
-            if self._lost_updates % 2:
-                self._estimate = T  # the next try from here goes on where this one stopped
-            return False
+        return T, self.loss.score(h), h
+
+    def _accept(self, frame: Frame, T, score: float, h) -> None:
+        """Restart tracking at a re-acquired ``T`` (colour statistics and the separation level kept)."""
         level = self.loss.level
         self.stats.reacquisitions += 1
         self._restart(frame, T, learn=False)
         self.loss.level = level if level is not None else self.loss.level
         self.score, self.health = score, h
+
+    def _region_reacquire(self, frame: Frame) -> bool:
+        """A region-cue fit (:meth:`_region_fit`) from the last estimate and the last good pose in
+        turn (one per lost update); restarts there when the loss detector calls the result ok."""
+        p = self.params
+        self._lost_updates += 1
+        T = self.last_good if self._lost_updates % 2 == 0 else self._estimate
+        got = self._region_fit(frame, T)
+        if got is None:
+            return False
+        T, score, h = got
+        if score < p.loss.threshold:
+            if self._lost_updates % 2:
+                self._estimate = T  # the next try from here goes on where this one stopped
+            return False
+        self._accept(frame, T, score, h)
         return True
+
+    def _search_image(self, frame: Frame, t0: float) -> bool:
+        """From the ``search.after``-th lost update on: region-cue fits from the whole-image
+        search's hypotheses (:class:`~gotrack_cv.tracking.search.GlobalSearch`) while the update
+        stays within ``budget_ms``; restarts at the first the loss detector calls ok."""
+        p = self.params
+        if self._lost_updates <= p.search.after:
+            return False
+        while (time.perf_counter() - t0) * 1e3 + 1.25 * self._search_ms <= p.budget_ms:
+            ts = time.perf_counter()
+            H = self.search.next(frame.bgr, self.region, self.last_good, self.model.center, self.model.radius,
+                                 self.camera)
+            if H is None:
+                return False
+            own = Frame(frame.image, self.camera)  # the region cue's crop is made at this hypothesis
+            got = self._region_fit(own, H)
+            ms = (time.perf_counter() - ts) * 1e3
+            self._search_ms = ms if not self._search_ms else 0.5 * (self._search_ms + ms)
+            if got is not None and got[1] >= p.loss.threshold:
+                self._accept(own, *got)
+                return True
+        self._search_ms *= 0.9  # as the registration steps' estimate (_reacquire)
+        return False
 
     def _reacquire(self, frame: Frame, t0: float):
         """The region cue's fit from the last poses, Lucas-Kanade from the last good frame, then
         registration steps on the hypothesis queue while the update stays within ``budget_ms``."""
         p, tr = self.params, self.tracks
-        if self.region is not None and self._region_reacquire(frame):
+        if self.region is not None and (self._region_reacquire(frame) or self._search_image(frame, t0)):
             return
         need = max(p.min_points, int(0.3 * len(tr)))
         if len(tr) >= need:

@@ -37,6 +37,7 @@ from ..core.camera import Camera, as_bgr
 from ..core.errors import GoTrackError, InvalidInputError
 from .health import Health, LossDetector, LossParams
 from .reacquire import Recovery
+from .search import GlobalSearch, SearchParams
 from .step import FrameStep
 from .f2f import Frame, PointTracks, object_roi, seed_tracks
 from ..core.flow import available_flows, create_flow
@@ -157,6 +158,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         registration_iterations: int = 2  # refinement iterations per frame in mode "refine"
         budget_ms: float = 30.0      # time budget of an update while lost (re-acquisition is spread over frames)
         hypotheses_deg: float = 20.0  # re-acquisition also tries the last pose rotated by this about each axis
+        search: SearchParams = field(default_factory=SearchParams)  # whole-image search for a lost object (with the region cue)
         seed: int = 0                # random seed (RANSAC)
 
     def __init__(self, model: ObjectModel, camera: Camera, params: "TrackerGoTrack.Params | None" = None,
@@ -185,6 +187,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         if self.region is not None:
             self.region.weight = p.region_weight
         self.loss = LossDetector(p.loss)
+        self.search = GlobalSearch(p.search)
         self.health = Health()  # what the fit saw at the last tracked pose
         self.rng = np.random.default_rng(p.seed)
         # what init(frame, box) hands the box to: an object with estimate(image, box) -> result with
@@ -270,7 +273,7 @@ class TrackerGoTrack(FrameStep, Recovery):
             self.model.check_units(T, self.camera)
         self._initialized = True
         self._queue = []
-        self._step_ms = 0.0
+        self._step_ms = self._search_ms = 0.0
         frame = prepared or self._frame(img)
         best, best_q = self._init_registration(frame, T)
         registered = best is not None
@@ -355,6 +358,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         self._velocity = None  # last frame's motion (4x4, camera frame), for the prediction
         self._mono = frame.image.ndim == 2  # grey frames: the colour statistics are grey ones
         self._lost_updates = 0
+        self.search.reset()
         if self.region is not None and learn:
             self.region.start(frame, pose)
         self.health = self._health_at(frame, pose) if self.region is not None else Health()

@@ -1,0 +1,105 @@
+"""Where a lost object can be: the whole-image search of :class:`~gotrack_cv.tracking.track.TrackerGoTrack`
+(docs/METHOD.md, section Tracking).
+
+While the object is tracked, the region cue learns what its colours look like in this video (its
+foreground and background histograms).  Once it is lost and not found near its last poses (it moved
+while covered, or left the image and came back elsewhere), :class:`GlobalSearch` back-projects the
+foreground histogram onto a reduced copy of the frame, averages that map over disks of the object's
+last projected size and takes the strongest separated peaks as candidate places.  Each candidate
+gives pose hypotheses: the object's centre on the ray through the peak at its last distance, with
+the last good rotation and that rotation turned by ``hypotheses_deg`` about each camera axis.  The
+tracker fits each hypothesis with the region cue (its wide-basin schedule) and accepts one only when
+its loss detector calls the result ok, so a search that finds a look-alike stays lost.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..core.camera import Camera
+from ..core.geometry import rotated_about_center
+from ..cues.region import RegionModality
+
+
+@dataclass
+class SearchParams:
+    """Settings of :class:`GlobalSearch` (one line per field)."""
+
+    after: int = 2               # lost updates near the last poses before the whole image is searched
+    radius_px: float = 6.0       # the frame is reduced so that the object's last radius spans this many px
+    candidates: int = 3          # separated peaks of the foreground map kept per frame
+    min_foreground: float = 0.35  # a peak's mean foreground probability over the object's disk, at least
+    hypotheses_deg: float = 30.0  # each candidate also with the last rotation turned by this about each axis (0: last only)
+
+
+class GlobalSearch:
+    """Candidate places of a lost object in a frame, and the pose hypotheses they give, one per call
+    of :meth:`next` (a round robin over candidates and rotations, so that the work spreads over
+    lost updates)."""
+
+    def __init__(self, params: SearchParams | None = None):
+        self.params = params or SearchParams()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the hypotheses in turn (the object was found, or tracking restarted)."""
+        self._turn = 0
+
+    def foreground(self, bgr: np.ndarray, region: RegionModality, scale: float) -> np.ndarray:
+        """Foreground probability of every pixel of ``bgr`` reduced by ``scale``, from the region
+        cue's learned histograms; a colour the object never showed reads ~0 (a uniform background
+        prior instead of the learned background's absence)."""
+        small = cv2.resize(bgr, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        hf, hb = region.hist_f, region.hist_b
+        lut = (hf / (hf + hb + 1.0 / len(hf))).astype(np.float32)
+        return lut[RegionModality._bins(small)]
+
+    def candidates(self, bgr: np.ndarray, region: RegionModality, radius_px: float) -> list[tuple[float, float, float]]:
+        """Up to ``candidates`` (x, y, mean foreground) in full-image pixels: peaks of the foreground
+        map averaged over a disk of the object's projected radius ``radius_px``, at least one radius
+        apart, strongest first."""
+        p = self.params
+        if region.hist_f is None or radius_px <= 0:
+            return []
+        scale = float(np.clip(p.radius_px / radius_px, 0.05, 1.0))
+        fg = self.foreground(bgr, region, scale)
+        r = max(int(round(radius_px * scale)), 1)
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)).astype(np.float32)
+        mean = cv2.filter2D(fg, -1, disk / disk.sum(), borderType=cv2.BORDER_CONSTANT)
+        peaks = (mean >= cv2.dilate(mean, disk.astype(np.uint8))) & (mean >= p.min_foreground)
+        ys, xs = np.nonzero(peaks)
+        order = np.argsort(-mean[ys, xs])
+        out: list[tuple[float, float, float]] = []
+        for i in order:
+            x, y = (xs[i] + 0.5) / scale - 0.5, (ys[i] + 0.5) / scale - 0.5
+            if all((x - a) ** 2 + (y - b) ** 2 > radius_px ** 2 for a, b, _ in out):
+                out.append((float(x), float(y), float(mean[ys[i], xs[i]])))
+            if len(out) >= p.candidates:
+                break
+        return out
+
+    def hypotheses(self, last_good: np.ndarray, center: np.ndarray, camera: Camera, at) -> list[np.ndarray]:
+        """Poses with the model's ``center`` on the ray through pixel ``at`` at its distance in
+        ``last_good``: the last good rotation, then turned by ``hypotheses_deg`` about each axis."""
+        c = last_good[:3, :3] @ center + last_good[:3, 3]
+        ray = np.linalg.solve(camera.K, np.array([at[0], at[1], 1.0]))
+        T = last_good.copy()
+        T[:3, 3] += ray * (c[2] / ray[2]) - c
+        return [T] + rotated_about_center(T, center, self.params.hypotheses_deg)
+
+    def next(self, bgr, region: RegionModality, last_good, center, radius: float, camera: Camera):
+        """The next pose hypothesis for this frame, or None when the frame shows no candidate."""
+        c = last_good[:3, :3] @ center + last_good[:3, 3]
+        if c[2] <= 0:
+            return None
+        found = self.candidates(bgr, region, radius * camera.K[0, 0] / c[2])
+        if not found:
+            return None
+        per = 1 + (6 if self.params.hypotheses_deg > 0 else 0)
+        k = self._turn % (len(found) * per)
+        self._turn += 1
+        # rotations of the strongest candidate first, then of the next one, ...
+        x, y, _ = found[k // per]
+        return self.hypotheses(last_good, center, camera, (x, y))[k % per]
