@@ -64,8 +64,8 @@ def printed_carton(size=(180.0, 120.0, 60.0), seed: int = 0, name: str = "carton
         face[y0:y0 + int(rng.uniform(0.06, 0.15) * cell)] = np.clip(255 - brand, 0, 255)
         img = photo(PHOTOS[int(rng.integers(len(PHOTOS)))])
         w = int(rng.uniform(0.35, 0.65) * cell)
-        h = int(w * rng.uniform(0.6, 1.0))
-        x, y = int(rng.uniform(0.05, 0.95 - w / cell) * cell), int(rng.uniform(0.4, 0.95 - h / cell) * cell)
+        h = int(min(w * rng.uniform(0.6, 1.0), 0.55 * cell))
+        x, y = int(rng.uniform(0.05, 0.95 - w / cell) * cell), int(rng.uniform(0.4, 0.97 - h / cell) * cell)
         face[y:y + h, x:x + w] = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
         for j in range(int(rng.integers(1, 3))):
             colour = tuple(int(c) for c in (255 - brand) * rng.uniform(0.6, 1.0, 3))

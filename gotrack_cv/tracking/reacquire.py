@@ -125,15 +125,16 @@ class Recovery:
         p = self.params
         if self._lost_updates <= p.search.after:
             return False
-        while (time.perf_counter() - t0) * 1e3 + 1.25 * self._search_ms <= p.budget_ms:
-            ts = time.perf_counter()
+        now = time.perf_counter()
+        while (now - t0) * 1e3 + 1.25 * self._search_ms <= p.budget_ms:
             H = self.search.next(frame.bgr, self.region, self.last_good, self.model.center, self.model.radius,
                                  self.camera)
             if H is None:
                 return False
             own = Frame(frame.image, self.camera)  # the region cue's crop is made at this hypothesis
             got = self._region_fit(own, H)
-            ms = (time.perf_counter() - ts) * 1e3
+            end = time.perf_counter()
+            ms, now = (end - now) * 1e3, end
             self._search_ms = ms if not self._search_ms else 0.5 * (self._search_ms + ms)
             if got is not None and got[1] >= p.loss.threshold:
                 self._accept(own, *got)
