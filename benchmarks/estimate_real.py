@@ -46,7 +46,7 @@ from gotrack_cv.data.images import background  # noqa: E402
 from gotrack_cv.data.meshes import textured_blob, textured_box  # noqa: E402
 from gotrack_cv.data.synthetic import random_pose, rbot_camera  # noqa: E402
 from gotrack_cv.core.geometry import rotation_error_deg, translation_error  # noqa: E402
-from gotrack_cv.app.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
+from gotrack_cv.core.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
 from gotrack_cv.learned.dinov2 import Encoder  # noqa: E402
 from gotrack_cv.pose.foundpose import box_crop  # noqa: E402
 from gotrack_cv.pose.learned_score import FeatureAgreement  # noqa: E402

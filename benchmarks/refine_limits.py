@@ -38,7 +38,7 @@ import real_data  # noqa: E402
 from common import markdown_table, publish  # noqa: E402
 from refine_real import auroc, untextured  # noqa: E402
 from gotrack_cv.core.geometry import perturb_pose  # noqa: E402
-from gotrack_cv.app.metrics import add, adds  # noqa: E402
+from gotrack_cv.core.metrics import add, adds  # noqa: E402
 
 HEADING = "What limits the refiner on real photographs (benchmarks/refine_limits.py)"
 

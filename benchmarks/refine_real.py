@@ -35,7 +35,7 @@ import real_data  # noqa: E402
 from common import markdown_table, publish  # noqa: E402
 from peers import RAPID_SCHEDULE_SMALL, NoRefinement, RapidRefiner  # noqa: E402
 from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, translation_error  # noqa: E402
-from gotrack_cv.app.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
+from gotrack_cv.core.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
 from gotrack_cv.pose.estimate import far_start_params  # noqa: E402
 
 HEADING = "Refinement on real photographs (benchmarks/refine_real.py)"

@@ -35,7 +35,7 @@ from peers import RAPID_SCHEDULE, NoRefinement, RapidRefiner  # noqa: E402
 from gotrack_cv.data import domain_gap, meshes, synthetic  # noqa: E402
 from gotrack_cv.core.geometry import (perturb_pose, rotation_error_deg,  # noqa: E402
                                  translation_error)
-from gotrack_cv.app.metrics import add, adds  # noqa: E402
+from gotrack_cv.core.metrics import add, adds  # noqa: E402
 
 HEADING = "Refinement (benchmarks/refine_synthetic.py)"
 GAP_HEADING = "Refinement across a domain gap (benchmarks/refine_synthetic.py --data gap)"

@@ -29,7 +29,7 @@ import gotrack_cv as gt  # noqa: E402
 import real_data  # noqa: E402
 from common import ROOT, publish  # noqa: E402
 from gotrack_cv.core.geometry import perturb_pose  # noqa: E402
-from gotrack_cv.app.metrics import add, adds  # noqa: E402
+from gotrack_cv.core.metrics import add, adds  # noqa: E402
 
 HEADING = "Real photographs, in pictures (benchmarks/sheet_real.py)"
 GT_COLOR, START_COLOR, OK_COLOR, NOT_OK_COLOR = (0, 140, 255), (0, 0, 255), (0, 200, 0), (0, 230, 230)

@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, publish  # noqa: E402
 from real_data import lmo_models  # noqa: E402
-from gotrack_cv.app.metrics import cm_deg_success  # noqa: E402
+from gotrack_cv.core.metrics import cm_deg_success  # noqa: E402
 from gotrack_cv.data import motion, synthetic  # noqa: E402
 
 HEADING = "Tracking several objects (benchmarks/track_multi.py)"

@@ -35,7 +35,7 @@ from gotrack_cv.data import meshes, synthetic  # noqa: E402
 from gotrack_cv.data.images import PHOTOS  # noqa: E402
 from gotrack_cv.tracking.f2f import Frame, object_roi  # noqa: E402
 from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg  # noqa: E402
-from gotrack_cv.app.metrics import cm_deg_success  # noqa: E402
+from gotrack_cv.core.metrics import cm_deg_success  # noqa: E402
 from gotrack_cv.cues.edges import EdgeModality  # noqa: E402
 
 HEADING = "Tracking: ok and score against success (benchmarks/track_score.py)"

@@ -33,7 +33,7 @@ from gotrack_cv.data import meshes, synthetic  # noqa: E402
 from gotrack_cv.data.domain_gap import GapRenderer  # noqa: E402
 from gotrack_cv.data.images import PHOTOS, background  # noqa: E402
 from gotrack_cv.app.eval import rbot_step  # noqa: E402
-from gotrack_cv.app.metrics import add, auc  # noqa: E402
+from gotrack_cv.core.metrics import add, auc  # noqa: E402
 
 HEADING = "Tracking, gentle motion (benchmarks/track_synthetic.py)"
 VARIANTS = ("regular", "dynamic_light", "noisy", "occlusion", "domain_gap")

@@ -2,26 +2,50 @@
 
 Pose convention: 4x4 float64 model->camera, OpenCV camera axes (x right, y down, z forward),
 translation in the mesh's own units. See :mod:`gotrack_cv.core.geometry`.
+
+The names below are the public interface (``__all__``); the command line, the demo and the
+evaluation protocols sit on top of it in :mod:`gotrack_cv.app`, which this package never imports.
 """
-from .core import geometry
-from .app import metrics, viz
+from . import viz
+from .core import geometry, metrics
+from .core._version import __version__
 from .core.boxes import box_from_pose
 from .core.camera import Camera
 from .core.crop import VirtualCrop, make_crop
 from .core.errors import GoTrackError, InputFileError, InvalidInputError, InvalidTypeError, ModelFileError
-from .core.model import ObjectModel
-from .app.io import FrameSource, load_camera, load_mesh, load_pose, parse_pose, pose_to_json
-from .core.render import Light, RaycastRenderer, Renderer, Rendering, create_renderer
-
-from .core._version import __version__
-from .matchers import Matcher, Matches, Template, available_matchers, create_matcher, register_matcher
 from .core.flow import FlowBackend, available_flows, create_flow, register_flow
+from .core.model import ObjectModel
 from .core.pnp import PnPParams, solve_pnp
 from .core.registry import Registry
+from .core.render import Light, RaycastRenderer, Renderer, Rendering, create_renderer
 from .core.timing import Timings
+from .data.io import FrameSource, load_camera, load_mesh, load_pose, parse_pose, pose_to_json
+from .matchers import Matcher, Matches, Template, available_matchers, create_matcher, register_matcher
+from . import learned  # registers the "onnx" flow backend
 from .pose.refine import Refiner, RefineResult
 from .pose.register import Registration, RegistrationRefiner, RegistrationResult
-from . import learned  # registers the "onnx" flow backend
+from .pose.estimate import EstimateResult, PoseEstimator
 from .tracking.track import TrackerGoTrack, TrackerStats
 from .tracking.multi import MultiTracker
-from .pose.estimate import EstimateResult, PoseEstimator
+
+__all__ = [
+    "__version__",
+    # modules: pose geometry, pose metrics (ADD, ADD-S, BOP recalls), drawing
+    "geometry", "metrics", "viz",
+    # errors
+    "GoTrackError", "InvalidInputError", "InvalidTypeError", "InputFileError", "ModelFileError",
+    # inputs: camera, mesh, poses, frames
+    "Camera", "ObjectModel", "FrameSource", "load_camera", "load_mesh", "load_pose", "parse_pose", "pose_to_json",
+    # rendering, crops, boxes
+    "Renderer", "RaycastRenderer", "Rendering", "Light", "create_renderer", "VirtualCrop", "make_crop",
+    "box_from_pose",
+    # matchers, flow backends, PnP, plug-in registries, timings
+    "Matcher", "Matches", "Template", "available_matchers", "create_matcher", "register_matcher",
+    "FlowBackend", "available_flows", "create_flow", "register_flow", "PnPParams", "solve_pnp", "Registry",
+    "Timings",
+    # one image: refiners and the pose estimator from a box
+    "Refiner", "RefineResult", "RegistrationRefiner", "Registration", "RegistrationResult", "PoseEstimator",
+    "EstimateResult",
+    # video: trackers
+    "TrackerGoTrack", "TrackerStats", "MultiTracker",
+]

@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from gotrack_cv.app import cli, io
+from gotrack_cv.data import io
+from gotrack_cv.app import cli
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.bop import BopSceneWriter, read_results_csv
 from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, rvec_tvec_from_pose, translation_error

@@ -4,7 +4,7 @@
   ``python benchmarks/<script>.py ...`` naming a script that exists, or is marked as a one-off
   probe with its date and commit (a line ``One-off probe: 2026-12-16, commit abc1234 ...``).
 - Every repository path cited in README.md and docs/*.md (``gotrack_cv/...``, ``benchmarks/...``,
-  ``tests/...``, ``examples/...``, ``docs/...``, ``models/...``) exists, and so does every bare
+  ``tests/...``, ``examples/...``, ``docs/...``, ``models/...``, ``tools/...``) exists, and so does every bare
   ``name.py`` they cite in backticks (somewhere in the repository).
 """
 import re
@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))]
 COMMAND = re.compile(r"python3? (benchmarks/[\w-]+\.py)")
 PROBE = re.compile(r"one-off probe\W.*\b\d{4}-\d{2}-\d{2}\b.*\bcommit `?[0-9a-f]{7,40}\b", re.IGNORECASE)
-REPO_PATH = re.compile(r"(?<![\w./~-])((?:gotrack_cv|benchmarks|tests|examples|docs|models)/[\w./-]*\w)")
+REPO_PATH = re.compile(r"(?<![\w./~-])((?:gotrack_cv|benchmarks|tests|examples|docs|models|tools)/[\w./-]*\w)")
 BARE_PY = re.compile(r"`([\w-]+\.py)\b")
 
 

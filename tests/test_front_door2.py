@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 import gotrack_cv as g
-from gotrack_cv.app import demo, viz
+from gotrack_cv import viz
+from gotrack_cv.app import demo
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.images import PHOTOS
 

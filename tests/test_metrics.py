@@ -4,7 +4,7 @@ import pytest
 
 from gotrack_cv.core.errors import InvalidInputError
 from gotrack_cv.core.geometry import pose_from_rt
-from gotrack_cv.app.metrics import (MSPD_THRESHOLDS, MSSD_THRESHOLDS, add, adds, auc, average_recall,
+from gotrack_cv.core.metrics import (MSPD_THRESHOLDS, MSSD_THRESHOLDS, add, adds, auc, average_recall,
                                 cm_deg_success, mspd, mspd_recall, mssd, mssd_recall,
                                 symmetries_from_models_info)
 

@@ -24,7 +24,7 @@ def test_fit_only_uses_region_and_edges_alone(box, camera, scenes):
     """The joint fit without registrations (region + edge cues only; the fastest configuration,
     and the safest at small errors on real photos): every 5 deg start ends within ADD 0.1 d, and
     the rotation error drops on average."""
-    from gotrack_cv.app.metrics import add
+    from gotrack_cv.core.metrics import add
 
     p = g.Refiner.Params()
     p.joint.registrations = 0
@@ -127,7 +127,7 @@ def test_poorly_textured_object_converges(grey_blob, camera):
     """A uniformly coloured blob over a photo, lit from the side (its shadowed rim is dark on a
     dark background): silhouette and shading carry the signal (the joint fit's region and edge
     cues; the pnp method's shading matcher)."""
-    from gotrack_cv.app.metrics import adds
+    from gotrack_cv.core.metrics import adds
 
     s = next(make_refinement_samples(grey_blob, camera, n=1, seed=3))
     P = perturb_pose(s.pose, np.random.default_rng(0), 5.0, 3.0)

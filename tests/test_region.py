@@ -8,7 +8,7 @@ from gotrack_cv.core.camera import Camera
 from gotrack_cv.data import meshes
 from gotrack_cv.core.errors import InvalidInputError
 from gotrack_cv.core.geometry import perturb_pose
-from gotrack_cv.app.metrics import add
+from gotrack_cv.core.metrics import add
 from gotrack_cv.core.model import ObjectModel
 from gotrack_cv.cues.region import RegionModality, RegionParams
 from gotrack_cv.fit.joint import fit_region

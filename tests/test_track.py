@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import gotrack_cv as g
-from gotrack_cv.app.metrics import cm_deg_success
+from gotrack_cv.core.metrics import cm_deg_success
 from gotrack_cv.data.motion import MotionParams, motion_stats, rbot_sequence, rbot_trajectory
 from gotrack_cv.data.synthetic import make_sequence
 from gotrack_cv.core.errors import GoTrackError, InvalidInputError

@@ -1,2 +1,2 @@
-"""Front door: command line, demo, evaluation (and its parallel engines), metrics, drawing, file
-I/O, and the environment report."""
+"""Front door on top of the library: command line, demo, evaluation protocols (and their parallel
+engines), and the environment report.  Nothing in the library imports this package."""

@@ -9,7 +9,7 @@
     gotrack-cv cache list|clear           # the on-disk cache of per-mesh precomputations (GOTRACK_CV_CACHE)
     gotrack-cv models fetch dinov2        # set-up: the DINOv2 backbone into the user cache (README's set-up runs it)
 
-Pose and camera files: the forms of :mod:`gotrack_cv.app.io` (docs/USAGE.md, section Inputs).
+Pose and camera files: the forms of :mod:`gotrack_cv.data.io` (docs/USAGE.md, section Inputs).
 
 Bad input (missing or malformed files, a camera that does not match the frames, an unreadable
 video) prints one line ``gotrack-cv: error: <file>: <problem>`` on stderr and exits with status 2;

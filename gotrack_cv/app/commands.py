@@ -14,7 +14,7 @@ import warnings
 from pathlib import Path
 
 from ..core.files import need_file
-from .io import FrameSource, load_camera, load_mesh, load_pose, pose_to_json
+from ..data.io import FrameSource, load_camera, load_mesh, load_pose, pose_to_json
 
 EXIT_INCOMPLETE = 1  # results incomplete: eval tasks failed every try, or a video ended early (corrupt)
 
@@ -105,7 +105,7 @@ def cmd_demo(args) -> int:
 # track
 # ---------------------------------------------------------------------------------------------
 def cmd_track(args) -> int:
-    from . import viz
+    from .. import viz
 
     if args.max_frames is not None and args.max_frames < 1:
         raise CliError(f"--max-frames: need at least 1 frame, got {args.max_frames}")
@@ -201,7 +201,7 @@ def _image_job(args):
 def cmd_refine(args) -> int:
     import cv2
 
-    from . import viz
+    from .. import viz
     from ..core.geometry import rotation_error_deg, translation_error
     img, camera, model = _image_job(args)
     pose0 = load_pose(args.pose)
@@ -270,7 +270,7 @@ def _estimate_from_box(model, camera, img, box, method: str = "classical"):
 def cmd_estimate(args) -> int:
     import cv2
 
-    from . import viz
+    from .. import viz
 
     box = _parse_box(args.box)
     img, camera, model = _image_job(args)

@@ -17,13 +17,13 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from . import viz
+from .. import viz
 from ..core.crop import make_crop
 from ..data import meshes, synthetic
 from ..core.geometry import perturb_pose, rotation_error_deg, translation_error
-from .io import pose_to_json
+from ..data.io import pose_to_json
 from ..matchers import Template, create_matcher
-from .metrics import add, auc, cm_deg_success
+from ..core.metrics import add, auc, cm_deg_success
 from ..pose.refine import Refiner
 from ..core.render import RaycastRenderer
 from ..core.errors import InvalidInputError

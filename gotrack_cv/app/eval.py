@@ -3,7 +3,7 @@ benchmarks and the tests call them).
 
 * Tracking, RBOT protocol (:func:`rbot_step`): the tracker starts at the ground truth of the first
   image; after every update a frame succeeds when the pose is within 5 cm and 5 deg of the ground
-  truth (:func:`gotrack_cv.app.metrics.cm_deg_success`); a failure counts, and the tracker restarts at
+  truth (:func:`gotrack_cv.core.metrics.cm_deg_success`); a failure counts, and the tracker restarts at
   that frame's ground truth (a reset).  The first image is not counted.
 * Refinement: the refiner starts from the ground truth perturbed by ``rot_deg`` degrees and
   ``trans`` mesh units in random directions, drawn from a generator seeded by
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InvalidInputError, ModelFileError
-from .metrics import cm_deg_success
+from ..core.metrics import cm_deg_success
 from .parallel import Engine, RunResult, run_tasks
 
 __all__ = ["EvalParams", "EvalTask", "TaskResult", "EvalReport", "RbotStep", "rbot_step", "find_scenes",
@@ -251,11 +251,11 @@ def _estimator(model, camera, p: EvalParams):
 
 def _check_inputs(tasks, p: EvalParams) -> None:
     """Bad input fails before any task runs: unknown flow or matcher, a mesh that does not load."""
-    import gotrack_cv
+    from ..matchers import available_matchers
     from ..tracking.track import tracker_flows
 
     for kind, name, available in (("flow", p.flow, tracker_flows()),
-                                  ("matcher", p.matcher, gotrack_cv.available_matchers())):
+                                  ("matcher", p.matcher, available_matchers())):
         if (kind == "matcher" or p.mode == "track") and name not in available:
             raise InvalidInputError(f"{kind}: unknown {kind} {name!r}; available: {', '.join(available)}")
     for mesh in dict.fromkeys(t.mesh for t in tasks):
@@ -266,7 +266,7 @@ def run_task(task: EvalTask) -> TaskResult:
     """Evaluate one task: load the scene and mesh, build the tracker/refiner, score every image."""
     from ..data.bop import read_scene
     from ..core.geometry import perturb_pose, rotation_error_deg, translation_error
-    from .metrics import add, adds, mspd, mssd, symmetries_from_models_info
+    from ..core.metrics import add, adds, mspd, mssd, symmetries_from_models_info
 
     t_start, cpu_start = time.perf_counter(), time.process_time()
     p, info = task.params, task.info
@@ -352,7 +352,7 @@ class EvalReport:
         the folder ``out``; returns their paths (errors.png only when there are records)."""
         import cv2
 
-        from . import viz
+        from .. import viz
         from ..data.bop import write_results_csv
 
         out = Path(out)
@@ -389,7 +389,7 @@ class EvalReport:
 
 
 def _summarize(rs, p: EvalParams):
-    from .metrics import auc, mspd_recall, mssd_recall
+    from ..core.metrics import auc, mspd_recall, mssd_recall
 
     rs = [r for r in rs if r["counted"]]
     if not rs:

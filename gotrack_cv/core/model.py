@@ -10,8 +10,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.spatial import ConvexHull
-from scipy.spatial.distance import pdist
 
 from .errors import InvalidInputError, ModelFileError
 from .geometry import as_pose, transform_points
@@ -209,6 +207,9 @@ class ObjectModel:
 
 def _diameter(V: np.ndarray) -> float:
     """Largest distance between two vertices, via the convex hull."""
+    from scipy.spatial import ConvexHull  # here, not at the top: ``import gotrack_cv`` stays free of scipy.spatial
+    from scipy.spatial.distance import pdist
+
     try:
         pts = V[ConvexHull(V).vertices]
     except Exception:  # flat or degenerate meshes: fall back to a subsample

@@ -116,7 +116,7 @@ def mesh_files(roots) -> list[str]:
 def training_objects(n: int = 48, seed: int = 0, mesh_roots=(), grey_share: float = 0.3) -> list[ObjectModel]:
     """``n`` training meshes in mm (diameters 80-250 mm), none of them LM-O's: generated boxes and
     blobs with photo textures, meshes found under ``mesh_roots`` (e.g. pybullet_data / robosuite
-    assets extracted by ``models/train_gotrack.py``) with their own texture or photo-derived vertex
+    assets extracted by ``tools/train_gotrack.py``) with their own texture or photo-derived vertex
     colours, and ``grey_share`` of them as uniformly coloured (grey CAD) variants."""
     rng = np.random.default_rng(seed)
     files = mesh_files(mesh_roots)

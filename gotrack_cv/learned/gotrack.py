@@ -1,6 +1,6 @@
 """The GoTrack network at run time: the frozen DINOv2 ViT-S/14 encoder (:mod:`gotrack_cv.learned.dinov2`,
 fetched by the set-up command) and the project's own decoder (``models/gotrack_decoder.onnx``,
-trained by ``models/train_gotrack.py``; model card in models/README.md), both through onnxruntime.
+trained by ``tools/train_gotrack.py``; model card in models/README.md), both through onnxruntime.
 
 Decoder contract (``DECODER_CONTRACT``, checked at load):
   in  ``template_tokens``, ``crop_tokens`` (N, 384, h, w) float32: DINOv2 patch tokens of the

@@ -3,12 +3,12 @@
 Contracts (float32, NCHW; the toolkit feeds N = 1 or 2; H, W dynamic unless the model fixes them):
 
 XFeat, ``matcher="xfeat"`` (:mod:`gotrack_cv.matchers.xfeat`; ``models/xfeat.onnx``, written by
-``models/export_xfeat.py``, ships with the package: :func:`shipped_model`)
+``tools/export_xfeat.py``, ships with the package: :func:`shipped_model`)
   in  ``image`` (N, 1, H, W) gray (mean of R, G, B) in [0, 1], H and W multiples of 32
   out ``feats`` (N, 64, H/8, W/8) descriptors, ``keypoints`` (N, 65, H/8, W/8) logits
       (64 positions of each 8x8 cell + dustbin), ``heatmap`` (N, 1, H/8, W/8) reliability in [0, 1]
 
-Optical flow, ``flow="onnx", model=path`` (``models/export_raft.py`` writes RAFT in this form)
+Optical flow, ``flow="onnx", model=path`` (``tools/export_raft.py`` writes RAFT in this form)
   in  ``image0``, ``image1`` (N, 3, H, W) RGB in [0, 1] (the model rescales itself, e.g. RAFT's
       [-1, 1]); H, W multiples of 8: images are edge-replicated on the right/bottom and the flow
       cropped back (a model with a fixed H, W instead gets resized images, flow resized back)

@@ -24,7 +24,7 @@ def _bilinear(fmap, x, y, H, W):
 
 XFEAT_CONTRACT = ("XFeat backbone: input 'image' (N,1,H,W) float32 gray in [0,1], H,W multiples of 32; outputs "
                   "'feats' (N,64,H/8,W/8), 'keypoints' (N,65,H/8,W/8), 'heatmap' (N,1,H/8,W/8) "
-                  "(models/export_xfeat.py)")
+                  "(tools/export_xfeat.py)")
 
 
 class XFeatMatcher(Matcher):

@@ -8,7 +8,7 @@ For users with internet access and torch, as an alternative to ``gotrack-cv mode
   (class token first, then the (H/14) x (W/14) patch tokens row-major)
 
 Usage: pip install torch==2.13.0 onnx onnxscript
-       python models/export_dinov2.py [--out ~/.cache/gotrack_cv/models/dinov2_vits14.onnx]
+       python tools/export_dinov2.py [--out ~/.cache/gotrack_cv/models/dinov2_vits14.onnx]
          [--repo facebookresearch/dinov2 | --repo /path/to/a/clone] [--weights dinov2_vits14_pretrain.pth]
 Without --weights, torch.hub downloads the official weights (this script's only network use).
 The result is checked against torch and against the contract (gotrack_cv.learned.dinov2.Encoder).

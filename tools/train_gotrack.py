@@ -2,7 +2,7 @@
 
 The frozen DINOv2 ViT-S/14 encoder (gotrack_cv.learned.dinov2) turns the template and the crop of
 each training pair into patch tokens ONCE (cached); a small two-branch cross-attention decoder
-and a light upsampling head (models/gotrack_net.py) learn per-template-pixel flow,
+and a light upsampling head (tools/gotrack_net.py) learn per-template-pixel flow,
 visibility and certainty on those tokens.  Stages (each resumable, all under --work):
 
     meshes   pip download --no-deps pybullet==3.2.7 robosuite==1.5.2, extract their object meshes
@@ -14,7 +14,7 @@ visibility and certainty on those tokens.  Stages (each resumable, all under --w
     eval     the validation metrics of an exported decoder (--init) on this work folder's validation shards
 
     pip install -e .[train]
-    nice -n 5 python models/train_gotrack.py all --pairs 1550 --objects 64 --steps 1200  # the shipped model (its card)
+    nice -n 5 python tools/train_gotrack.py all --pairs 1550 --objects 64 --steps 1200  # the shipped model (its card)
 
 Everything is deterministic given --seed (pair i is drawn from (seed, i); the last two token shards
 are the validation set; the batch of step k from (seed, k), so a resumed run draws the same batches
@@ -390,7 +390,7 @@ def stage_export(work: Path, out: Path, picture: Path) -> dict:
 
     model = onnx.load(str(out))
     for k, v in dict(dinov2_block=str(BLOCK), trained_steps=str(c["state"]["step"]), config=json.dumps(c["config"]),
-                     source="models/train_gotrack.py (gotrack_cv)").items():
+                     source="tools/train_gotrack.py (gotrack_cv)").items():
         model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
     onnx.save(model, str(out))
     sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])

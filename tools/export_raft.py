@@ -6,8 +6,8 @@ RAFT's [-1, 1]), H and W multiples of 8; output "flow" (N, 2, H, W) float32 pixe
 No download: --weights is a torchvision RAFT state dict the user already has (e.g.
 raft_small_C_T_V2-01064c6d.pth / raft_large_C_T_SKHT_V2-ff5fadd5.pth), --random exports random
 weights (for tests).  Usage:
-  python models/export_raft.py --weights raft_small.pth --small --out models/raft_small.onnx
-  python models/export_raft.py --random --small --out /tmp/raft_random.onnx [--static] [--iters 12]
+  python tools/export_raft.py --weights raft_small.pth --small --out models/raft_small.onnx
+  python tools/export_raft.py --random --small --out /tmp/raft_random.onnx [--static] [--iters 12]
 Needs torch + torchvision (+ onnx, onnxscript); only its RAFT (pure Python) is used, so a
 torchvision whose compiled ops do not load beside this torch is worked around.
 """
