@@ -19,7 +19,7 @@ import numpy as np
 from .errors import InvalidInputError, InvalidTypeError
 
 
-def as_pose(pose, name: str = "pose", check_rotation: bool = True) -> np.ndarray:
+def as_pose(pose, name: str = "pose") -> np.ndarray:
     """Validate and return ``pose`` as a 4x4 float64 rigid transform.
 
     Accepts a 4x4 matrix or a 3x4 ``[R|t]``. Raises :class:`InvalidInputError` naming
@@ -39,15 +39,14 @@ def as_pose(pose, name: str = "pose", check_rotation: bool = True) -> np.ndarray
         raise InvalidInputError(f"{name}: contains NaN or infinite values")
     if not np.allclose(T[3], [0, 0, 0, 1]):
         raise InvalidInputError(f"{name}: last row must be [0, 0, 0, 1], got {T[3].tolist()}")
-    if check_rotation:
-        R = T[:3, :3]
-        err = np.abs(R @ R.T - np.eye(3)).max()
-        if err > 1e-2 or np.linalg.det(R) < 0:
-            raise InvalidInputError(
-                f"{name}: rotation part is not a rotation (|R R^T - I| = {err:.3g}, det = {np.linalg.det(R):.3g})")
-        if err > 1e-9:
-            T = T.copy()
-            T[:3, :3] = project_to_so3(R)
+    R = T[:3, :3]
+    err = np.abs(R @ R.T - np.eye(3)).max()
+    if err > 1e-2 or np.linalg.det(R) < 0:
+        raise InvalidInputError(
+            f"{name}: rotation part is not a rotation (|R R^T - I| = {err:.3g}, det = {np.linalg.det(R):.3g})")
+    if err > 1e-9:
+        T = T.copy()
+        T[:3, :3] = project_to_so3(R)
     return T
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -25,7 +25,6 @@ class ObjectModel:
     ``vertices`` (V, 3) float64, ``faces`` (F, 3) int32, and optionally ``vertex_colors``
     (V, 3) float32 RGB in [0, 1], or ``triangle_uvs`` (F, 3, 2) float32 (OBJ convention: v up)
     with ``texture`` (H, W, 3) uint8 BGR.  Without colour the model renders mid-grey.
-    ``symmetries``: optional list of 4x4 model->model transforms the object is invariant to.
     """
 
     vertices: np.ndarray
@@ -34,7 +33,6 @@ class ObjectModel:
     triangle_uvs: np.ndarray | None = None
     texture: np.ndarray | None = None
     name: str = "object"
-    symmetries: list = field(default_factory=list)
 
     def __post_init__(self):
         V = np.asarray(self.vertices, dtype=np.float64)

@@ -70,7 +70,7 @@ def reprojection_errors(pose, points3d, points2d, K) -> np.ndarray:
     return e
 
 
-def solve_pnp(points3d, points2d, K, params: PnPParams | None = None, rng=None, init_pose=None) -> PnPResult:
+def solve_pnp(points3d, points2d, K, params: PnPParams | None = None, rng=None) -> PnPResult:
     """Fit a pose to (N, 3) model points and (N, 2) pixels of the pinhole camera ``K``.
 
     RANSAC (EPnP or USAC) on at most ``ransac_points`` points, inliers on all points, then

@@ -4,11 +4,10 @@ All sizes in millimetres (the BOP convention).
 """
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from ..core.model import ObjectModel
-from .images import photo, procedural_texture
+from .images import procedural_texture
 
 
 def _grid(nu: int, nv: int):
@@ -75,8 +74,3 @@ def textured_blob(radius: float = 50.0, triangles: int = 20000, seed: int = 0, b
         uv = np.stack([g_uv[:, 0], 1.0 - g_uv[:, 1]], 1)[g_tri].astype(np.float32)
         return ObjectModel(V, g_tri, triangle_uvs=uv, texture=procedural_texture(1024, seed=seed + 1), name=name)
     return ObjectModel(V, g_tri, vertex_colors=np.tile(np.asarray(color, np.float32), (len(V), 1)), name=name)
-
-
-def default_object(seed: int = 0) -> ObjectModel:
-    """The demo/test object: a textured box of 100 x 70 x 50 mm."""
-    return textured_box(seed=seed)

@@ -189,7 +189,7 @@ class ShadingMatcher(Matcher):
             return ShadingResult(emitted, contour=cr)
         K = np.asarray(template.camera.K, np.float64)
         surf = self._surface(template, xs, ys, gyi, gxi, dg[gyi, gxi])
-        terms = self._contour_terms(cr, surf.Xmap, template.mask.shape) if len(cm) else None
+        terms = self._contour_terms(cr, surf.Xmap) if len(cm) else None
         crop_grey = grey(crop_bgr).astype(np.float32)
         fit = self._fit(surf, terms, crop_grey, K)
         if fit is None:
@@ -227,7 +227,7 @@ class ShadingMatcher(Matcher):
         rho = tg / np.maximum(B @ ct, 1.0)
         return _Surface(xs, ys, gyi, gxi, depth_in, X, N, rho, B, Xmap)
 
-    def _contour_terms(self, cr: ContourResult, Xmap, shape) -> _ContourTerms:
+    def _contour_terms(self, cr: ContourResult, Xmap) -> _ContourTerms:
         cm = cr.matches
         ci = np.round(cm.template_xy).astype(int)
         X = Xmap[ci[:, 1], ci[:, 0]].astype(np.float64)

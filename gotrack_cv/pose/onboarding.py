@@ -137,7 +137,9 @@ def view_pose(model: ObjectModel, direction, distance: float) -> np.ndarray:
     return T
 
 
-def template_camera(model: ObjectModel, p: OnboardingParams) -> Camera:
+def template_camera(p: OnboardingParams) -> Camera:
+    """The square ``p.size`` px pinhole camera of the templates: the object's bounding sphere, seen
+    from ``p.distance`` radii, spans the image side divided by ``p.margin``."""
     half = np.arcsin(1.0 / p.distance)
     f = p.size / (2.0 * p.margin * np.tan(half))
     c = (p.size - 1) / 2.0
@@ -214,7 +216,7 @@ def build_templates(model: ObjectModel, p: OnboardingParams, light: Light | None
         raise InvalidInputError(f"params: n_views, n_inplane >= 1 and size >= 32 required, got {p}")
     t0 = time.perf_counter()
     renderer = RaycastRenderer(model, light=light or Light(), background=(0, 0, 0))
-    cam = template_camera(model, p)
+    cam = template_camera(p)
     dist = p.distance * model.radius
     c0 = np.array([cam.K[0, 2], cam.K[1, 2]])
     dirs = fibonacci_sphere(p.n_views)
