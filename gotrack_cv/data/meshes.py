@@ -4,6 +4,7 @@ All sizes in millimetres (the BOP convention).
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from ..core.model import ObjectModel
