@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import gotrack_cv as g
-from gotrack_cv.app.metrics import cm_deg_success
+from gotrack_cv.core.metrics import cm_deg_success
 from gotrack_cv.core.geometry import rotation_error_deg, translation_error
 from gotrack_cv.cues.region import RegionModality, RegionParams
 from gotrack_cv.data import events, images
