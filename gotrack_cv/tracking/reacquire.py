@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
+import cv2
 import numpy as np
 
 from ..core.errors import InvalidInputError
@@ -57,8 +58,10 @@ class Recovery:
             # an object the registration cannot see (e.g. a grey model of a textured object) is
             # asked less and less often: the interval doubles, up to 8 x register_every
             self._reg_interval = min(2 * self._reg_interval, 8 * p.register_every)
+            self._sees = False
             return
         self._reg_interval = p.register_every
+        self._sees = True
         hit, _, X, n = cast(self.caster.scene, new, self.camera, tr.x)
         self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
         self.pose = new
@@ -126,21 +129,35 @@ class Recovery:
         if self._lost_updates <= p.search.after:
             return False
         now = time.perf_counter()
+        turn = None
+        if self._velocity is not None:  # the rotation the object had per frame, kept up while lost
+            turn = cv2.Rodrigues(cv2.Rodrigues(self._velocity[:3, :3])[0] * self._lost_updates)[0]
         while (now - t0) * 1e3 + 1.25 * self._search_ms <= p.budget_ms:
             H = self.search.next(frame.bgr, self.region, self.last_good, self.model.center, self.model.radius,
-                                 self.camera)
+                                 self.camera, turn)
             if H is None:
                 return False
             own = Frame(frame.image, self.camera)  # the region cue's crop is made at this hypothesis
             got = self._region_fit(own, H)
+            pose = self._confirmed(own, got[0]) if got is not None and got[1] >= p.loss.threshold else None
             end = time.perf_counter()
             ms, now = (end - now) * 1e3, end
             self._search_ms = ms if not self._search_ms else 0.5 * (self._search_ms + ms)
-            if got is not None and got[1] >= p.loss.threshold:
-                self._accept(own, *got)
+            if pose is not None:
+                self._accept(own, pose, *got[1:])
                 return True
         self._search_ms *= 0.9  # as the registration steps' estimate (_reacquire)
         return False
+
+    def _confirmed(self, frame: Frame, T):
+        """The pose to restart at from a whole-image hypothesis the region cue fitted to ``T`` and
+        its loss detector called ok, or None when it is not the object: where the registration has
+        seen this object in this video (its last try at init or as a correction was trusted), one
+        registration step at ``T`` must be trusted (its pose is the restart); elsewhere (a grey model of a textured object) ``T`` stands."""
+        if not self._sees:
+            return T
+        new, q, n_in = self._register(frame, T)
+        return new if new is not None and self._trusted(q, n_in) else None
 
     def _reacquire(self, frame: Frame, t0: float):
         """The region cue's fit from the last poses, Lucas-Kanade from the last good frame, then

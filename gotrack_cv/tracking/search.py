@@ -7,9 +7,12 @@ while covered, or left the image and came back elsewhere), :class:`GlobalSearch`
 foreground histogram onto a reduced copy of the frame, averages that map over disks of the object's
 last projected size and takes the strongest separated peaks as candidate places.  Each candidate
 gives pose hypotheses: the object's centre on the ray through the peak at its last distance, with
-the last good rotation and that rotation turned by ``hypotheses_deg`` about each camera axis.  The
+the last good rotation kept turning as it turned before the loss, the last good rotation itself,
+and the first turned by ``hypotheses_deg`` about each camera axis.  The
 tracker fits each hypothesis with the region cue (its wide-basin schedule) and accepts one only when
-its loss detector calls the result ok, so a search that finds a look-alike stays lost.
+its loss detector calls the result ok and, where the registration has seen the object in this
+video, one registration step there is trusted: a search that finds a look-alike, or the
+object turned the wrong way round, stays lost.
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ class SearchParams:
     after: int = 2               # lost updates near the last poses before the whole image is searched
     radius_px: float = 6.0       # the frame is reduced so that the object's last radius spans this many px
     candidates: int = 3          # separated peaks of the foreground map kept per frame
-    min_foreground: float = 0.35  # a peak's mean foreground probability over the object's disk, at least
+    min_foreground: float = 0.2   # a peak's mean foreground probability over the object's disk, at least
     hypotheses_deg: float = 30.0  # each candidate also with the last rotation turned by this about each axis (0: last only)
 
 
@@ -80,26 +83,37 @@ class GlobalSearch:
                 break
         return out
 
-    def hypotheses(self, last_good: np.ndarray, center: np.ndarray, camera: Camera, at) -> list[np.ndarray]:
+    def hypotheses(self, last_good: np.ndarray, center: np.ndarray, camera: Camera, at,
+                   turn: np.ndarray | None = None) -> list[np.ndarray]:
         """Poses with the model's ``center`` on the ray through pixel ``at`` at its distance in
-        ``last_good``: the last good rotation, then turned by ``hypotheses_deg`` about each axis."""
+        ``last_good``: with the rotation ``turn`` (3x3, camera frame) applied to the last good one
+        (the motion it had, kept up while lost) and without, then the first turned by
+        ``hypotheses_deg`` about each camera axis."""
         c = last_good[:3, :3] @ center + last_good[:3, 3]
         ray = np.linalg.solve(camera.K, np.array([at[0], at[1], 1.0]))
         T = last_good.copy()
         T[:3, 3] += ray * (c[2] / ray[2]) - c
-        return [T] + rotated_about_center(T, center, self.params.hypotheses_deg)
+        out = [T]
+        if turn is not None:
+            P = T.copy()
+            P[:3, :3] = turn @ T[:3, :3]
+            P[:3, 3] = turn @ (T[:3, 3] - ray * (c[2] / ray[2])) + ray * (c[2] / ray[2])
+            out.insert(0, P)
+        return out + rotated_about_center(out[0], center, self.params.hypotheses_deg)
 
-    def next(self, bgr, region: RegionModality, last_good, center, radius: float, camera: Camera):
-        """The next pose hypothesis for this frame, or None when the frame shows no candidate."""
+    def next(self, bgr, region: RegionModality, last_good, center, radius: float, camera: Camera,
+             turn: np.ndarray | None = None):
+        """The next pose hypothesis for this frame (:meth:`hypotheses` at the next candidate), or
+        None when the frame shows no candidate."""
         c = last_good[:3, :3] @ center + last_good[:3, 3]
         if c[2] <= 0:
             return None
         found = self.candidates(bgr, region, radius * camera.K[0, 0] / c[2])
         if not found:
             return None
-        per = 1 + (6 if self.params.hypotheses_deg > 0 else 0)
+        per = (2 if turn is not None else 1) + (6 if self.params.hypotheses_deg > 0 else 0)
         k = self._turn % (len(found) * per)
         self._turn += 1
-        # rotations of the strongest candidate first, then of the next one, ...
+        # the hypotheses of the strongest candidate first, then of the next one, ...
         x, y, _ = found[k // per]
-        return self.hypotheses(last_good, center, camera, (x, y))[k % per]
+        return self.hypotheses(last_good, center, camera, (x, y), turn)[k % per]

@@ -277,6 +277,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         frame = prepared or self._frame(img)
         best, best_q = self._init_registration(frame, T)
         registered = best is not None
+        self._sees = registered  # whether the registration sees this object (the search's check)
         self._restart(frame, best if registered else T, occluders=occluders)
         self.score = best_q
         if self.region is not None:
