@@ -183,3 +183,18 @@ def test_crossing_trajectories(box, blob, camera):
             boxes = [[object_roi(models[k], poses[k][i], camera, 0) for i in range(150)] for k in (a, b)]
             crossings += sum(_overlap(p, q) for p, q in zip(*boxes))
     assert crossings > 20
+
+
+def test_a_3x4_pose_is_a_pose_for_the_covers_too(box, blob, camera, crossing):
+    # the one pose-or-box rule (tracking.from_box.is_box): [R|t] as 3x4 is a pose, so the box in
+    # front covers the blob's colour statistics exactly as with the 4x4 pose
+    frames, (box_poses, blob_poses), visible = crossing
+    i = int(np.argmin(visible))
+    hists = []
+    for P in (blob_poses[i], blob_poses[i][:3]):
+        mt = g.MultiTracker.create(camera)
+        mt.add(box, frames[i], box_poses[i])
+        mt.add(blob, frames[i], P)
+        hists.append(mt.trackers[1].region.hist_f)
+    assert np.array_equal(*hists)
+    assert g.tracking.from_box.is_box((10, 20, 30, 40)) and not g.tracking.from_box.is_box(blob_poses[i][:3])

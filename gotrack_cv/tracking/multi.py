@@ -28,6 +28,7 @@ from ..core.model import ObjectModel
 from ..cues.edges import EdgeModality
 from ..cues.region import RegionModality
 from .f2f import Frame, lk_moves, object_roi
+from .from_box import is_box
 from .track import TrackerGoTrack
 
 # a Cover grows the other objects' outlines by this many px: cue samples next to them see them too
@@ -181,11 +182,12 @@ class MultiTracker:
         if self._frame is not None and np.array_equal(self._frame.grey, fr.grey):
             fr = self._frame  # same frame: the objects share its Lucas-Kanade call
         # no point is seeded, no colour learned on this object where another one covers it
-        if np.size(pose) == 16:
-            others = self._occluders(model, np.asarray(pose, np.float64), {j: t.pose for j, t in enumerate(self.trackers)})
-            self._set_cover(tracker, others, np.asarray(pose, np.float64))
-        else:  # a box: the pose comes from the estimator, inside init
+        if is_box(pose):  # the pose comes from the estimator, inside init
             others = [(j, t.pose) for j, t in enumerate(self.trackers) if t.tracking]
+        else:
+            T = model.check_pose(pose)
+            others = self._occluders(model, T, {j: t.pose for j, t in enumerate(self.trackers)})
+            self._set_cover(tracker, others, T)
         tracker.init(fr, pose, occluders=self._scenes(others))
         self._frame = fr
         self.trackers.append(tracker)

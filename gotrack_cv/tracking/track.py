@@ -48,7 +48,7 @@ from ..pose.register import RegistrationRefiner
 from ..core.render import RaycastRenderer
 from ..cues.edges import EdgeModality, EdgeParams
 from ..cues.region import RegionModality, RegionParams
-from .from_box import box_estimator, validate_box
+from .from_box import box_estimator, is_box, validate_box
 
 
 def tracker_flows() -> list[str]:
@@ -261,7 +261,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         prepared = image if isinstance(image, Frame) else None
         if prepared is not None:
             image = prepared.bgr
-        from_box = np.size(pose) == 4
+        from_box = is_box(pose)
         if from_box:
             validate_box(pose, self.camera)  # a malformed box or image fails before any onboarding
             if self.estimator is None or not hasattr(self.estimator, "estimate"):
