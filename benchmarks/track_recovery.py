@@ -10,9 +10,10 @@ and the Phong renderer's blackout and leave variants: no tuning looks at them; r
 Scored on the frames where the object is seen (``shown >= 0.1``), with RBOT's 5 cm / 5 deg success:
 with reset (re-init at the failed frame's ground truth) and without.  For the blackout and leave
 events: frames from the object's return (half of it seen again) to the first frame that is both
-successful and ok (recovered within 10 frames or not), false re-acquisitions (updates that report
-a re-acquisition at a pose that fails) per lost update, and the time of lost updates against
-``budget_ms``.  cv2.rapid (the classical peer) and a static tracker run on the same frames.
+successful and ok (recovered within 10 frames or not); for every sequence, re-acquisitions that
+are false (reported at a pose that fails) and wrong (not followed by a successful frame within 5
+updates: the restart was not on the object), against the lost updates; and the time of lost
+updates against ``budget_ms``.  cv2.rapid (the classical peer) and a static tracker run on the same frames.
 
     python benchmarks/track_recovery.py --quick                     # dev split, 2 objects
     python benchmarks/track_recovery.py --doc docs/BENCHMARKS.md    # both splits
@@ -50,6 +51,7 @@ SPLITS = {
 QUICK = (("ape", "carton A"), (("blackout", "lambert"), ("leave", "lambert"), ("passing", "lambert")))
 SEEN = 0.1         # frames with less of the object seen are not scored
 RECOVER_IN = 10    # frames after the object's return within which a recovery counts
+SETTLE = 5         # a re-acquisition with no successful frame among its first this many is a wrong one
 
 
 def make_object(name: str, lmo: dict):
@@ -119,6 +121,7 @@ def score_sequence(res, shown, event):
             succ = np.r_[wr["success"][seen], nr["success"][seen]]
             d.update(ok=ok, succ=succ, score=np.r_[wr["score"][seen], nr["score"][seen]],
                      lost=int(nr["lost"].sum()), false_reacq=int((nr["reacquired"] & ~nr["success"]).sum()),
+                     wrong_reacq=sum(not nr["success"][r:r + SETTLE].any() for r in np.flatnonzero(nr["reacquired"])),
                      reacq=int(nr["reacquired"].sum()), lost_ms=list(nr["ms"][nr["lost"]]))
         if window is not None:
             d["recovery"] = recovery(nr, shown, window)
@@ -144,6 +147,7 @@ def summarise(rows):
         lost_ms = np.concatenate([r["lost_ms"] for r in rows]) if lost else np.zeros(0)
         out.update(ok_agree=100 * float(np.mean(ok == succ)), auroc=auroc(np.concatenate([r["score"] for r in rows]), succ),
                    lost=lost, false_reacq=sum(r["false_reacq"] for r in rows), reacq=sum(r["reacq"] for r in rows),
+                   wrong_reacq=sum(r["wrong_reacq"] for r in rows),
                    lost_ms=float(lost_ms.mean()) if len(lost_ms) else None,
                    lost_max=float(lost_ms.max()) if len(lost_ms) else None)
     return out
@@ -158,13 +162,13 @@ def table(groups, key_header):
             rows.append([*key, name, fmt(s["success"]), s["resets"], fmt(s["success_nr"]),
                          fmt(s.get("recovered")) if "recovered" in s else "-",
                          fmt(s.get("rec_frames"), ".0f") if "recovered" in s else "-",
-                         f"{s['false_reacq']} / {s['lost']}" if ours else "-",
+                         f"{s['false_reacq']} / {s['wrong_reacq']} / {s['reacq']} / {s['lost']}" if ours else "-",
                          fmt(s["ok_agree"]) if ours else "-", fmt(s["auroc"], ".3f") if ours else "-",
                          fmt(s["ms"], ".2f"), fmt(s["ms"] / rapid, ".2f") if name != STATIC else "-",
                          f"{fmt(s['lost_ms'], '.1f')} / {fmt(s['lost_max'], '.1f')}" if ours else "-"])
     return markdown_table([*key_header, "method", "success w/ reset %", "resets", "success w/o reset %",
                            f"recovered in {RECOVER_IN} %", "median frames to recover",
-                           "false re-acq. / lost updates", "ok=success %", "score AUROC", "ms mean",
+                           "re-acq. false / wrong / all / lost updates", "ok=success %", "score AUROC", "ms mean",
                            "x cv2.rapid", "lost update ms mean / max"], rows)
 
 
@@ -218,7 +222,8 @@ def main():
         "event from frame 30 (8 frames in, 20 held, 8 out), JPEG q95. Scored on frames with >= 10 % of the object "
         "seen. Recovery (blackout, leave; no-reset pass): from the first frame with half the object seen again "
         f"to the first successful and ok frame; 'recovered in {RECOVER_IN}' counts those within {RECOVER_IN} "
-        "frames. False re-acquisitions: updates reporting a re-acquisition at a failing pose, per lost update. "
+        "frames. Re-acquisitions: false = reported at a failing pose, wrong = no successful frame among the "
+        f"first {SETTLE} from there, of all re-acquisitions and the lost updates (no-reset pass). "
         "ok=success and AUROC: ours' updates of both passes, scored frames.",
         "", "By split:", "", table(group(lambda s, o, e, r: (s,)), ["split"]),
         "", "By split and variant:", "", table(group(lambda s, o, e, r: (s, f"{e} {r}")), ["split", "variant"]),
