@@ -48,6 +48,7 @@ from gotrack_cv.data.synthetic import random_pose, rbot_camera  # noqa: E402
 from gotrack_cv.core.geometry import rotation_error_deg, translation_error  # noqa: E402
 from gotrack_cv.core.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
 from gotrack_cv.learned.dinov2 import Encoder  # noqa: E402
+from gotrack_cv.pose.estimate import RefinementParams  # noqa: E402
 from gotrack_cv.pose.foundpose import box_crop  # noqa: E402
 from gotrack_cv.pose.learned_score import FeatureAgreement  # noqa: E402
 
@@ -139,7 +140,7 @@ def run_real(args):
     models, camera = real_data.lmo_models(), real_data.lmo_camera()
     if args.untextured:
         models = {k: untextured(m) for k, m in models.items()}
-    params = dict(top_k=args.top_k, n_full=args.n_full, progress=False)
+    params = dict(top_k=args.top_k, refinement=RefinementParams(n_full=args.n_full), progress=False)
     methods = args.methods.split(",")
     ests, onboard = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -207,7 +208,7 @@ def run_synthetic(n, seed, top_k, n_full):
     with tempfile.TemporaryDirectory() as tmp:
         for name, m in objs.items():
             est = gt.PoseEstimator.create(m, camera, gt.PoseEstimator.Params(cache_dir=tmp, progress=False, top_k=top_k,
-                                                                             n_full=n_full))
+                                                                             refinement=RefinementParams(n_full=n_full)))
             rend = gt.RaycastRenderer(m)
             rng = np.random.default_rng(seed)
             pts = m.sample_points(1000)
@@ -238,7 +239,7 @@ def main():
     ap.add_argument("--feature-cache", default=None, help="keep the DINOv2 templates in this folder (default: a "
                                                           "temporary one: built and timed in the run)")
     ap.add_argument("--top-k", type=int, default=gt.PoseEstimator.Params.top_k, help="hypotheses retrieved and screened")
-    ap.add_argument("--n-full", type=int, default=gt.PoseEstimator.Params.n_full, help="of them, refined fully")
+    ap.add_argument("--n-full", type=int, default=RefinementParams.n_full, help="of them, refined fully")
     ap.add_argument("--untextured", action="store_true", help="grey LM-O models (the CAD case)")
     ap.add_argument("--no-learned-score", action="store_true", help="skip the DINOv2 re-ranking table (no encoder runs)")
     ap.add_argument("--synthetic", type=int, default=20, help="synthetic scenes per mesh (0: skip)")

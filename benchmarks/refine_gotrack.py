@@ -1,7 +1,7 @@
 """The GoTrack network (issue 20) on real photographs: LM-O (BOP) test scene 000002, refine_real.py's
 protocol (the same targets, start poses, metrics and model variants).
 
-Rows: the network as the registration of gt.RegistrationRefiner (``reg-gotrack``: one registration,
+Rows: the network as the registration of gt.GoTrackRefiner (``reg-gotrack``: one registration,
 the paper's fast setting; ``reg-gotrack-x3``: three) against the classical matchers in the same
 loop (``reg-flow``, ``reg-xfeat+flow``), cv2.rapid, the start pose, and the joint refiner without
 and with the network as its registration (``joint``, ``joint+gotrack``).  Per level: ADD(-S) < 0.1 d,
@@ -41,14 +41,14 @@ CLASSICAL = ("reg-flow", "reg-xfeat+flow")
 
 def _reg(matcher, iterations=1, **kwargs):
     def make(model, camera):
-        p = gt.RegistrationRefiner.Params(matcher=matcher, iterations=iterations, hypotheses_deg=0.0,
+        p = gt.GoTrackRefiner.Params(matcher=matcher, iterations=iterations, hypotheses_deg=0.0,
                                           matcher_kwargs=kwargs)
-        return gt.RegistrationRefiner.create(model, camera, p)
+        return gt.GoTrackRefiner.create(model, camera, p)
     return make
 
 
 def _joint(**kwargs):
-    return lambda model, camera: gt.Refiner.create(model, camera, gt.Refiner.Params(matcher="gotrack",
+    return lambda model, camera: gt.JointRefiner.create(model, camera, gt.JointRefiner.Params(matcher="gotrack",
                                                                                     matcher_kwargs=kwargs))
 
 
@@ -59,7 +59,7 @@ METHODS = {
     "reg-xfeat+flow": _reg("xfeat+flow"),
     "reg-gotrack": _reg("gotrack"),
     "reg-gotrack-x3": _reg("gotrack", 3),
-    "joint": lambda model, camera: gt.Refiner.create(model, camera),
+    "joint": lambda model, camera: gt.JointRefiner.create(model, camera),
     "joint+gotrack": _joint(),
 }
 
@@ -202,8 +202,8 @@ def main():
     notes = [f"Data: LM-O scene 000002, dev split (im_id < 600), {n_frames} photos, {len(targets)} targets "
              "(visible fraction >= 0.1); start poses as refine_real.py (exactly the stated rotation / translation, "
              f"seed {args.seed}).",
-             "`reg-*`: gt.RegistrationRefiner with that matcher, 1 registration (`-x3`: 3), no hypotheses; "
-             "its score is the paper's q. `joint`: gt.Refiner defaults; `joint+gotrack`: the same with "
+             "`reg-*`: gt.GoTrackRefiner with that matcher, 1 registration (`-x3`: 3), no hypotheses; "
+             "its score is the paper's q. `joint`: gt.JointRefiner defaults; `joint+gotrack`: the same with "
              "matcher='gotrack' for its registrations. The network: models/gotrack_decoder.onnx "
              "(model card: models/README.md) on DINOv2 ViT-S/14 block-8 tokens of 168 px crops"
              + "".join(f"; `@{d.partition('=')[0]}`: the decoder {d.partition('=')[2]}" for d in args.decoder) + ".",

@@ -2,7 +2,7 @@
 
 LM-O test scene 000002, development split (im_id < 600), every ``--step``-th visible object
 (visible fraction >= 0.1) of the first ``--frames`` photos, ground truth perturbed by exactly
-d deg / d mm (the start poses of ``refine_real.py``).  ``Refiner`` defaults.  Three measurements:
+d deg / d mm (the start poses of ``refine_real.py``).  ``JointRefiner`` defaults.  Three measurements:
 
 1. **Basin**: the joint fit alone (``JointFit.run``, no do-no-harm) from each start, its region
    colour statistics learned at the start pose (what the refiner does) and at the ground truth
@@ -68,7 +68,7 @@ def main():
     models, camera = real_data.lmo_models(), real_data.lmo_camera()
     if args.untextured:
         models = {k: untextured(m) for k, m in models.items()}
-    refiners = {k: gt.Refiner.create(m, camera) for k, m in models.items()}
+    refiners = {k: gt.JointRefiner.create(m, camera) for k, m in models.items()}
     renderers = {k: gt.RaycastRenderer(m) for k, m in models.items()}
     levels = [int(x) for x in args.levels.split(",")]
     images, dts, rows = {}, {}, []
@@ -110,7 +110,7 @@ def main():
                                   for s in (True, False)] + [f"{100 * agree:.1f}"])
     tables = [
         markdown_table(["start deg / mm", "targets", "start ADD(-S)<0.1d %", "fit, statistics at the start %",
-                        "fit, statistics at the ground truth (oracle) %", "Refiner defaults %"], t_basin),
+                        "fit, statistics at the ground truth (oracle) %", "JointRefiner defaults %"], t_basin),
         markdown_table(["start deg / mm", "success %", "AUROC q (the refiner's score)", "AUROC region score",
                         "AUROC interior edge score", "AUROC chamfer score"], t_cues),
         markdown_table(["start deg / mm", "ok, success %", "ok, failure %", "no improvement, success %",

@@ -42,15 +42,15 @@ HEADING = "Refinement on real photographs (benchmarks/refine_real.py)"
 LEVELS = (5, 15, 30)                       # degrees and mm
 TARGETS = {5: (99.0, 0.95), 15: (80.0, 0.88), 30: (50.0, 0.65)}  # ADD(-S) %, AR_MSPD (issue 9)
 AUROC_TARGET, AGREE_TARGET, MS_TARGET = 0.90, 90.0, 150.0
-LEARNED_OK = 1.1  # the threshold of Refiner.Params.learned_ok evaluated with --learned-score
+LEARNED_OK = 1.1  # --learned-score: ok also gated on score + agreement >= this (the removed JointRefiner.Params.learned_ok)
 
 
 def _refiner(joint=None, **params):
     def make(model, camera):
-        p = gt.Refiner.Params(**params)
+        p = gt.JointRefiner.Params(**params)
         for k, v in (joint or {}).items():
             setattr(p.joint, k, v)
-        return gt.Refiner.create(model, camera, p)
+        return gt.JointRefiner.create(model, camera, p)
     return make
 
 
@@ -58,12 +58,11 @@ def _refiner(joint=None, **params):
 METHODS = {
     "none": lambda model, camera: NoRefinement(),
     "rapid": lambda model, camera: RapidRefiner(model, camera, RAPID_SCHEDULE_SMALL),
-    "ours": _refiner(),                                            # Refiner defaults (the joint refiner)
-    "pnp": lambda model, camera: gt.RegistrationRefiner.create(model, camera),  # the paper's render -> match -> PnP loop
+    "ours": _refiner(),                                            # JointRefiner defaults (the joint refiner)
+    "pnp": lambda model, camera: gt.GoTrackRefiner.create(model, camera),  # the paper's render -> match -> PnP loop
     "region": _refiner(joint=dict(edge_weight=0.0)),               # joint fit, region cue only
     "edges": _refiner(joint=dict(region_weight=0.0)),              # joint fit, edge cue only
     "fit-only": _refiner(joint=dict(registrations=0)),             # joint fit, no registration
-    "keep-reg": _refiner(joint=dict(keep_registration=True)),      # the registration's PnP pose competes too
     "contour+interior": _refiner(joint=dict(score_weights=(1.0, 0.0, 1.0))),  # score: mean of the two terms
     "any-gain": _refiner(min_score=0.0),                           # ok whenever the score beats the start's
     "far-start": _refiner(joint=dict(region=far_start_params().joint.region)),  # the estimator's region statistics
@@ -107,7 +106,7 @@ def score_terms(refiner, pose) -> dict:
     learned at its start pose), whatever the refiner's own
     ``score_weights``: contour orientation agreement, region score, interior edge score (None for
     models without texture edges).  Empty for other methods."""
-    if not isinstance(refiner, gt.Refiner):
+    if not isinstance(refiner, gt.JointRefiner):
         return {}
     joint = refiner.joint
     with warnings.catch_warnings():
@@ -153,7 +152,7 @@ def evaluate(res, t0s, targets, models, camera, points, terms):
     if "dinov2" in term_auroc:  # the refiner's score plus the learned one, equal weights (no fitting)
         a = np.nan_to_num(np.array([t.get("dinov2", np.nan) for t in terms], float), nan=-1.0)
         term_auroc["score+dinov2"] = auroc(scores + a, success)
-        # what Refiner.Params(learned_ok=LEARNED_OK) reports: the same refinement, ok also gated
+        # what a gate on score + agreement >= LEARNED_OK reports: the same refinement, ok also gated
         learned_agree = 100.0 * ((ok & (scores + a >= LEARNED_OK)) == success).mean()
     return dict(auroc_terms=term_auroc, auroc_ideal=auroc(-np.array(e_ideal), success), learned_agree=learned_agree,
                 n=len(res), add_recall=100.0 * success.mean(), ar_mspd=mspd_recall(e_mspd, camera.width),
@@ -290,8 +289,8 @@ def main():
         "Success: ADD < 0.1 d (ADD-S for eggbox 10 and glue 11); AR_MSPD / AR_MSSD use the identity and, for "
         "10 and 11, the 180 deg turn about the model z axis. ok=success: share of targets where `ok` equals "
         "success; AUROC: of `score` for success. `none` returns the start pose; `rapid` is cv2.rapid.Rapid "
-        "as a refiner (benchmarks/peers.py). `ours`: `Refiner` defaults (the joint refiner); `pnp` (when run): "
-        "`RegistrationRefiner` defaults (GoTrack's render -> match -> PnP registrations alone); `far-start` (when run): the defaults with "
+        "as a refiner (benchmarks/peers.py). `ours`: `JointRefiner` defaults (the joint refiner); `pnp` (when run): "
+        "`GoTrackRefiner` defaults (GoTrack's render -> match -> PnP registrations alone); `far-start` (when run): the defaults with "
         "the region statistics of a far start (`gotrack_cv.pose.estimate.far_start_params`: `fg_core` 0.4, "
         "`bg_gap_px` 12), the ones `PoseEstimator` refines retrieved poses with.",
         f"ms/refine: wall clock per refinement on this machine (shared cores; see the load average), after "
@@ -300,7 +299,7 @@ def main():
     tables = [table]
     if term_rows:
         tables += ["Score terms: AUROC for success of each term at the returned pose (`score` is the one the "
-                   "refiner uses, `Refiner.Params.joint.score_weights`); `ideal`: the AUROC of minus the true "
+                   "refiner uses, `JointRefiner.Params.joint.score_weights`); `ideal`: the AUROC of minus the true "
                    "ADD(-S) / d of the returned pose with its depth set to the true one (the object slid along its "
                    "viewing ray): the ranking of a perfect image-alignment score, blind only to depth errors:",
                    term_table]

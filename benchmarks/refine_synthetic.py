@@ -6,8 +6,8 @@ look-alike clutter, blur, noise).  ``--data plain``: drawn like the templates (L
 check only - it flatters appearance matchers.
 
 For each object x perturbation level, the same perturbed poses go to every method: no refinement
-(pose0 itself), each gotrack_cv refiner in ``--refiners`` (joint: ``Refiner``, pnp:
-``RegistrationRefiner``) with each matcher in
+(pose0 itself), each gotrack_cv refiner in ``--refiners`` (joint: ``JointRefiner``, pnp:
+``GoTrackRefiner``) with each matcher in
 ``--matchers``, and ``cv2.rapid.Rapid`` used as a refiner.  Prints a markdown table (ADD / ADD-S <
 0.1 d recall, median errors, ok-rate, timings), a speed line (one 224 px registration on the
 50k-triangle mesh) and the issue's targets.
@@ -68,12 +68,12 @@ def summarize(res, model, frames, points, ours):
 
 
 #: --refiners name -> refiner class (each called with its own Params(matcher=..., seed=...))
-REFINERS = {"joint": gt.Refiner, "pnp": gt.RegistrationRefiner}
+REFINERS = {"joint": gt.JointRefiner, "pnp": gt.GoTrackRefiner}
 
 
 def speed(model, camera, frames, matcher, n):
     """Median ms per stage of one 224 px iteration (no hypotheses) from a 5 deg error."""
-    ref = gt.RegistrationRefiner.create(model, camera, gt.RegistrationRefiner.Params(
+    ref = gt.GoTrackRefiner.create(model, camera, gt.GoTrackRefiner.Params(
         matcher=matcher, crop_size=224, iterations=1, hypotheses_deg=0))
     rng = np.random.default_rng(1)
     ref.refine(frames[0].bgr, frames[0].pose)  # warm-up
@@ -176,8 +176,8 @@ def main():
         "once per level by exactly the stated rotation (random axis, about the object origin) and translation "
         f"(random direction). Translation = level mm x diameter / {REF_DIAMETER:g} mm (diameters: "
         + ", ".join(f"{n} {m.diameter:.0f} mm" for n, (m, _) in objs.items()) + ").",
-        "- Ours: joint = `Refiner` defaults (region + edge fit, 2 registrations, point refit; "
-        "docs/METHOD.md, section Refinement on real photographs); pnp = `RegistrationRefiner` defaults (224 px crop, 5 iterations, hypotheses "
+        "- Ours: joint = `JointRefiner` defaults (region + edge fit, 2 registrations, point refit; "
+        "docs/METHOD.md, section Refinement on real photographs); pnp = `GoTrackRefiner` defaults (224 px crop, 5 iterations, hypotheses "
         "at 20 deg when not ok); both return the start pose when not ok. "
         "ok=success: share of samples where `ok` equals ADD < 0.1 d. iters counts hypothesis iterations too.",
         "- Timings are wall-clock and grow with the machine's load (other jobs share the cores; see the load "

@@ -6,7 +6,7 @@ around the object, with the outlines of the ground truth (orange), the start (re
 (success: < 0.1 d):
 
 - ``refine`` row: the ground-truth pose turned by ``--deg`` degrees and moved by as many mm, then
-  ``Refiner`` defaults (benchmarks/refine_real.py measures the same protocol on every target);
+  ``JointRefiner`` defaults (benchmarks/refine_real.py measures the same protocol on every target);
 - ``estimate`` row: ``PoseEstimator`` defaults from the object's visible ground-truth box, no start
   pose (benchmarks/estimate_real.py measures it).
 
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     for k, t in enumerate(tqdm(pick, desc="targets", unit="target")):
         m = models[t.obj_id]
         if t.obj_id not in refiners:
-            refiners[t.obj_id] = gt.Refiner.create(m, camera)
+            refiners[t.obj_id] = gt.JointRefiner.create(m, camera)
             estimators[t.obj_id] = gt.PoseEstimator.create(m, camera, gt.PoseEstimator.Params(progress=False))
             renderers[t.obj_id] = gt.RaycastRenderer(m)
         photo = real_data.lmo_image(t.im_id)
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
     rel = Path(args.out).name if Path(args.out).parent == Path("docs") else args.out
     notes = [f"LM-O scene 000002 dev split (im_id < 600), {len(pick)} targets with visible fraction >= 0.3 "
              f"(a random one of each object, seed {args.seed}): [{args.out}]({rel})",
-             f"top row: `Refiner` defaults from the ground truth turned by {args.deg:g} deg and moved by "
+             f"top row: `JointRefiner` defaults from the ground truth turned by {args.deg:g} deg and moved by "
              f"{args.deg:g} mm; bottom row: `PoseEstimator` defaults from the visible ground-truth box",
              "outlines: ground truth orange (thin), start red (thin), result green when `ok`, yellow when not; "
              "labels: the result's ADD(-S) in object diameters d (success < 0.1 d)"]

@@ -33,7 +33,7 @@ else:
     except (gt.GoTrackError, OSError) as exc:
         fail(args, exc)
 
-refiner = gt.Refiner.create(model, camera, gt.Refiner.Params(matcher="flow"))
+refiner = gt.JointRefiner.create(model, camera, gt.JointRefiner.Params(matcher="flow"))
 try:
     res = refiner.refine(image, pose0)        # -> RefineResult(pose, score, ok, timings, ...)
 except gt.GoTrackError as exc:                # e.g. an image that does not match the camera's size

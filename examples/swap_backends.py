@@ -5,7 +5,7 @@
 * Frame-to-frame flow of the tracker: ``TrackerGoTrack.Params(flow=...)``, a name from
   ``gotrack_cv.available_flows()`` or any object with ``calc(img0, img1) -> (H, W, 2) flow``
   (subclass ``gotrack_cv.FlowBackend``); ``register_flow`` makes your class selectable by name.
-* Model-to-frame matcher of the refiner: ``Refiner.Params(matcher=...)``, a name from
+* Model-to-frame matcher of the refiner: ``JointRefiner.Params(matcher=...)``, a name from
   ``gotrack_cv.available_matchers()`` or a ``gotrack_cv.Matcher`` instance, e.g. a FlowMatcher
   on another flow backend.
 Each variant tracks the same generated clip; the table shows accuracy and speed.
@@ -66,7 +66,7 @@ variants = {
 }
 print(f"\n{'variant':44s} {'rot deg':>8s} {'trans mm':>9s} {'ms/frame':>9s} {'registrations':>13s}")
 for name, (flow, flow_kwargs, matcher) in variants.items():
-    params = gt.TrackerGoTrack.Params(flow=flow, flow_kwargs=flow_kwargs, refiner=gt.Refiner.Params(matcher=matcher))
+    params = gt.TrackerGoTrack.Params(flow=flow, flow_kwargs=flow_kwargs, refiner=gt.JointRefiner.Params(matcher=matcher))
     tracker = gt.TrackerGoTrack.create(model, camera, params)
     tracker.init(frames[0].bgr, frames[0].pose)
     err = []
@@ -81,7 +81,7 @@ for name, (flow, flow_kwargs, matcher) in variants.items():
 f = frames[len(frames) // 2]
 pose0 = gt.geometry.perturb_pose(f.pose, np.random.default_rng(0), 10.0, 10.0)
 for matcher in ("flow", "xfeat+flow", FlowMatcher(flow="farneback")):
-    refiner = gt.Refiner.create(model, camera, gt.Refiner.Params(matcher=matcher))
+    refiner = gt.JointRefiner.create(model, camera, gt.JointRefiner.Params(matcher=matcher))
     t0 = time.perf_counter()
     res = refiner.refine(f.bgr, pose0)
     label = matcher if isinstance(matcher, str) else f"{type(matcher).__name__}(farneback)"

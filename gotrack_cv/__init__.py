@@ -22,11 +22,24 @@ from .core.timing import Timings
 from .data.io import FrameSource, load_camera, load_mesh, load_pose, parse_pose, pose_to_json
 from .matchers import Matcher, Matches, Template, available_matchers, create_matcher, register_matcher
 from . import learned  # registers the "onnx" flow backend
-from .pose.refine import Refiner, RefineResult
-from .pose.register import Registration, RegistrationRefiner, RegistrationResult
+from .pose.refine import JointRefiner, RefineResult
+from .pose.register import Registration, GoTrackRefiner, RegistrationResult
 from .pose.estimate import EstimateResult, PoseEstimator
 from .tracking.track import TrackerGoTrack, TrackerStats
 from .tracking.multi import MultiTracker
+
+# old names of the refiners (before issue 30), kept for one release
+_RENAMED = {"Refiner": "JointRefiner", "RegistrationRefiner": "GoTrackRefiner"}
+
+
+def __getattr__(name):
+    if name in _RENAMED:
+        import warnings
+
+        warnings.warn(f"gotrack_cv.{name} is now gotrack_cv.{_RENAMED[name]}; the old name goes in the next release",
+                      DeprecationWarning, stacklevel=2)
+        return globals()[_RENAMED[name]]
+    raise AttributeError(f"module 'gotrack_cv' has no attribute {name!r}")
 
 __all__ = [
     "__version__",
@@ -43,8 +56,9 @@ __all__ = [
     "Matcher", "Matches", "Template", "available_matchers", "create_matcher", "register_matcher",
     "FlowBackend", "available_flows", "create_flow", "register_flow", "PnPParams", "solve_pnp", "Registry",
     "Timings",
-    # one image: refiners and the pose estimator from a box
-    "Refiner", "RefineResult", "RegistrationRefiner", "Registration", "RegistrationResult", "PoseEstimator",
+    # one image: the refiners (the joint region + edge fit, the default; GoTrack's render -> match -> PnP
+    # registrations) and the pose estimator from a box
+    "JointRefiner", "RefineResult", "GoTrackRefiner", "Registration", "RegistrationResult", "PoseEstimator",
     "EstimateResult",
     # video: trackers
     "TrackerGoTrack", "TrackerStats", "MultiTracker",

@@ -9,7 +9,8 @@ import pytest
 import gotrack_cv as gt
 from gotrack_cv.core.errors import InvalidInputError
 from gotrack_cv.data.synthetic import random_pose
-from gotrack_cv.pose.estimate import PoseEstimator, validate_box
+from gotrack_cv.core.boxes import validate_box
+from gotrack_cv.pose.estimate import PoseEstimator
 from gotrack_cv.pose.onboarding import OnboardingParams
 
 

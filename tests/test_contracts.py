@@ -36,7 +36,7 @@ def frames(box, camera):
 
 
 def test_joint_refiner_returns_an_outscoring_start_unchanged(box, camera, scene, monkeypatch):
-    ref = g.Refiner.create(box, camera)
+    ref = g.JointRefiner.create(box, camera)
     worse = perturb_pose(scene.pose, np.random.default_rng(0), 2.0, 2.0)
     ref.joint.start(scene.bgr, scene.pose)
     s_true, s_worse = ref.joint.score(scene.pose), ref.joint.score(worse)
@@ -51,7 +51,7 @@ def test_joint_refiner_returns_an_outscoring_start_unchanged(box, camera, scene,
 
 
 def test_registration_refiner_returns_an_outscoring_start_unchanged(box, camera, scene, monkeypatch):
-    ref = g.RegistrationRefiner.create(box, camera, g.RegistrationRefiner.Params(hypotheses_deg=0))
+    ref = g.GoTrackRefiner.create(box, camera, g.GoTrackRefiner.Params(hypotheses_deg=0))
     worse = perturb_pose(scene.pose, np.random.default_rng(0), 3.0, 3.0)
     real = ref.register
 
@@ -68,7 +68,7 @@ def test_registration_refiner_returns_an_outscoring_start_unchanged(box, camera,
     assert res.score == res.score_start > res.registration.q
 
 
-class _ConfidentlyWrong(g.RegistrationRefiner):
+class _ConfidentlyWrong(g.GoTrackRefiner):
     """A registration step that, once ``wrong`` is set, reports a pose ``deg`` degrees off the pose
     it was asked about with q 0.95 and every match an inlier: trustworthy by q and inliers alone."""
 

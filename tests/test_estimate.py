@@ -10,7 +10,7 @@ import gotrack_cv as g
 from gotrack_cv.data.images import background
 from gotrack_cv.data.synthetic import random_pose
 from gotrack_cv.core.errors import InvalidInputError
-from gotrack_cv.pose.estimate import PoseEstimator
+from gotrack_cv.pose.estimate import PoseEstimator, RefinementParams
 from gotrack_cv.core.geometry import rotation_error_deg, translation_error
 from gotrack_cv.pose.onboarding import OnboardingParams, cache_path
 
@@ -82,7 +82,7 @@ def test_ranking_tells_a_textured_box_from_its_half_turn(estimator, box, camera)
     assert estimator.order(crop, crop.warp(img), results)[0] == 1
     # without the colour term, q alone ranks
     q_only = PoseEstimator(box, camera, PoseEstimator.Params(cache_dir=estimator.params.cache_dir, progress=False,
-                                                             rank_colour_weight=0.0, top_k=0))
+                                                             refinement=RefinementParams(colour_weight=0.0), top_k=0))
     assert q_only.order(crop, crop.warp(img), results) == [0, 1, 2]
 
 

@@ -116,7 +116,7 @@ def test_matcher_on_a_rendered_pair_with_known_flow(box, matcher):
 
 @needs_net
 def test_gotrack_as_the_refiners_registration_does_no_harm(box):
-    """gt.RegistrationRefiner(matcher="gotrack") on a domain-gap frame returns a finite pose that is
+    """gt.GoTrackRefiner(matcher="gotrack") on a domain-gap frame returns a finite pose that is
     either vouched for by q (ok) or exactly the start pose; a blank image gives ok=False and the
     start pose back, never an exception."""
     import gotrack_cv as gt
@@ -127,9 +127,9 @@ def test_gotrack_as_the_refiners_registration_does_no_harm(box):
     cam = rbot_camera()
     frame = next(make_gap_samples(box, cam, n=1, seed=2, gap=Gap(clutter=2)))
     p0 = perturb_pose(frame.pose, np.random.default_rng(0), 10.0, 10.0)
-    params = gt.RegistrationRefiner.Params(matcher="gotrack", matcher_kwargs=dict(encoder=str(DINO)), iterations=2,
+    params = gt.GoTrackRefiner.Params(matcher="gotrack", matcher_kwargs=dict(encoder=str(DINO)), iterations=2,
                                            hypotheses_deg=0.0)
-    ref = gt.RegistrationRefiner.create(box, cam, params)
+    ref = gt.GoTrackRefiner.create(box, cam, params)
     res = ref.refine(frame.bgr, p0)
     assert np.isfinite(res.pose).all() and (res.ok and res.score >= params.min_q or np.array_equal(res.pose, p0))
     blank = ref.refine(np.zeros_like(frame.bgr), p0)
@@ -148,7 +148,7 @@ def test_tracker_registrations_and_reacquisition_through_gotrack(box):
 
     cam = rbot_camera()
     frames = list(make_sequence(box, cam, n_frames=14, seed=4, rot_speed_deg=1.0))
-    reg = gt.RegistrationRefiner.Params(matcher="gotrack", matcher_kwargs=dict(encoder=str(DINO)), hypotheses_deg=0.0)
+    reg = gt.GoTrackRefiner.Params(matcher="gotrack", matcher_kwargs=dict(encoder=str(DINO)), hypotheses_deg=0.0)
     tr = gt.TrackerGoTrack.create(box, cam, gt.TrackerGoTrack.Params(refiner=reg, init_iterations=2))
     assert isinstance(tr.refiner.matcher, GoTrackMatcher)
     assert tr.init(frames[0].bgr, frames[0].pose)

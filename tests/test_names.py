@@ -37,3 +37,19 @@ def test_parse_pose_names_the_problem_once(tmp_path):
     with pytest.raises(gt.InputFileError) as e:
         gt.load_pose(p)
     assert str(e.value).startswith(f"{p}: expected shape")
+
+
+def test_the_refiners_old_names_still_work_for_a_release_with_a_warning():
+    """gt.Refiner (the joint fit) is now gt.JointRefiner, gt.RegistrationRefiner (the paper's render ->
+    match -> PnP loop) gt.GoTrackRefiner; old code keeps running, told once where the name went."""
+    from gotrack_cv.pose.refine import Refiner
+    from gotrack_cv.pose.register import RegistrationRefiner
+
+    for old, new in (("Refiner", gt.JointRefiner), ("RegistrationRefiner", gt.GoTrackRefiner)):
+        with pytest.warns(DeprecationWarning, match=f"gotrack_cv.{old} is now gotrack_cv.{new.__name__}"):
+            assert getattr(gt, old) is new
+        assert old not in gt.__all__ and new.__name__ in gt.__all__
+    assert Refiner is gt.JointRefiner and RegistrationRefiner is gt.GoTrackRefiner
+    assert isinstance(gt.JointRefiner.Params(), Refiner.Params)  # old settings objects are the new ones
+    with pytest.raises(AttributeError, match="no attribute 'Refinr'"):
+        gt.Refinr

@@ -1,4 +1,4 @@
-"""Refiner (joint) and RegistrationRefiner (GoTrack's PnP registrations): convergence from known
+"""JointRefiner (joint) and GoTrackRefiner (GoTrack's PnP registrations): convergence from known
 perturbations on rendered scenes (also drawn with a domain gap), do no harm, failure as a state."""
 import numpy as np
 import pytest
@@ -17,7 +17,7 @@ def scenes(box, camera):
 
 @pytest.fixture(scope="module")
 def refiner(box, camera):
-    return g.Refiner.create(box, camera)
+    return g.JointRefiner.create(box, camera)
 
 
 def test_fit_only_uses_region_and_edges_alone(box, camera, scenes):
@@ -26,9 +26,9 @@ def test_fit_only_uses_region_and_edges_alone(box, camera, scenes):
     the rotation error drops on average."""
     from gotrack_cv.core.metrics import add
 
-    p = g.Refiner.Params()
+    p = g.JointRefiner.Params()
     p.joint.registrations = 0
-    ref = g.Refiner.create(box, camera, p)
+    ref = g.JointRefiner.create(box, camera, p)
     pts = box.sample_points(500)
     rng = np.random.default_rng(8)
     before, after = [], []
@@ -44,7 +44,7 @@ def test_fit_only_uses_region_and_edges_alone(box, camera, scenes):
 
 @pytest.fixture(scope="module")
 def pnp_refiner(box, camera):
-    return g.RegistrationRefiner.create(box, camera)
+    return g.GoTrackRefiner.create(box, camera)
 
 
 @pytest.mark.parametrize("deg", [5.0, 15.0])
@@ -82,8 +82,8 @@ def test_register_returns_a_typed_registration(pnp_refiner, scenes):
     assert c.points3d.shape[1] == 3 and c.points2d.shape == (len(c), 2) and c.inliers.sum() >= 30
 
 
-REFINERS = {"joint": lambda m, c: g.Refiner.create(m, c),
-            "pnp": lambda m, c: g.RegistrationRefiner.create(m, c, g.RegistrationRefiner.Params(hypotheses_deg=0))}
+REFINERS = {"joint": lambda m, c: g.JointRefiner.create(m, c),
+            "pnp": lambda m, c: g.GoTrackRefiner.create(m, c, g.GoTrackRefiner.Params(hypotheses_deg=0))}
 
 
 @pytest.mark.parametrize("method", list(REFINERS))
@@ -105,7 +105,7 @@ def test_converges_across_a_domain_gap(box, grey_blob, camera):
     white balance, look-alike clutter, blur, noise): the joint fit still converges."""
     from gotrack_cv.data.domain_gap import make_gap_samples
 
-    ref = g.Refiner.create(box, camera)
+    ref = g.JointRefiner.create(box, camera)
     rng = np.random.default_rng(3)
     for s in make_gap_samples(box, camera, n=2, seed=4, others=(grey_blob,)):
         P = perturb_pose(s.pose, rng, 8.0, 6.0)
@@ -133,13 +133,13 @@ def test_poorly_textured_object_converges(grey_blob, camera):
     P = perturb_pose(s.pose, np.random.default_rng(0), 5.0, 3.0)
     pts = grey_blob.sample_points(500)
     for method, max_rot in (("joint", 3.5), ("pnp", 2.0)):
-        res = (g.Refiner if method == "joint" else g.RegistrationRefiner).create(grey_blob, camera).refine(s.bgr, P)
+        res = (g.JointRefiner if method == "joint" else g.GoTrackRefiner).create(grey_blob, camera).refine(s.bgr, P)
         assert rotation_error_deg(res.pose, s.pose) < min(max_rot, rotation_error_deg(P, s.pose))
         assert translation_error(res.pose, s.pose) < translation_error(P, s.pose)
         assert adds(res.pose, s.pose, pts) < min(0.02 * grey_blob.diameter, adds(P, s.pose, pts))
         assert res.ok and res.score > res.score_start
     # flow alone (brightness constancy on shading) cannot do it: that is what the shading part adds
-    flow_only = g.RegistrationRefiner.create(grey_blob, camera, g.RegistrationRefiner.Params(
+    flow_only = g.GoTrackRefiner.create(grey_blob, camera, g.GoTrackRefiner.Params(
         matcher_kwargs=dict(shading=False), hypotheses_deg=0))
     assert not flow_only.refine(s.bgr, P).ok
 
@@ -186,7 +186,7 @@ def test_bad_input_raises(refiner, scenes):
     with pytest.raises(InvalidInputError, match="does not match"):
         refiner.refine(s.bgr[:100], s.pose)
     with pytest.raises(TypeError, match="model"):
-        g.Refiner.create("mesh.ply", refiner.camera)
+        g.JointRefiner.create("mesh.ply", refiner.camera)
 
 
 def test_grayscale_and_bgra_input(refiner, scenes):
@@ -226,7 +226,7 @@ def test_score_ranks_poses_by_their_error(box, grey_blob, camera):
     true pose, lower the farther the pose is from it, and reported per term in ``res.terms``."""
     from gotrack_cv.data.domain_gap import make_gap_samples
 
-    ref = g.Refiner.create(box, camera)
+    ref = g.JointRefiner.create(box, camera)
     rng = np.random.default_rng(7)
     for s in make_gap_samples(box, camera, n=2, seed=6, others=(grey_blob,)):
         ref.joint.start(s.bgr, s.pose)
@@ -240,11 +240,11 @@ def test_score_ranks_poses_by_their_error(box, grey_blob, camera):
 def test_each_refiner_takes_only_its_own_params(box, camera):
     """The two refiners' settings do not mix: the wrong Params is refused by name, and the
     registrations of the joint refiner use its matcher and crop."""
-    with pytest.raises(TypeError, match="RegistrationRefiner"):
-        g.Refiner.create(box, camera, g.RegistrationRefiner.Params())
-    with pytest.raises(TypeError, match="Refiner"):
-        g.RegistrationRefiner.create(box, camera, g.Refiner.Params())
-    ref = g.Refiner.create(box, camera, g.Refiner.Params(matcher="shading", crop_size=160))
+    with pytest.raises(TypeError, match="GoTrackRefiner"):
+        g.JointRefiner.create(box, camera, g.GoTrackRefiner.Params())
+    with pytest.raises(TypeError, match="JointRefiner"):
+        g.GoTrackRefiner.create(box, camera, g.JointRefiner.Params())
+    ref = g.JointRefiner.create(box, camera, g.JointRefiner.Params(matcher="shading", crop_size=160))
     assert ref.registrar.params.matcher == "shading" and ref.registrar.params.crop_size == 160
 
 
@@ -263,10 +263,10 @@ def test_registration_refiner_runs_one_registration_per_iteration(pnp_refiner, s
 
 
 def test_tracker_registers_whatever_refiner_params_it_is_given(box, camera):
-    """``TrackerGoTrack.Params(refiner=Refiner.Params(matcher=...))`` (the README's form) keeps the
+    """``TrackerGoTrack.Params(refiner=JointRefiner.Params(matcher=...))`` (the README's form) keeps the
     tracker on GoTrack's registrations with that matcher; it no longer switches its method."""
-    for rp in (g.Refiner.Params(matcher="shading"), g.RegistrationRefiner.Params(matcher="shading")):
+    for rp in (g.JointRefiner.Params(matcher="shading"), g.GoTrackRefiner.Params(matcher="shading")):
         t = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(refiner=rp))
-        assert type(t.refiner) is g.RegistrationRefiner and t.refiner.params.matcher == "shading"
+        assert type(t.refiner) is g.GoTrackRefiner and t.refiner.params.matcher == "shading"
     assert g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(
-        refiner=g.Refiner.Params())).refiner.params.hypotheses_deg == 0
+        refiner=g.JointRefiner.Params())).refiner.params.hypotheses_deg == 0

@@ -51,21 +51,21 @@ def _backend_spec(kind: str, name: str, model=None):
 
 
 def _tracker(model, camera, args):
-    from ..pose.refine import Refiner
+    from ..pose.refine import JointRefiner
     from ..tracking.track import TrackerGoTrack
 
     flow, fkw = _backend_spec("flow", args.flow, getattr(args, "flow_model", None))
     matcher, mkw = _backend_spec("matcher", args.matcher, getattr(args, "matcher_model", None))
     params = TrackerGoTrack.Params(flow=flow, flow_kwargs=fkw,
-                                   refiner=Refiner.Params(matcher=matcher, matcher_kwargs=mkw))
+                                   refiner=JointRefiner.Params(matcher=matcher, matcher_kwargs=mkw))
     return TrackerGoTrack.create(model, camera, params)
 
 
 def _refiner(model, camera, args, **kw):
-    from ..pose.refine import Refiner
+    from ..pose.refine import JointRefiner
 
     matcher, mkw = _backend_spec("matcher", args.matcher, getattr(args, "matcher_model", None))
-    return Refiner.create(model, camera, Refiner.Params(matcher=matcher, matcher_kwargs=mkw, **kw))
+    return JointRefiner.create(model, camera, JointRefiner.Params(matcher=matcher, matcher_kwargs=mkw, **kw))
 
 
 def _progress(iterable, total=None, desc=""):

@@ -24,7 +24,7 @@ from ..core.geometry import perturb_pose, rotation_error_deg, translation_error
 from ..data.io import pose_to_json
 from ..matchers import Template, create_matcher
 from ..core.metrics import add, auc, cm_deg_success
-from ..pose.refine import Refiner
+from ..pose.refine import JointRefiner
 from ..core.render import RaycastRenderer
 from ..core.errors import InvalidInputError
 from ..core.timing import Timings
@@ -131,7 +131,7 @@ def run_demo(out, params: DemoParams | None = None, progress: Callable = lambda 
                                p.frames, "generating"))
     tracker = TrackerGoTrack.create(model, camera, TrackerGoTrack.Params(
         flow=p.flow, flow_kwargs=p.flow_kwargs,
-        refiner=Refiner.Params(matcher=p.matcher, matcher_kwargs=p.matcher_kwargs)))
+        refiner=JointRefiner.Params(matcher=p.matcher, matcher_kwargs=p.matcher_kwargs)))
     rng = np.random.default_rng(p.seed)
     pose0 = perturb_pose(frames[0].pose, rng, p.init_rot_deg, p.init_trans)
     with tm.stage("init"):
@@ -209,7 +209,7 @@ def _overlay(f, r, renderer, camera, rot, tra):
 def template_panel(model, camera, frame, rng, p: DemoParams, path) -> None:
     """Template | crop | visibility | flow | matches of the matcher at a perturbed pose
     (paper-style figure of one registration's correspondence step), written to ``path``."""
-    rp = Refiner.Params()
+    rp = JointRefiner.Params()
     pose = perturb_pose(frame.pose, rng, *PANEL_ERROR)
     crop = make_crop(model, pose, camera, rp.crop_size, rp.margin)
     T_c = crop.pose_to_crop(pose)

@@ -239,12 +239,12 @@ def plan_tasks(scenes, objs, params: EvalParams) -> list[EvalTask]:
 # one task
 # ---------------------------------------------------------------------------------------------
 def _estimator(model, camera, p: EvalParams):
-    from ..pose.refine import Refiner
+    from ..pose.refine import JointRefiner
     from ..tracking.track import TrackerGoTrack
 
-    rp = Refiner.Params(matcher=p.matcher, matcher_kwargs=dict(p.matcher_kwargs))
+    rp = JointRefiner.Params(matcher=p.matcher, matcher_kwargs=dict(p.matcher_kwargs))
     if p.mode == "refine":
-        return Refiner.create(model, camera, rp)
+        return JointRefiner.create(model, camera, rp)
     return TrackerGoTrack.create(model, camera, TrackerGoTrack.Params(flow=p.flow, flow_kwargs=dict(p.flow_kwargs),
                                                                       refiner=rp))
 

@@ -1,5 +1,6 @@
 """2D boxes ``(x, y, w, h)`` in pixels, as OpenCV's 2D trackers, ``cv2.selectROI`` and detectors
-use them: the box of an object at a pose, and how much of a box lies inside the image.
+use them: the box of an object at a pose, how much of a box lies inside the image, and the check
+of a box given as input (:func:`validate_box`).
 
 Pixel convention as in :mod:`gotrack_cv.core.camera` (the centre of the top-left pixel is
 (0, 0)); a box ``(x, y, w, h)`` covers pixels ``x .. x + w - 1`` and ``y .. y + h - 1``, as a
@@ -10,6 +11,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .camera import Camera
+from .errors import InvalidInputError, InvalidTypeError
 from .geometry import as_pose, transform_points
 
 
@@ -49,3 +52,41 @@ def inside_fraction(box, width: int, height: int) -> float:
     iw = max(0.0, min(x + w, float(width)) - max(x, 0.0))
     ih = max(0.0, min(y + h, float(height)) - max(y, 0.0))
     return iw * ih / max(w * h, 1e-12)
+
+
+MAX_BOX_FACTOR = 4.0  # a box side larger than this many image sides is refused
+MIN_BOX_PX = 4.0  # a box side smaller than this (px) is refused: no pose can be read from it
+MIN_BOX_INSIDE = 0.5  # a box with less than this share of its area inside the image is refused
+
+
+def validate_box(box, camera: Camera) -> tuple[float, float, float, float]:
+    """``box`` as (x, y, w, h) floats; raises :class:`InvalidInputError` naming ``box`` when it is
+    not 4 finite numbers, has no area, lies entirely outside the image, or is more than
+    ``MAX_BOX_FACTOR`` times the image's size, has a side under ``MIN_BOX_PX``, or has less than
+    ``MIN_BOX_INSIDE`` of its area inside the image."""
+    try:
+        b = np.asarray(box, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise InvalidTypeError(f"box: expected 4 numbers (x, y, w, h), got {box!r}") from exc
+    if b.size != 4:
+        raise InvalidInputError(f"box: expected 4 numbers (x, y, w, h), got {b.size}: {box!r}")
+    if not np.isfinite(b).all():
+        raise InvalidInputError(f"box: contains NaN or infinite values: {box!r}")
+    x, y, w, h = (float(v) for v in b)
+    if w <= 0 or h <= 0:
+        raise InvalidInputError(f"box: width and height must be positive, got w={w:g}, h={h:g}")
+    if x >= camera.width or y >= camera.height or x + w <= 0 or y + h <= 0:
+        raise InvalidInputError(f"box: ({x:g}, {y:g}, {w:g}, {h:g}) lies outside the "
+                                f"{camera.width}x{camera.height} image")
+    if w > MAX_BOX_FACTOR * camera.width or h > MAX_BOX_FACTOR * camera.height:
+        raise InvalidInputError(f"box: {w:g} x {h:g} px is more than {MAX_BOX_FACTOR:g} times the "
+                                f"{camera.width}x{camera.height} image (an object that close has no usable pose)")
+    if min(w, h) < MIN_BOX_PX:
+        raise InvalidInputError(f"box: {w:g} x {h:g} px is too small to estimate a pose from (need at least "
+                                f"{MIN_BOX_PX:g} px a side)")
+    inside = inside_fraction((x, y, w, h), camera.width, camera.height)
+    if inside < MIN_BOX_INSIDE:
+        raise InvalidInputError(f"box: only {100 * inside:.0f} % of ({x:g}, {y:g}, {w:g}, {h:g}) lies inside the "
+                                f"{camera.width}x{camera.height} image (need {100 * MIN_BOX_INSIDE:.0f} %): give the "
+                                "object's box in this image")
+    return x, y, w, h

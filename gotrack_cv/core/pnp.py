@@ -10,8 +10,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .errors import InvalidInputError
 from .geometry import pose_from_rvec_tvec, rvec_tvec_from_pose
+from .params import check_params
 
 METHODS = {
     "epnp": None,  # classic cv2.solvePnPRansac with SOLVEPNP_EPNP
@@ -25,25 +25,20 @@ METHODS = {
 
 @dataclass
 class PnPParams:
-    """``method``: ``"epnp"`` (EPnP in classic RANSAC) or a ``"usac_*"`` variant (OpenCV's USAC
-    flags); ``usac_params``: a full ``cv2.UsacParams`` that overrides method/threshold/iterations;
-    ``threshold`` reprojection error in px; ``ransac_points``: RANSAC runs on a random subset of
-    at most this many points, inliers are then counted on all of them."""
+    """Settings of :func:`solve_pnp` (RANSAC on a subset, inliers on all points, LM polish)."""
 
-    method: str = "epnp"
-    threshold: float = 4.0
-    iterations: int = 400
-    confidence: float = 0.99
-    ransac_points: int = 2000
-    refine_lm: bool = True
-    min_points: int = 6
-    usac_params: object = None
+    method: str = "epnp"          # "epnp" (EPnP in classic RANSAC) or a "usac_*" variant (OpenCV's USAC flags)
+    threshold: float = 4.0        # RANSAC and inlier reprojection error, px
+    iterations: int = 400         # RANSAC iterations at most
+    confidence: float = 0.99      # RANSAC confidence
+    ransac_points: int = 2000     # RANSAC runs on a random subset of at most this many points; inliers are counted on all
+    refine_lm: bool = True        # polish with cv2.solvePnPRefineLM on all inliers (kept unless it loses > 2 % of them)
+    min_points: int = 6           # fewer points or inliers: no pose (ok=False)
+    usac_params: object = None    # a full cv2.UsacParams, overrides method, threshold and iterations
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise InvalidInputError(f"pnp method: expected one of {sorted(METHODS)}, got {self.method!r}")
-        if not self.threshold > 0:
-            raise InvalidInputError(f"pnp threshold: must be > 0 px, got {self.threshold}")
+        check_params(self, choices={"method": tuple(METHODS)}, positive=("threshold",), ratio=("confidence",),
+                     at_least={"iterations": 1, "ransac_points": 6, "min_points": 4}, where="PnPParams")
 
 
 @dataclass

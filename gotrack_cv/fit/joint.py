@@ -39,7 +39,7 @@ from ..core.render import RaycastRenderer
 
 @dataclass
 class JointParams:
-    """Settings of :class:`JointFit` (the ``joint`` method of :class:`gotrack_cv.Refiner`)."""
+    """Settings of :class:`JointFit` (the ``joint`` method of :class:`gotrack_cv.JointRefiner`)."""
 
     scales: tuple = (8, 4, 2, 1)          # search-line spacing (px) per pass, coarse to fine
     iterations_per_scale: int = 2         # Gauss-Newton steps per scale
@@ -49,7 +49,6 @@ class JointParams:
     point_weight: float = 1.0             # weight of their PnP inliers in a fine refit (0: no refit)
     refit_scales: tuple = (2, 1)          # scales of that refit ...
     refit_iterations: int = 3             # ... and its Gauss-Newton steps per scale
-    keep_registration: bool = False       # also offer the registration's own PnP pose as a candidate
     point_huber_px: float = 2.0           # Huber threshold of those correspondences (px)
     step_rot: float = 1000.0              # per-step Tikhonov damping of rotation (1 / rad^2) ...
     step_trans: float = 2e4               # ... and of translation (1 / diameter^2), as ICG's

@@ -1,5 +1,5 @@
-"""What the two refiners share (:class:`gotrack_cv.pose.refine.Refiner`, the joint fit, and
-:class:`gotrack_cv.pose.register.RegistrationRefiner`, GoTrack's PnP registrations): the result's
+"""What the two refiners share (:class:`gotrack_cv.pose.refine.JointRefiner`, the joint fit, and
+:class:`gotrack_cv.pose.register.GoTrackRefiner`, GoTrack's PnP registrations): the result's
 common fields, the input checks, the cv2-style factory, ``refine``'s frame (validation, out of
 view, total time) and ``refine_hypotheses``.  Each refiner supplies its own ``_refine``.
 """

@@ -2,17 +2,17 @@
 (docs/METHOD.md, section "Pose from a box").
 
 1. A virtual crop camera looks through the box centre (as the refiner's crops, docs/METHOD.md,
-   section 1) with a focal length that maps the box's larger side to ``Params.box_px`` pixels.
+   section 1) with a focal length that maps the box's larger side to ``Params.retrieval.box_px`` pixels.
 2. LINE-2D-style response maps of the crop: gradient orientation quantised to 8 bins over 180
    degrees, spread over a neighbourhood, cosine similarity to each bin.
 3. Every onboarded template (view x in-plane rotation, :mod:`gotrack_cv.pose.onboarding`) is placed in
    the crop so that its 2D box matches the given box; its feature points are looked up in the
-   response maps.  The best ``n_rerank`` are searched again over a few scales and shifts with a
+   response maps.  The best ``retrieval.n_rerank`` are searched again over a few scales and shifts with a
    tighter spread.
 4. Each retained template gives a pose: rotation = template rotation, turned by the ray through the
    object centre (the virtual-camera correction); distance = template distance x focal ratio / scale.
-5. The top ``top_k`` poses are screened by a cheap refinement (:class:`~gotrack_cv.pose.refine.Refiner`,
-   the joint fit without registrations); optionally the best ``n_full`` of them are refined fully
+5. The top ``top_k`` poses are screened by a cheap refinement (:class:`~gotrack_cv.pose.refine.JointRefiner`,
+   the joint fit without registrations); optionally the best ``refinement.n_full`` of them are refined fully
    from their retrieved pose; the best by :meth:`PoseEstimator.order` (q, and colour agreement
    where the model looks like the photo) wins.
 """
@@ -25,17 +25,16 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from ..core.boxes import inside_fraction
+from ..core.boxes import validate_box
 from ..core.camera import Camera, as_bgr
 from ..core.crop import VirtualCrop
 from ..core.errors import InvalidInputError, InvalidTypeError
 from ..core.model import ObjectModel
-from ..learned.dinov2 import Encoder
-from .foundpose import FeatureEstimator, FeatureParams, box_crop
-from .learned_score import FeatureAgreement
-from .onboarding import N_BINS, OnboardingParams, Templates, gradients, onboard
-from .refine import Refiner
+from ..core.params import check_params
 from ..core.render import Light, RaycastRenderer
+from .foundpose import FeatureEstimator, FeatureParams
+from .onboarding import N_BINS, OnboardingParams, Templates, gradients, onboard
+from .refine import JointRefiner
 
 
 @dataclass
@@ -60,7 +59,7 @@ class EstimateResult:
     nothing refines), ``score`` its quality q in [0, 1], ``ok`` the refiner trusts it,
     ``hypotheses`` [(pose, score), ...] best first, one per retrieved candidate, ``retrieved`` the
     retrieval candidates (before refinement, best first), ``screened`` the cheap refinement's
-    result for each of them and ``refined`` the final Refiner result for each of them (same
+    result for each of them and ``refined`` the final JointRefiner result for each of them (same
     order; for the ``n_full`` refined fully the better-scoring of that and the screening; both
     empty with ``top_k=0``), ``full`` the indices (into ``retrieved``) refined fully,
     ``timings`` ms per stage; ``features`` (methods "dinov2", "combined") the learned coarse stage's
@@ -80,44 +79,6 @@ class EstimateResult:
 
 
 METHODS = ("classical", "dinov2", "combined")  # PoseEstimator.Params.method
-MAX_BOX_FACTOR = 4.0  # a box side larger than this many image sides is refused
-MIN_BOX_PX = 4.0  # a box side smaller than this (px) is refused: no pose can be read from it
-MIN_BOX_INSIDE = 0.5  # a box with less than this share of its area inside the image is refused
-
-
-def validate_box(box, camera: Camera) -> tuple[float, float, float, float]:
-    """``box`` as (x, y, w, h) floats; raises :class:`InvalidInputError` naming ``box`` when it is
-    not 4 finite numbers, has no area, lies entirely outside the image, or is more than
-    ``MAX_BOX_FACTOR`` times the image's size, has a side under ``MIN_BOX_PX``, or has less than
-    ``MIN_BOX_INSIDE`` of its area inside the image."""
-    try:
-        b = np.asarray(box, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise InvalidTypeError(f"box: expected 4 numbers (x, y, w, h), got {box!r}") from exc
-    if b.size != 4:
-        raise InvalidInputError(f"box: expected 4 numbers (x, y, w, h), got {b.size}: {box!r}")
-    if not np.isfinite(b).all():
-        raise InvalidInputError(f"box: contains NaN or infinite values: {box!r}")
-    x, y, w, h = (float(v) for v in b)
-    if w <= 0 or h <= 0:
-        raise InvalidInputError(f"box: width and height must be positive, got w={w:g}, h={h:g}")
-    if x >= camera.width or y >= camera.height or x + w <= 0 or y + h <= 0:
-        raise InvalidInputError(f"box: ({x:g}, {y:g}, {w:g}, {h:g}) lies outside the "
-                                f"{camera.width}x{camera.height} image")
-    if w > MAX_BOX_FACTOR * camera.width or h > MAX_BOX_FACTOR * camera.height:
-        raise InvalidInputError(f"box: {w:g} x {h:g} px is more than {MAX_BOX_FACTOR:g} times the "
-                                f"{camera.width}x{camera.height} image (an object that close has no usable pose)")
-    if min(w, h) < MIN_BOX_PX:
-        raise InvalidInputError(f"box: {w:g} x {h:g} px is too small to estimate a pose from (need at least "
-                                f"{MIN_BOX_PX:g} px a side)")
-    inside = inside_fraction((x, y, w, h), camera.width, camera.height)
-    if inside < MIN_BOX_INSIDE:
-        raise InvalidInputError(f"box: only {100 * inside:.0f} % of ({x:g}, {y:g}, {w:g}, {h:g}) lies inside the "
-                                f"{camera.width}x{camera.height} image (need {100 * MIN_BOX_INSIDE:.0f} %): give the "
-                                "object's box in this image")
-    return x, y, w, h
-
-
 def _axis_rotation(z: np.ndarray) -> np.ndarray:
     """Rotation whose rows are the axes of a camera looking along ``z`` (as :func:`make_crop`)."""
     z = z / np.linalg.norm(z)
@@ -140,16 +101,65 @@ def response_maps(bgr: np.ndarray, radius: int, min_gradient: float, sharpness: 
     return np.max(lut[:, :, None, None] * spread[None], axis=1).astype(np.float32)
 
 
-def far_start_params() -> Refiner.Params:
+def far_start_params() -> JointRefiner.Params:
     """The refiner settings the estimator starts from retrieved poses with: the defaults, with
     every improvement kept (``min_score`` 0: the ranking judges) and the region statistics of a far
     start (:class:`~gotrack_cv.cues.region.RegionParams` ``fg_core`` 0.4, ``bg_gap_px`` 12): a template
     tens of degrees off puts the contour's neighbourhood on the wrong side of the true contour.
     LM-O dev, 200 targets: AR_MSPD 0.397 -> 0.405 from GT boxes (ADD(-S) 15.0 -> 13.5 %), 0.316 ->
     0.330 from jittered ones (docs/BENCHMARKS.md, section Pose from a box)."""
-    p = Refiner.Params(min_score=0.0)
+    p = JointRefiner.Params(min_score=0.0)
     p.joint.region.fg_core, p.joint.region.bg_gap_px = 0.4, 12
     return p
+
+
+@dataclass
+class RetrievalParams:
+    """The classical coarse stage (steps 1-3 of the module docstring): the box crop, LINE-2D-style
+    orientation responses and the box-level colour cues, z-scored and weighted."""
+
+    box_px: int = 96                  # the box's larger side in the retrieval crop, px
+    crop_scale: float = 1.6           # retrieval crop side = box_px x this
+    min_gradient: float = 10.0        # Sobel magnitude of a crop gradient that counts
+    radius_coarse: int = 6            # response spread (px) of the first pass over all templates
+    radius_fine: int = 3              # response spread (px) of the re-ranking pass
+    sharpness: float = 1.0            # orientation similarity |cos(difference)|^sharpness (below 0.3: 0)
+    interior_weight: float = 0.5      # weight of interior features vs contour features (0..1)
+    grid: int = 24                    # side of the box-normalised colour grid, px
+    grid_fill: float = 0.9            # the box's larger side spans this share of the grid
+    separation_weight: float = 1.0    # weight of the mask/background colour separation cue (z-scored)
+    colour_weight: float = 0.5        # weight of the template colour NCC cue (z-scored)
+    aspect_weight: float = 0.5        # weight of the box aspect-ratio agreement cue (z-scored)
+    n_rerank: int = 60                # templates re-searched over scale and shift
+    scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
+    shift: float = 0.06               # shift step in re-ranking, fraction of box_px (-1, 0, +1 steps)
+
+    def __post_init__(self):
+        check_params(self, at_least={"box_px": 16, "n_rerank": 1, "radius_coarse": 0, "radius_fine": 0, "grid": 4,
+                                     "min_gradient": 0, "separation_weight": 0, "colour_weight": 0, "aspect_weight": 0,
+                                     "shift": 0},
+                     positive=("crop_scale", "sharpness"), ratio=("grid_fill",))
+        if not 0 <= self.interior_weight <= 1:
+            raise InvalidInputError(f"RetrievalParams.interior_weight: expected a number in [0, 1], got "
+                                    f"{self.interior_weight!r}")
+
+
+@dataclass
+class RefinementParams:
+    """Step 5 of the module docstring: the cheap screening of every hypothesis, the full refinement
+    of the best, and the ranking (q and colour agreement, :meth:`PoseEstimator.order`)."""
+
+    n_full: int = 1                   # of the screened hypotheses, the best are refined fully (0: screening only)
+    refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
+    refiner: JointRefiner.Params | None = None  # of the full refinement (None: far_start_params(): defaults, min_score 0, far-start statistics)
+    screen: JointRefiner.Params | None = None   # of the screening (None: `refiner`'s without registrations)
+    colour_weight: float = 0.5        # ranking: q + this x (colour agreement - colour_floor, if > 0)
+    colour_floor: float = 0.5         # ... colour NCC of render and photo that starts to count (LM-O dev: neutral)
+    min_score: float | None = None    # ok needs the winner's q >= this (None: JointRefiner.Params().min_score)
+
+    def __post_init__(self):
+        check_params(self, at_least={"n_full": 0, "refine_iterations": 1, "colour_weight": 0},
+                     kinds={"refiner": JointRefiner.Params, "screen": JointRefiner.Params})
 
 
 class PoseEstimator:
@@ -161,58 +171,38 @@ class PoseEstimator:
 
     @dataclass
     class Params:
-        """Retrieval and refinement settings."""
+        """Settings of :class:`PoseEstimator`: the coarse stage, and the refinement and ranking of its hypotheses."""
 
         method: str = "classical"         # coarse stage: "classical" (LINE-2D + colour cues), "dinov2" (FoundPose-style, gotrack_cv.pose.foundpose) or "combined" (both)
+        top_k: int = 10                   # hypotheses retrieved and screened (0: retrieval only)
+        min_view_gap_deg: float = 15.0    # hypotheses kept are at least this far apart in rotation
         n_learned: int = 3                # "combined": of the top_k hypotheses, this many are DINOv2 PnP poses, the rest classical
-        learned: FeatureParams = field(default_factory=FeatureParams)  # the "dinov2" method's templates, retrieval and PnP
+        retrieval: RetrievalParams = field(default_factory=RetrievalParams)  # the "classical" coarse stage
+        learned: FeatureParams = field(default_factory=FeatureParams)  # the "dinov2" coarse stage: its templates, retrieval and PnP
+        refinement: RefinementParams = field(default_factory=RefinementParams)  # screening, full refinement and ranking of the hypotheses
         onboarding: OnboardingParams = field(default_factory=OnboardingParams)  # template set (cache key)
+        light: Light = field(default_factory=Light)  # template light (part of the cache key)
         cache_dir: str | None = None      # template cache folder (None: $GOTRACK_CV_CACHE/templates or ~/.cache/gotrack_cv/templates)
         use_cache: bool = True            # read/write the template cache
         progress: bool = False            # a bar on stderr while onboarding, when it is a terminal (gotrack-cv turns it on)
-        box_px: int = 96                  # the box's larger side in the retrieval crop, px
-        crop_scale: float = 1.6           # retrieval crop side = box_px x this
-        min_gradient: float = 10.0        # Sobel magnitude of a crop gradient that counts
-        radius_coarse: int = 6            # response spread (px) of the first pass over all templates
-        radius_fine: int = 3              # response spread (px) of the re-ranking pass
-        sharpness: float = 1.0            # orientation similarity |cos(difference)|^sharpness (below 0.3: 0)
-        interior_weight: float = 0.5      # weight of interior features vs contour features (0..1)
-        grid: int = 24                    # side of the box-normalised colour grid, px
-        grid_fill: float = 0.9            # the box's larger side spans this share of the grid
-        separation_weight: float = 1.0    # weight of the mask/background colour separation cue (z-scored)
-        retrieval_colour_weight: float = 0.5  # retrieval: weight of the template colour NCC cue (z-scored)
-        aspect_weight: float = 0.5        # weight of the box aspect-ratio agreement cue (z-scored)
-        n_rerank: int = 60                # templates re-searched over scale and shift
-        scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
-        shift: float = 0.06               # shift step in re-ranking, fraction of box_px (-1, 0, +1 steps)
-        top_k: int = 10                   # hypotheses retrieved and screened (0: retrieval only)
-        n_full: int = 1                   # of them, the best after screening are refined fully (0: screening only)
-        min_view_gap_deg: float = 15.0    # hypotheses kept are at least this far apart in rotation
-        refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
-        refiner: object = None            # Refiner.Params of the full refinement (None: far_start_params(): defaults, min_score 0, far-start statistics)
-        screen: object = None             # Refiner.Params of the screening (None: `refiner`'s without registrations)
-        rank_colour_weight: float = 0.5   # ranking of refined hypotheses: q + this x (colour agreement - colour_floor, if > 0)
-        colour_floor: float = 0.5         # ... colour NCC of render and photo that starts to count (LM-O dev: neutral)
-        feature_weight: float = 0.0       # final ranking of the best feature_top by q: q + this x DINOv2 feature agreement (0: off; pose.learned_score)
-        feature_top: int = 3              # ... how many of the best by q are re-ranked (one encoder run per hypothesis)
-        min_score: float | None = None    # ok needs the winner's q >= this (None: Refiner.Params().min_score)
-        light: Light = field(default_factory=Light)  # template light (part of the cache key)
+
+        def __post_init__(self):
+            check_params(self, at_least={"top_k": 0, "min_view_gap_deg": 0, "n_learned": 0}, choices={"method": METHODS},
+                         where="PoseEstimator.Params")
+            if self.method == "combined" and not 0 < self.n_learned < max(self.top_k, 1):
+                raise InvalidInputError(f"PoseEstimator.Params.n_learned: expected 1 .. top_k - 1 for method 'combined', "
+                                        f"got {self.n_learned} (top_k {self.top_k})")
 
     def __init__(self, model: ObjectModel, camera: Camera, params: "PoseEstimator.Params | None" = None,
-                 refiner: Refiner | None = None):
+                 refiner: JointRefiner | None = None):
         if not isinstance(model, ObjectModel):
             raise InvalidTypeError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
         if not isinstance(camera, Camera):
             raise InvalidTypeError(f"camera: expected gotrack_cv.Camera, got {type(camera).__name__}")
         self.model, self.camera = model, camera
         self.params = p = params or PoseEstimator.Params()
-        if p.top_k < 0 or p.n_full < 0 or p.n_rerank < 1 or p.box_px < 16:
-            raise InvalidInputError(f"params: top_k >= 0, n_full >= 0, n_rerank >= 1, box_px >= 16 required, got {p}")
-        if p.method not in METHODS:
-            raise InvalidInputError(f"params.method: expected one of {', '.join(map(repr, METHODS))}, got {p.method!r}")
-        if p.method == "combined" and not 0 < p.n_learned < max(p.top_k, 1):
-            raise InvalidInputError(f"params.n_learned: 1 .. top_k - 1 for method 'combined', got {p.n_learned} "
-                                    f"(top_k {p.top_k})")
+        if not isinstance(p, PoseEstimator.Params):
+            raise InvalidTypeError(f"params: expected PoseEstimator.Params, got {type(p).__qualname__}")
         t0 = time.perf_counter()
         self.features: FeatureEstimator | None = None
         self.templates: Templates | None = None
@@ -222,17 +212,12 @@ class PoseEstimator:
             self._classical_templates()
         self.onboarding_s = time.perf_counter() - t0
         self.refiner = refiner if refiner is not None else (
-            Refiner.create(model, camera, p.refiner or far_start_params()) if p.top_k > 0 else None)
+            JointRefiner.create(model, camera, p.refinement.refiner or far_start_params()) if p.top_k > 0 else None)
         self.renderer = RaycastRenderer(model, light=p.light)
-        self.scorer = None
-        if p.feature_weight > 0 and self.refiner is not None:
-            enc = self.features.encoder if self.features is not None else None
-            self.scorer = FeatureAgreement(model, camera, enc or Encoder(p.learned.model, block=p.learned.block),
-                                           crop_px=p.learned.crop_px, light=p.light)
         self.screener = None
         if self.refiner is not None:
-            sp = p.screen or replace(self.refiner.params, joint=replace(self.refiner.params.joint, registrations=0))
-            self.screener = Refiner.create(model, camera, sp)
+            sp = p.refinement.screen or replace(self.refiner.params, joint=replace(self.refiner.params.joint, registrations=0))
+            self.screener = JointRefiner.create(model, camera, sp)
 
     @classmethod
     def create(cls, model: ObjectModel, camera: Camera, params: "PoseEstimator.Params | None" = None, **kwargs):
@@ -244,7 +229,8 @@ class PoseEstimator:
         p = self.params
         self.templates = onboard(self.model, p.onboarding, p.light, p.cache_dir, p.use_cache, p.progress)
         self._pts, self._bins, kinds, self._box_c, self._box_wh = self.templates.rotated()
-        w = np.where(kinds == 0, 1.0 - p.interior_weight, np.where(kinds == 1, p.interior_weight, 0.0))
+        iw = p.retrieval.interior_weight
+        w = np.where(kinds == 0, 1.0 - iw, np.where(kinds == 1, iw, 0.0))
         n_c, n_i = (kinds == 0).sum(1, keepdims=True), (kinds == 1).sum(1, keepdims=True)
         # each kind's weights sum to its share (a view without interior points relies on its contour)
         w = np.where(kinds == 0, w / np.maximum(n_c, 1), np.where(kinds == 1, w / np.maximum(n_i, 1), 0.0))
@@ -254,8 +240,8 @@ class PoseEstimator:
     def _colour_descriptors(self):
         """Per template and channel: mask-weighted, zero-mean, unit-variance colour in the box grid
         (so that masked NCC with a query is one matrix product), and the masks."""
-        G = self.params.grid
-        imgs, masks = self.templates.box_images(G, self.params.grid_fill)
+        G = self.params.retrieval.grid
+        imgs, masks = self.templates.box_images(G, self.params.retrieval.grid_fill)
         T = imgs.shape[0] * imgs.shape[1]
         w = masks.reshape(T, G * G)
         x = imgs.reshape(T, G * G, 3)
@@ -271,7 +257,8 @@ class PoseEstimator:
         a box"): ``ncc`` masked colour NCC (mean over channels), ``separation`` how well the
         template's mask splits the grid's pixels into two colour populations (1 - within-class /
         total variance, mean over the HSV and Lab channels; needs no appearance model)."""
-        p, G = self.params, self.params.grid
+        p = self.params.retrieval
+        G = p.grid
         S = crop_img.shape[0]
         k = G * p.grid_fill / p.box_px
         A = np.array([[k, 0, (G - 1) / 2.0 - k * (S - 1) / 2.0], [0, k, (G - 1) / 2.0 - k * (S - 1) / 2.0]])
@@ -294,7 +281,7 @@ class PoseEstimator:
     def box_crop(self, box) -> VirtualCrop:
         """Virtual crop camera through the centre of ``box`` (x, y, w, h), larger side -> ``box_px``."""
         x, y, w, h = box
-        p = self.params
+        p = self.params.retrieval
         ray = np.r_[self.camera.normalized([[x + (w - 1) / 2.0, y + (h - 1) / 2.0]])[0], 1.0]
         R = _axis_rotation(ray)
         f = p.box_px / max(w / self.camera.K[0, 0], h / self.camera.K[1, 1])
@@ -337,7 +324,7 @@ class PoseEstimator:
         return [Candidate(k, 0, q, 1.0, (c, c), T) for k, q, T in self.features.poses(stage, n, p.min_view_gap_deg)]
 
     def _retrieve_classical(self, img, box, n, tm) -> list[Candidate]:
-        p = self.params
+        p, gap = self.params.retrieval, self.params.min_view_gap_deg
         t0 = time.perf_counter()
         crop = self.box_crop(box)
         crop_img = crop.warp(img)
@@ -359,7 +346,7 @@ class PoseEstimator:
         cues = self._box_cues(crop_img)
         cues["aspect"] = -np.abs(np.log(np.maximum(wt, 1e-6) / np.maximum(ht, 1e-6)) - np.log(bw / bh))
         z = {k: (v - v.mean()) / (v.std() + 1e-9) for k, v in cues.items()}
-        prior = p.separation_weight * z["separation"] + p.retrieval_colour_weight * z["ncc"] + p.aspect_weight * z["aspect"]
+        prior = p.separation_weight * z["separation"] + p.colour_weight * z["ncc"] + p.aspect_weight * z["aspect"]
         line_sd = line.std() + 1e-9
         s1 = (line - line.mean()) / line_sd + prior
         top = np.argsort(-s1)[:p.n_rerank]
@@ -380,7 +367,7 @@ class PoseEstimator:
         for m in order:
             k = m * F * O + best[m]
             T = self._pose(crop, int(vv[k]), int(ii[k]), float(sc[k]), ce[k])
-            if any(_rot_deg(T, o.pose) < p.min_view_gap_deg for o in out):
+            if any(_rot_deg(T, o.pose) < gap for o in out):
                 continue
             out.append(Candidate(int(vv[k]), int(ii[k]), float(s2[m, best[m]]), float(sc[k]), tuple(ce[k]), T))
             if len(out) == n:
@@ -413,20 +400,20 @@ class PoseEstimator:
         return float(np.mean((a * b).sum(0) / np.sqrt((a * a).sum(0) * (b * b).sum(0) + 1e-6)))
 
     def order(self, crop: VirtualCrop, crop_img: np.ndarray, results: list, memo: dict | None = None) -> list[int]:
-        """Indices of refined hypotheses, best first, by q + ``rank_colour_weight`` x (colour agreement
+        """Indices of refined hypotheses, best first, by q + ``refinement.colour_weight`` x (colour agreement
         - ``colour_floor``, where positive): q compares contours, so it cannot tell apart the poses
         of a symmetric silhouette; a render whose colours match the photo can (a model that does
         not look like the photo stays below the floor, and q alone ranks).  ``memo``: colour
         agreements by result id, reused across calls."""
-        p = self.params
+        p = self.params.refinement
         s = [r.score for r in results]
-        reach = max(s) - p.rank_colour_weight * (1.0 - p.colour_floor)  # below it, no bonus can win
+        reach = max(s) - p.colour_weight * (1.0 - p.colour_floor)  # below it, no bonus can win
         memo = {} if memo is None else memo
-        if p.rank_colour_weight > 0:
+        if p.colour_weight > 0:
             for r in results:
                 if r.score > reach and id(r) not in memo:
                     memo[id(r)] = self.colour_agreement(crop, crop_img, r.pose)
-            s = [q + p.rank_colour_weight * max(memo[id(r)] - p.colour_floor, 0.0) if q > reach else q
+            s = [q + p.colour_weight * max(memo[id(r)] - p.colour_floor, 0.0) if q > reach else q
                  for q, r in zip(s, results)]
         return sorted(range(len(results)), key=lambda i: s[i], reverse=True)
 
@@ -434,7 +421,7 @@ class PoseEstimator:
         """Screen every candidate cheaply, refine the best ``n_full`` by :meth:`order` fully from
         their retrieved poses; per candidate the better-scoring of the two results counts, the
         best by :meth:`order` wins (docs/METHOD.md, section "Pose from a box")."""
-        p = self.params
+        p = self.params.refinement
         t1 = time.perf_counter()
         crop = self.box_crop(box)
         crop_img = crop.warp(img)
@@ -450,24 +437,12 @@ class PoseEstimator:
         for i, r in zip(full, done):
             refined[i] = max(r, screened[i], key=lambda x: x.score)
         ranked = [refined[i] for i in self.order(crop, crop_img, refined, memo)]
-        if self.scorer is not None:
-            ranked = self._feature_rerank(img, box, ranked, tm)
         best = ranked[0]
-        min_score = Refiner.Params().min_score if p.min_score is None else p.min_score
+        min_score = JointRefiner.Params().min_score if p.min_score is None else p.min_score
         tm["screen_ms"] = (t2 - t1) * 1e3
         tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
         return EstimateResult(best.pose, float(best.score), bool(best.ok and best.score >= min_score),
                               [(r.pose, float(r.score)) for r in ranked], cands, refined, list(screened), full, tm)
-
-    def _feature_rerank(self, img, box, ranked: list, tm: dict) -> list:
-        """The best ``feature_top`` of ``ranked`` re-ranked by q + ``feature_weight`` x the DINOv2
-        feature agreement of render and photo (:class:`~gotrack_cv.pose.learned_score.FeatureAgreement`)."""
-        p, t0 = self.params, time.perf_counter()
-        crop = box_crop(self.camera, box, p.learned.crop_px, p.learned.crop_scale)
-        a = self.scorer.score(img, [r.pose for r in ranked[:p.feature_top]], crop, crop.warp(img))
-        head = sorted(range(len(a)), key=lambda i: -(ranked[i].score + p.feature_weight * a[i]))
-        tm["score_ms"] = (time.perf_counter() - t0) * 1e3
-        return [ranked[i] for i in head] + ranked[len(a):]
 
     # -- public API --------------------------------------------------------------------------------
     def estimate(self, image, box) -> EstimateResult:

@@ -3,8 +3,9 @@ and the photo, inside the rendered silhouette (docs/METHOD.md, section "The DINO
 
 No training: the mean cosine similarity of block-8 tokens of the render and of the photo, over the
 patches that the rendered silhouette covers; a right pose puts the same object parts under the same
-patches.  Used to rank the estimator's refined hypotheses (``PoseEstimator.Params.feature_weight``)
-and measured as a success detector for the refiner (benchmarks/refine_real.py).
+patches.  Measured as a re-ranker of the estimator's refined hypotheses (benchmarks/estimate_real.py)
+and as a success detector for the refiner (benchmarks/refine_real.py --learned-score); neither won
+consistently (docs/BENCHMARKS.md), so no default and no setting uses it: it is a tool to score poses with.
 """
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The joint refiner of one object in one image, the default (docs/METHOD.md, section Refinement
 on real photographs): one robust fit over region, edge (and optionally point) cues,
 :mod:`gotrack_cv.fit.joint`, then a few model-to-frame registrations
-(:class:`~gotrack_cv.pose.register.RegistrationRefiner`, GoTrack's render -> match -> PnP step) whose
+(:class:`~gotrack_cv.pose.register.GoTrackRefiner`, GoTrack's render -> match -> PnP step) whose
 PnP inliers join a fine refit.  Do no harm: the score is measured at the start pose too, and a
 refinement that does not beat it returns the start pose with ``ok=False``.
 """
@@ -11,43 +11,40 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.params import check_params
 from ..core.render import RaycastRenderer
 from ..core.timing import Timings
 from ..fit.joint import JointFit, JointParams, ScoreTerms
 from .base import Refinement, RefinerBase
-from .learned_score import FeatureAgreement
-from .register import RegisterParams, RegistrationRefiner
+from .register import RegisterParams, GoTrackRefiner
 
 
 @dataclass
 class RefineResult(Refinement):
-    """Outcome of :meth:`Refiner.refine` (fields: :class:`~gotrack_cv.pose.base.Refinement`).
+    """Outcome of :meth:`JointRefiner.refine` (fields: :class:`~gotrack_cv.pose.base.Refinement`).
 
     ``score`` is the contour orientation agreement (:meth:`gotrack_cv.fit.joint.JointFit.score`) at
     ``pose``, ``score_start`` at the input pose, ``terms`` its :class:`~gotrack_cv.fit.joint.ScoreTerms`
     at ``pose``; ``iterations`` counts Gauss-Newton steps and registrations; ``registration`` the
     best of the registrations from the fitted pose.  ``ok``: the best candidate beats
     ``score_start`` and scores at least ``Params.min_score`` (``min_score_registered`` when it is
-    the refit of a registration with q >= ``joint.trust_q``), and, with ``Params.learned_ok``,
-    ``score`` + ``learned`` (the DINOv2 feature agreement of render and photo) reaches it; a pose
-    that fails only that check is returned refined, with ``ok=False``.
+    the refit of a registration with q >= ``joint.trust_q``).
     """
 
     terms: ScoreTerms | None = None
-    learned: float | None = None  # DINOv2 feature agreement at ``pose`` (only with Params.learned_ok)
 
 
-class Refiner(RefinerBase):
+class JointRefiner(RefinerBase):
     """Refines a coarse pose of one object in one image: the joint region + edge fit
     (:mod:`gotrack_cv.fit.joint`, no appearance match, so it survives the render-to-photo gap),
     then ``joint.registrations`` model-to-frame registrations from the fitted pose and a refit
     with their PnP inliers as a point cue.  GoTrack's registration loop alone (the paper's
-    refiner, render -> match -> PnP) is :class:`~gotrack_cv.pose.register.RegistrationRefiner`.
+    refiner, render -> match -> PnP) is :class:`~gotrack_cv.pose.register.GoTrackRefiner`.
 
     ``refine(image, pose0, iterations)``: ``iterations`` = Gauss-Newton steps per scale (default
     ``joint.iterations_per_scale``).
 
-    >>> refiner = Refiner.create(model, camera, Refiner.Params(matcher="flow"))
+    >>> refiner = JointRefiner.create(model, camera, JointRefiner.Params(matcher="flow"))
     >>> res = refiner.refine(image_bgr, pose0)   # res.pose, res.score, res.ok, res.timings
     """
 
@@ -55,22 +52,22 @@ class Refiner(RefinerBase):
 
     @dataclass
     class Params(RegisterParams):
-        """Settings of :class:`Refiner` (its registrations': :class:`~gotrack_cv.pose.register.RegisterParams`)."""
+        """Settings of :class:`JointRefiner` (its registrations': :class:`~gotrack_cv.pose.register.RegisterParams`)."""
 
         joint: JointParams = field(default_factory=JointParams)  # the joint fit's cues, scales, registrations, score
         min_score: float = 0.65            # ok needs JointFit.score >= this (best ok=success on LM-O dev) ...
         min_score_registered: float = 0.4  # ... or this for the refit of a registration with q >= joint.trust_q
-        learned_ok: float | None = None    # ok also needs score + DINOv2 agreement >= this (None: off; 1.1 on LM-O dev; ~2 encoder runs; needs `gotrack-cv models fetch dinov2`)
 
-    def __init__(self, model, camera, params: "Refiner.Params | None" = None, renderer=None):
-        super().__init__(model, camera, params, "GoTrack's registration loop is gotrack_cv.RegistrationRefiner")
+        def __post_init__(self):
+            super().__post_init__()
+            check_params(self, at_least={"min_score": 0, "min_score_registered": 0})
+
+    def __init__(self, model, camera, params: "JointRefiner.Params | None" = None, renderer=None):
+        super().__init__(model, camera, params, "GoTrack's registration loop is gotrack_cv.GoTrackRefiner")
         p = self.params
-        self.registrar = RegistrationRefiner(model, camera, RegistrationRefiner.Params(**p.registration_settings()),
+        self.registrar = GoTrackRefiner(model, camera, GoTrackRefiner.Params(**p.registration_settings()),
                                              renderer)
         self._joint: JointFit | None = None
-        self._agreement = None
-        if p.learned_ok is not None:
-            self._agreement = FeatureAgreement(model, camera)  # loads the encoder now: a missing model fails here
 
     @property
     def joint(self) -> JointFit:
@@ -85,10 +82,10 @@ class Refiner(RefinerBase):
         match -> PnP) from the fitted pose and, when their q reaches ``refit_min_q`` (on real
         photos of a model that does not look like them the matches are mostly wrong: no refit,
         less time), a fine refit of the fitted pose with their PnP inliers as a low-weight robust
-        point cue.  The best-scoring of fit, refit (and, with ``keep_registration``, the
-        registration's own pose) is kept when it beats the start (ties: the earlier one); after a
-        registration with q of at least ``trust_q`` of a :attr:`~gotrack_cv.ObjectModel.textured` model the refit wins when it
-        scores within ``refit_tolerance`` of the best (the score cannot rank sub-pixel
+        point cue.  The better-scoring of fit and refit is kept when it beats the start (ties: the
+        fit); after a registration with q of at least ``trust_q`` of a
+        :attr:`~gotrack_cv.ObjectModel.textured` model the refit wins when it scores within
+        ``refit_tolerance`` of the best (the score cannot rank sub-pixel
         differences; such a registration can; for a grey model the matcher matches shading,
         which pulls the refit off: the synthetic grey blob)."""
         p, jp = self.params, self.params.joint
@@ -108,8 +105,6 @@ class Refiner(RefinerBase):
             out.registration = reg.registration
             out.iterations += reg.iterations
             if reg.registration is not None and reg.registration.pose is not None and reg.score >= jp.refit_min_q:
-                if jp.keep_registration:
-                    candidates.append(reg.pose)
                 if jp.point_weight > 0:
                     with tm.stage("fit"):
                         pts = (c.points3d[c.inliers], c.points2d[c.inliers], c.weights[c.inliers])
@@ -133,11 +128,7 @@ class Refiner(RefinerBase):
             out.reason = f"score {score:.2f} below min_score {min_score:g} (returned unchanged)"
         else:
             out.pose, out.score, out.ok, out.terms = best, score, True, terms
-            if self._agreement is not None:
-                with tm.stage("learned"):
-                    out.learned = float(self._agreement.score(img, [best])[0])
-                if score + out.learned < p.learned_ok:
-                    out.ok = False
-                    out.reason = (f"score {score:.2f} + DINOv2 agreement {out.learned:.2f} below learned_ok "
-                                  f"{p.learned_ok:g} (refined pose returned, not trusted)")
         return out
+
+
+Refiner = JointRefiner  # the old name, kept for one release (gotrack_cv.Refiner warns)

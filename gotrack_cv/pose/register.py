@@ -1,12 +1,12 @@
 """GoTrack's model-to-frame registration (docs/METHOD.md, section Registration) and the refiner
 that iterates it.
 
-One registration (:meth:`RegistrationRefiner.register`): a virtual-camera crop at the current pose
+One registration (:meth:`GoTrackRefiner.register`): a virtual-camera crop at the current pose
 -> render a template in that crop -> matcher (flow + visibility) template -> crop -> lift template
 pixels to 3D with the template depth -> RANSAC PnP + LM in the crop camera -> quality q = inlier
-weight / total weight.  :class:`RegistrationRefiner` runs up to ``iterations`` of them (the
+weight / total weight.  :class:`GoTrackRefiner` runs up to ``iterations`` of them (the
 paper's 5), one per iteration, each from the last one's pose, and keeps the best q; the tracker
-uses its single registrations, the joint refiner (:class:`gotrack_cv.pose.refine.Refiner`) a
+uses its single registrations, the joint refiner (:class:`gotrack_cv.pose.refine.JointRefiner`) a
 few from its fitted pose.
 """
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 from ..core.crop import VirtualCrop, make_crop
 from ..core.errors import InvalidInputError
 from ..core.geometry import invert, rotated_about_center, rotation_error_deg, transform_points
+from ..core.params import check_params
 from ..core.pnp import PnPParams, reprojection_errors, solve_pnp
 from ..core.render import Light, RaycastRenderer
 from ..core.timing import Timings
@@ -27,7 +28,7 @@ from .base import Correspondences, Refinement, RefinerBase
 
 @dataclass
 class Registration:
-    """One model-to-frame registration (:meth:`RegistrationRefiner.register`, the paper's step):
+    """One model-to-frame registration (:meth:`GoTrackRefiner.register`, the paper's step):
     ``pose`` the PnP pose (4x4) or None when PnP failed, ``q`` its quality in [0, 1] (0 when it
     failed), ``correspondences`` (image coordinates), the virtual ``crop``, the rendered
     ``template``, the image warped into the crop ``crop_bgr``, the matcher's ``matches`` (crop
@@ -83,15 +84,18 @@ class RegisterParams:
     light: Light = field(default_factory=Light)  # template light
     seed: int = 0                      # RANSAC seed
 
+    def __post_init__(self):
+        check_params(self, at_least={"crop_size": 32, "stop_rot_deg": 0, "stop_trans": 0}, positive=("margin",))
+
     def registration_settings(self) -> dict:
         """The :class:`RegisterParams` fields of these settings (e.g. a joint
-        ``Refiner.Params``' matcher and crop) as keyword arguments."""
+        ``JointRefiner.Params``' matcher and crop) as keyword arguments."""
         return {f.name: getattr(self, f.name) for f in fields(RegisterParams)}
 
 
 @dataclass
 class RegistrationResult(Refinement):
-    """Outcome of :meth:`RegistrationRefiner.refine` (fields: :class:`~gotrack_cv.pose.base.Refinement`).
+    """Outcome of :meth:`GoTrackRefiner.refine` (fields: :class:`~gotrack_cv.pose.base.Refinement`).
 
     ``score`` is the paper's q of the best registration, ``score_start`` the q of the first
     registration's correspondences at the input pose (:meth:`Registration.quality_at`);
@@ -100,15 +104,15 @@ class RegistrationResult(Refinement):
     """
 
 
-class RegistrationRefiner(RefinerBase):
+class GoTrackRefiner(RefinerBase):
     """GoTrack's refinement by model-to-frame registration: each iteration one registration
     (render a template at the current pose, match it to the crop, lift, RANSAC-PnP, q) from the
     last one's pose; the best q wins when it beats the input pose's q (do no harm).  When not ok,
     up to 6 starts rotated by ``hypotheses_deg`` are tried too.  Precise where the template looks
-    like the photo (textured models, rendered frames); the joint :class:`~gotrack_cv.Refiner` is
+    like the photo (textured models, rendered frames); the joint :class:`~gotrack_cv.JointRefiner` is
     the default for real photos.
 
-    >>> refiner = RegistrationRefiner.create(model, camera)
+    >>> refiner = GoTrackRefiner.create(model, camera)
     >>> res = refiner.refine(image_bgr, pose0)   # res.pose, res.score (q), res.ok, res.registration
     """
 
@@ -116,7 +120,7 @@ class RegistrationRefiner(RefinerBase):
 
     @dataclass
     class Params(RegisterParams):
-        """Settings of :class:`RegistrationRefiner` (the registrations' own: :class:`RegisterParams`)."""
+        """Settings of :class:`GoTrackRefiner` (the registrations' own: :class:`RegisterParams`)."""
 
         iterations: int = 5                # registrations per refinement (paper: 5)
         min_q: float = 0.5                 # ok needs q >= this ...
@@ -126,11 +130,14 @@ class RegistrationRefiner(RefinerBase):
         hypotheses_deg: float = 20.0       # when not ok, try 6 starts rotated this much (0 = off) ...
         hypotheses_iterations: int = 2     # ... with this many registrations each
 
-    def __init__(self, model, camera, params: "RegistrationRefiner.Params | None" = None, renderer=None):
-        super().__init__(model, camera, params, "the joint refiner's settings belong to gotrack_cv.Refiner")
+        def __post_init__(self):
+            super().__post_init__()
+            check_params(self, at_least={"iterations": 1, "min_q": 0, "min_inliers": 0, "coarse_size": 0,
+                                         "hypotheses_deg": 0, "hypotheses_iterations": 1}, positive=("coarse_margin",))
+
+    def __init__(self, model, camera, params: "GoTrackRefiner.Params | None" = None, renderer=None):
+        super().__init__(model, camera, params, "the joint refiner's settings belong to gotrack_cv.JointRefiner")
         p = self.params
-        if p.iterations < 1:
-            raise InvalidInputError(f"iterations: must be >= 1, got {p.iterations}")
         self.renderer = renderer or RaycastRenderer(model, light=p.light)
         self.matcher = create_matcher(p.matcher, **p.matcher_kwargs)
         self.rng = np.random.default_rng(p.seed)
@@ -232,3 +239,6 @@ class RegistrationRefiner(RefinerBase):
             out.reason += " (returned unchanged)"
             out.pose, out.score = T.copy(), s0
         return out
+
+
+RegistrationRefiner = GoTrackRefiner  # the old name, kept for one release (gotrack_cv.RegistrationRefiner warns)
