@@ -42,7 +42,7 @@ HEADING = "Refinement on real photographs (benchmarks/refine_real.py)"
 LEVELS = (5, 15, 30)                       # degrees and mm
 TARGETS = {5: (99.0, 0.95), 15: (80.0, 0.88), 30: (50.0, 0.65)}  # ADD(-S) %, AR_MSPD (issue 9)
 AUROC_TARGET, AGREE_TARGET, MS_TARGET = 0.90, 90.0, 150.0
-LEARNED_OK = 1.1  # --learned-score: ok also gated on score + agreement >= this (the removed JointRefiner.Params.learned_ok)
+LEARNED_OK = 1.1  # --learned-score: ok also gated on score + agreement >= this (the removed Refiner.Params.learned_ok)
 
 
 def _refiner(joint=None, **params):
