@@ -16,7 +16,7 @@ from gotrack_cv.pose.estimate import RefinementParams, RetrievalParams
 
 MAX_FIELDS = 20
 # still over the limit, each waiting for its owner's split (issue 27: the tracker's; strike a name once it fits)
-PENDING = {"TrackerGoTrack.Params", "ShadingMatcher.Params", "RegionParams"}
+PENDING = {"TrackerGoTrack.Params", "RegionParams"}
 
 
 def _all_params():

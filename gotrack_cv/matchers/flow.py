@@ -10,7 +10,7 @@ from ..core.errors import InvalidInputError
 from ..core.flow import create_flow
 from ..core.imgops import PREPROCESS, grey, local_ncc, preprocess, texture_map
 from .base import Matcher, Matches, Template, make_params
-from .shading import ShadingMatcher, ShadingResult
+from .shading import PlainParams, ShadingMatcher, ShadingResult
 
 # texture_sigma = 0 switches the texture map off, but the shading part still needs a high-pass
 # sigma to tell textured from plain pixels: it then uses the default 2 px.
@@ -49,7 +49,7 @@ class FlowMatcher(Matcher):
     template is handed to a :class:`ShadingMatcher` (silhouette + shading alignment), which adds
     matches for the untextured pixels and silhouette stretches only, so that poorly textured
     objects converge while textured ones are left to the flow (it does nothing when less than
-    ``min_plain_share`` of the object is untextured).  ``shading=False``: flow only.
+    ``plain.min_share`` of the object is untextured).  ``shading=False``: flow only.
     docs/METHOD.md, section Matchers.
     """
 
@@ -77,11 +77,10 @@ class FlowMatcher(Matcher):
         self.flow = create_flow(p.flow)
         self.shading = None
         if p.shading:
-            kw = dict(max_texture=float(p.min_std),
-                      texture_sigma=p.texture_sigma if p.texture_sigma > 0 else SHADING_TEXTURE_SIGMA,
-                      texture_window=int(p.ncc_window))
-            kw.update(p.shading if isinstance(p.shading, dict) else {})
-            self.shading = ShadingMatcher(**kw)
+            plain = PlainParams(max_texture=float(p.min_std),
+                                texture_sigma=p.texture_sigma if p.texture_sigma > 0 else SHADING_TEXTURE_SIGMA,
+                                texture_window=int(p.ncc_window))
+            self.shading = ShadingMatcher(**{"plain": plain, **(p.shading if isinstance(p.shading, dict) else {})})
         self.rng = np.random.default_rng(p.seed)
 
     def match(self, template: Template, crop_bgr: np.ndarray) -> Matches:

@@ -1,7 +1,7 @@
 """Silhouette + shading: direct alignment for poorly textured objects."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -90,6 +90,18 @@ class _ContourTerms:
     w: np.ndarray
 
 
+@dataclass
+class PlainParams:
+    """Which template pixels the shading matcher takes (the untextured ones; textured pixels and
+    contour stretches are the flow's): texture map = local std of a high-pass of the template grey."""
+
+    max_texture: float | None = None  # grey levels: only pixels with less texture take part (None: all, no texture map)
+    texture_sigma: float = 2.0  # px: high-pass sigma of the texture map
+    texture_window: int = 7  # px: window of the texture map
+    min_count: int = 30  # fewer untextured grid pixels than this: do nothing
+    min_share: float = 0.1  # ... or than this share of the grid pixels
+
+
 class ShadingMatcher(Matcher):
     """Silhouette + shading alignment: the matcher for poorly textured objects.
 
@@ -119,7 +131,7 @@ class ShadingMatcher(Matcher):
     ``support_px`` over all contour candidates, as in :func:`quality`), so that q follows the
     silhouette.  The contour matches are returned too; ``n_candidates`` sums both.
 
-    ``max_texture`` (set by :class:`~gotrack_cv.matchers.flow.FlowMatcher`): only template pixels
+    ``plain.max_texture`` (set by :class:`~gotrack_cv.matchers.flow.FlowMatcher`): only template pixels
     and contour points whose texture map is below it are emitted (textured ones are the flow's),
     and nothing is done when too few grid pixels are untextured.  docs/METHOD.md, section Matchers.
     """
@@ -143,11 +155,7 @@ class ShadingMatcher(Matcher):
         weight: float = 1.0  # overall weight of the dense matches
         support_px: float = 1.0  # px: contour residual below which a contour match confirms the motion
         use_support: bool = True  # emit only the best `support` share of the dense matches
-        max_texture: float | None = None  # grey levels: emit only pixels with less texture (None: all)
-        texture_sigma: float = 2.0  # px: high-pass sigma of the texture map
-        texture_window: int = 7  # px: window of the texture map
-        min_plain: int = 30  # fewer untextured grid pixels than this: do nothing
-        min_plain_share: float = 0.1  # ... or than this share of the grid pixels
+        plain: PlainParams = field(default_factory=PlainParams)  # which pixels are untextured enough for it (set by FlowMatcher)
         max_matches: int = 4000  # random subsample of the dense matches above this
         seed: int = 0  # random generator seed of the subsample
 
@@ -173,16 +181,17 @@ class ShadingMatcher(Matcher):
         gyi, gxi = np.nonzero(dg > p.erode)
         ys, xs = gyi * p.stride, gxi * p.stride
         tex = None
-        if p.max_texture is not None:  # textured pixels and contour stretches are left to flow
-            tex = texture_map(grey(template.bgr), template.mask, p.texture_sigma, p.texture_window)
-            n_plain = int((tex[ys, xs] < p.max_texture).sum())
-            if n_plain < max(p.min_plain, p.min_plain_share * len(ys)):
+        pl = p.plain
+        if pl.max_texture is not None:  # textured pixels and contour stretches are left to flow
+            tex = texture_map(grey(template.bgr), template.mask, pl.texture_sigma, pl.texture_window)
+            n_plain = int((tex[ys, xs] < pl.max_texture).sum())
+            if n_plain < max(pl.min_count, pl.min_share * len(ys)):
                 return ShadingResult(Matches.empty())  # (almost) fully textured: the flow has it
         cr = self.contour.match_detailed(template, crop_bgr)
         cm = emitted = cr.matches
         if tex is not None:
             pts = cr.points.astype(int)
-            plain = tex[pts[:, 1], pts[:, 0]] < p.max_texture
+            plain = tex[pts[:, 1], pts[:, 0]] < pl.max_texture
             emitted = cm.subset(plain[cr.kept])
             emitted.n_candidates = int(plain.sum())
         if len(gyi) < MIN_GRID_POINTS:
@@ -317,7 +326,7 @@ class ShadingMatcher(Matcher):
         u, v = s.xs, s.ys
         cand = std[gyi, gxi] >= p.min_std
         if tex is not None:
-            cand &= tex[s.ys, s.xs] < p.max_texture
+            cand &= tex[s.ys, s.xs] < p.plain.max_texture
         w = (wg[gyi, gxi] * p.weight).astype(np.float32)
         inside = (x2 >= 0) & (y2 >= 0) & (x2 <= W - 1) & (y2 <= H - 1)
         keep = cand & (w >= p.tau_v * p.weight) & inside & (np.hypot(x2 - u, y2 - v) <= p.max_motion_px)
