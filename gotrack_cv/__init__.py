@@ -41,6 +41,7 @@ def __getattr__(name):
         return globals()[_RENAMED[name]]
     raise AttributeError(f"module 'gotrack_cv' has no attribute {name!r}")
 
+
 __all__ = [
     "__version__",
     # modules: pose geometry, pose metrics (ADD, ADD-S, BOP recalls), drawing
