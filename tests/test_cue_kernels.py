@@ -1,6 +1,7 @@
-"""The vectorised kernels of the region and edge cues (the tracker's hot path) give exactly what
-the plain formulas give, on a generated image: a change that speeds them up must not change what
-they compute."""
+"""The kernels of the region and edge cues (the tracker's hot path: their vectorised NumPy formulas
+and the compiled ones of gotrack_cv.cues.kernels, when numba is installed) give exactly what the
+plain formulas give, on a generated image: a change that speeds them up must not change what they
+compute."""
 import cv2
 import numpy as np
 import pytest
@@ -8,12 +9,23 @@ import pytest
 from gotrack_cv.core.camera import Camera
 from gotrack_cv.core.geometry import perturb_pose
 from gotrack_cv.core.imgops import sample_bilinear
+from gotrack_cv.cues import kernels
 from gotrack_cv.cues.base import Frame
 from gotrack_cv.cues.edges import EdgeModality, EdgeParams
 from gotrack_cv.cues.region import RegionModality, RegionParams
 from scenes import orange_box
 
 CAM = Camera([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], 640, 480)
+
+
+@pytest.fixture(params=["numpy", "compiled"])
+def path(request, monkeypatch):
+    """Each test runs with the cues' NumPy formulas and with the compiled kernels."""
+    if request.param == "numpy":
+        monkeypatch.setattr(kernels, "get", lambda: None)
+    elif kernels.get() is None:
+        pytest.skip("numba is not installed (pip install gotrack_cv[fast])")
+    return request.param
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +65,7 @@ def _posterior(region, bins, ln, scale):
     return mean, np.sqrt(np.maximum(var, 0) + (p.min_sigma_px * s) ** 2)
 
 
-def test_region_lines_and_score_match_the_plain_formulas(scene):
+def test_region_lines_and_score_match_the_plain_formulas(scene, path):
     model, img, pose = scene
     region = RegionModality(model, CAM, RegionParams(viewpoints=300, reuse_crop=True))
     frame = Frame(img, CAM)
@@ -76,7 +88,7 @@ def test_region_lines_and_score_match_the_plain_formulas(scene):
         assert region.score(frame, T) == want
 
 
-def test_edge_search_matches_the_plain_formulas(scene):
+def test_edge_search_matches_the_plain_formulas(scene, path):
     model, img, pose = scene
     edges = EdgeModality(model, CAM, EdgeParams(contour="views", viewpoints=300, search=6, min_contrast=12.0))
     grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)

@@ -31,6 +31,7 @@ from ..core.imgops import sample_bilinear
 from ..core.errors import InvalidInputError
 from ..core.geometry import invert, transform_points
 from ..core.model import ObjectModel
+from . import kernels
 from .base import Frame, Modality, Residuals, as_frame, projection_jacobian
 from ..core.render import Light, RaycastRenderer
 from .viewpoints import sparse_views
@@ -245,6 +246,10 @@ class EdgeModality(Modality):
         # bilinear gradient samples (as imgops.sample_bilinear, without its flat map)
         sx, sy = (c.astype(np.float32, copy=False) for c in cv2.split(cv2.remap(
             g, qx.astype(np.float32), qy.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)))
+        k = kernels.get()
+        if k is not None:
+            return k.edge_pick(sx, sy, nx, ny, offs, float(np.cos(np.radians(p.orient_deg))), p.min_contrast,
+                                     p.relative_peak, float(scale))
         along = np.abs(sx * nx + sy * ny)                                       # |g . n|
         cand = along >= np.cos(np.radians(p.orient_deg)) * np.sqrt(sx * sx + sy * sy)  # aligned ...
         cand &= along >= np.maximum(p.min_contrast, p.relative_peak * along.max(0))  # ... strong ...

@@ -29,6 +29,7 @@ from ..core.crop import VirtualCrop, make_crop
 from ..core.errors import InvalidInputError
 from ..core.geometry import transform_points
 from ..core.model import ObjectModel
+from . import kernels
 from .base import Frame, Modality, Residuals, as_frame, huber_weights, projection_jacobian
 from .viewpoints import sparse_views
 
@@ -290,22 +291,46 @@ class RegionModality(Modality):
         F, D = p.function_length, p.distribution_length
         L = F + D - 1
         s = max(int(round(scale)), 1)
-        offsets = np.arange(L * s) + 0.5 - L * s / 2
-        v, inside = self._sample(bins, ln.c, ln.n, offsets)
+        lut = self._luts(self.hist_f, self.hist_b)[1]
+        k = kernels.get()
+        if k is not None:
+            logit, valid = k.region_segments(bins, ln.c, ln.n, L, s, F, lut)
+            keep = slice(None) if valid.all() else valid
+            logit = logit[keep]
+        else:
+            logit, keep = self._segments(bins, ln, lut, L, s)
+        # segment probability from the pixels' log odds (product of independent pixels)
+        seg_f = 1.0 / (1.0 + np.exp(-np.minimum(np.maximum(logit, -30), 30)))
+        post = k.region_posterior(seg_f, self._step, D) if k is not None else self._posterior(seg_f)
+        pos = (np.arange(D) - (D - 1) / 2) * s
+        mean = post @ pos
+        var = post @ (pos ** 2) - mean ** 2
+        sigma = np.sqrt(np.maximum(var, 0) + (p.min_sigma_px * s) ** 2)
+        self.lines = ln = _Lines(ln.crop, ln.X[keep], ln.c[keep], ln.n[keep], ln.fg[keep], ln.bg[keep], mean, sigma)
+        return len(mean)
+
+    def _segments(self, bins, ln: _Lines, lut, L: int, s: int):
+        """(segment log odds (M, L) of the lines to keep, which lines: a slice or (N,) bool) at
+        segments of ``s`` samples (the NumPy formula of :func:`gotrack_cv.cues.kernels.region_segments`)."""
+        F = self.params.function_length
+        v, inside = self._sample(bins, ln.c, ln.n, np.arange(L * s) + 0.5 - L * s / 2)
         # a line needs its central window in the crop; samples beyond the crop carry no information
         # (log odds 0: probability 0.5)
         mid = slice((L * s) // 2 - (F * s) // 2, (L * s) // 2 + (F * s) // 2)
-        logit = self._luts(self.hist_f, self.hist_b)[1].take(v)
+        logit = lut.take(v)
         keep = slice(None)  # the usual case (every line in the crop): no copies
         if inside is not None:
             logit *= inside
             valid = inside[:, mid].all(1)
             keep = keep if valid.all() else valid
-        # segment probability from the pixels' log odds (product of independent pixels)
-        logit = (logit.reshape(-1, L, s).sum(2) if s > 1 else logit)[keep]
-        seg_f = 1.0 / (1.0 + np.exp(-np.minimum(np.maximum(logit, -30), 30)))
-        # posterior over the D contour positions: product over the F segments around each (in
-        # (position, line) layout: every operation runs over all lines at once)
+        return (logit.reshape(-1, L, s).sum(2) if s > 1 else logit)[keep], keep
+
+    def _posterior(self, seg_f: np.ndarray) -> np.ndarray:
+        """(M, D) posterior over the D contour positions from the (M, L) segment probabilities:
+        product over the F segments around each (the NumPy formula of
+        :func:`gotrack_cv.cues.kernels.region_posterior`; in (position, line) layout every
+        operation runs over all lines at once)."""
+        F, D = self.params.function_length, self.params.distribution_length
         seg_t = np.ascontiguousarray(seg_f.T)
         log_post = np.zeros((D, len(seg_f)))
         for o in range(F):
@@ -316,12 +341,7 @@ class RegionModality(Modality):
         log_post -= log_post.max(1, keepdims=True)
         post = np.exp(log_post)
         post /= post.sum(1, keepdims=True)
-        pos = (np.arange(D) - (D - 1) / 2) * s
-        mean = post @ pos
-        var = post @ (pos ** 2) - mean ** 2
-        sigma = np.sqrt(np.maximum(var, 0) + (p.min_sigma_px * s) ** 2)
-        self.lines = ln = _Lines(ln.crop, ln.X[keep], ln.c[keep], ln.n[keep], ln.fg[keep], ln.bg[keep], mean, sigma)
-        return len(mean)
+        return post
 
     def residuals(self, pose) -> Residuals:
         ln = self.lines
