@@ -57,3 +57,34 @@ def test_contour_points_project_onto_the_box_outline():
     n = v.N[used]
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
     assert np.abs((v.N * v.dirs[:, None]).sum(2)[used]).max() < 0.05
+
+
+def test_view_silhouettes_are_the_renderer_s_masks_and_depths():
+    """The build casts rays only inside each view's projected hull and skips shading: its masks
+    and depths must be the full render's, pixel for pixel (a concave, a flat-sided and a thin
+    mesh; views from 4 and 10 radii)."""
+    from gotrack_cv.core.camera import Camera
+    from gotrack_cv.core.geometry import look_at_pose
+    from gotrack_cv.core.render import RaycastRenderer
+    from gotrack_cv.cues.viewpoints import VIEW_SIZE, _silhouettes
+    for model in (meshes.textured_blob(triangles=3000), meshes.textured_box(size=(60.0, 40.0, 30.0), texture_size=64),
+                  meshes.textured_box(size=(80.0, 6.0, 3.0), texture_size=16)):
+        rend = RaycastRenderer(model)
+        for dist in (4.0, 10.0):
+            f = 0.4 * VIEW_SIZE * dist
+            cam = Camera([[f, 0, 63.5], [0, f, 63.5], [0, 0, 1]], VIEW_SIZE, VIEW_SIZE)
+            poses = [look_at_pose(model.center + d * dist * model.radius, model.center) for d in fibonacci_sphere(60)]
+            for T, (mask, depth) in zip(poses, _silhouettes(rend, poses, cam, batch=16)):
+                r = rend.render(T, cam)
+                assert mask.any()
+                np.testing.assert_array_equal(mask, r.mask)
+                np.testing.assert_array_equal(depth, r.depth)
+
+
+def test_a_build_says_so_in_one_line(capsys):
+    box = meshes.textured_box(size=(50.0, 30.0, 20.0), texture_size=16)
+    sparse_views(box, 24, 16, use_cache=False)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "sparse viewpoint model" in err and err.rstrip().endswith(" s"), err
+    sparse_views(box, 24, 16, use_cache=False)  # this process has it: no build, no word
+    assert capsys.readouterr().err == ""

@@ -18,12 +18,15 @@ image border cuts the silhouette.  The tracker's edge cue therefore uses views f
 from __future__ import annotations
 
 import math
+import sys
+import time
 import warnings
 import weakref
 from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 
 from ..core.cache import cache_path, load_arrays, save_arrays
 from ..core.camera import Camera
@@ -83,19 +86,64 @@ def contour_points(mask: np.ndarray, n_points: int):
     return pick[ok], g[ok] / norm[ok, None]
 
 
-def _extent(mask, start, n, inside: bool) -> np.ndarray:
-    """Px from ``start`` along ``n`` until ``mask`` changes (object extent inwards when ``inside``,
-    background extent outwards), capped at MAX_EXTENT_PX."""
+def _extents(mask, start, n) -> tuple[np.ndarray, np.ndarray]:
+    """Px from ``start`` along ``-n`` until ``mask`` ends (the object's extent inwards) and along
+    ``n`` until it begins (the background's extent outwards), each capped at MAX_EXTENT_PX."""
     H, W = mask.shape
-    steps = np.arange(1, MAX_EXTENT_PX + 1)
-    sign = -1.0 if inside else 1.0
-    x = np.rint(start[:, :1] + sign * steps * n[:, :1]).astype(int)
-    y = np.rint(start[:, 1:] + sign * steps * n[:, 1:]).astype(int)
+    steps = np.r_[-np.arange(1, MAX_EXTENT_PX + 1), np.arange(1, MAX_EXTENT_PX + 1)]
+    x = np.rint(start[:, :1] + steps * n[:, :1]).astype(int)
+    y = np.rint(start[:, 1:] + steps * n[:, 1:]).astype(int)
     off = (x < 0) | (x >= W) | (y < 0) | (y >= H)
     m = mask[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)] & ~off
-    change = ~m if inside else m
-    first = np.where(change.any(1), change.argmax(1), MAX_EXTENT_PX)
-    return first.astype(np.float64)
+    out = []
+    for change in (~m[:, :MAX_EXTENT_PX], m[:, MAX_EXTENT_PX:]):
+        out.append(np.where(change.any(1), change.argmax(1), MAX_EXTENT_PX).astype(np.float64))
+    return out[0], out[1]
+
+
+def _silhouettes(rend: RaycastRenderer, poses, cam: Camera, batch: int = 64):
+    """(mask (H, W) bool, depth (H, W) float32) of the model at each of ``poses`` in ``cam``: what
+    ``rend.render(pose, cam)`` gives for them, without its shading, with rays only inside the box
+    of the projected vertices (no ray outside it can hit) and one ray cast per ``batch`` views."""
+    import open3d as o3d
+    H, W = cam.height, cam.width
+    u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    uv1 = np.stack([u.ravel(), v.ravel(), np.ones(u.size, np.float32)], 1)
+    d_cam = uv1 @ np.linalg.inv(cam.K).T.astype(np.float32)   # as RaycastRenderer's pinhole ray grid
+    pix = np.arange(H * W).reshape(H, W)
+    V = rend.model.vertices
+    try:  # the projected hull's box is the projected mesh's box (the views see the object from outside it)
+        V = V[ConvexHull(V).vertices]
+    except (QhullError, ValueError):  # flat or degenerate meshes: every vertex
+        pass
+    for b in range(0, len(poses), batch):
+        rays, spans = [], []
+        for T in poses[b:b + batch]:
+            uv = cam.project(transform_points(T, V))
+            x0, y0 = (int(q) for q in np.clip(np.floor(uv.min(0)) - 2, 0, [W, H]))
+            x1, y1 = (int(q) for q in np.clip(np.ceil(uv.max(0)) + 3, 0, [W, H]))
+            # only the pixels of the projected hull's outline (drawn 2 px wider) can be hit
+            near = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            poly = cv2.convexHull(np.round((uv - [x0, y0]) * 16).astype(np.int32))
+            cv2.fillConvexPoly(near, poly, 1, cv2.LINE_8, 4)
+            cv2.polylines(near, [poly], True, 1, 5, cv2.LINE_8, 4)
+            idx = pix[y0:y1, x0:x1][near > 0]
+            Tc2m = invert(T)
+            r = np.empty((len(idx), 6), np.float32)
+            r[:, :3] = Tc2m[:3, 3]
+            r[:, 3:] = d_cam[idx] @ Tc2m[:3, :3].astype(np.float32).T
+            rays.append(r)
+            spans.append(idx)
+        t = rend.scene.cast_rays(o3d.core.Tensor.from_numpy(np.concatenate(rays)), nthreads=rend.threads)["t_hit"]
+        t = t.numpy()
+        start = 0
+        for idx in spans:
+            ti = t[start:start + len(idx)]
+            start += len(idx)
+            hit = np.isfinite(ti)
+            mask, depth = np.zeros(H * W, bool), np.zeros(H * W, np.float32)
+            mask[idx[hit]], depth[idx[hit]] = True, ti[hit]
+            yield mask.reshape(H, W), depth.reshape(H, W)
 
 
 def build_sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance: float = VIEW_DISTANCE,
@@ -112,22 +160,22 @@ def build_sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance:
     N = np.zeros((n_views, n_lines, 3))
     fg = np.zeros((n_views, n_lines))
     bg = np.zeros((n_views, n_lines))
-    for k, d in enumerate(dirs):
-        T = look_at_pose(model.center + d * dist, model.center)
-        r = rend.render(T, cam)
-        cont = contour_points(r.mask, n_lines)
+    poses = [look_at_pose(model.center + d * dist, model.center) for d in dirs]
+    for k, (T, (mask, depth)) in enumerate(zip(poses, _silhouettes(rend, poses, cam))):
+        cont = contour_points(mask, n_lines)
         if cont is None:
             continue
         pick, n2 = cont
-        z = r.depth[pick[:, 1], pick[:, 0]].astype(np.float64)
+        z = depth[pick[:, 1], pick[:, 0]].astype(np.float64)
         ok = z > 0
         pick, n2, z = pick[ok], n2[ok], z[ok]
         c = pick + 0.5 * n2  # the contour lies half a pixel outside the last object pixel
         m = len(c)
         X[k, :m] = transform_points(invert(T), cam.backproject(c, z))
         N[k, :m] = np.c_[n2, np.zeros(m)] @ T[:3, :3]       # camera-plane normal -> model frame
-        fg[k, :m] = _extent(r.mask, c, n2, True) * z / f
-        bg[k, :m] = _extent(r.mask, c, n2, False) * z / f
+        inwards, outwards = _extents(mask, c, n2)
+        fg[k, :m] = inwards * z / f
+        bg[k, :m] = outwards * z / f
     return SparseViews(dirs, X, N, fg, bg)
 
 
@@ -139,7 +187,7 @@ def sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance: float
                  use_cache: bool = True) -> SparseViews:
     """The sparse viewpoint model of ``model`` seen from ``distance`` radii: built once per process,
     model and distance, and kept on disk (gotrack_cv.core.cache, kind ``viewpoints``) across processes
-    unless ``use_cache`` is False."""
+    unless ``use_cache`` is False.  A build (1-3 s for 1000 views) says so in one line on stderr."""
     key = dict(n_views=n_views, n_lines=n_lines, size=VIEW_SIZE, distance=float(distance),
                extent=MAX_EXTENT_PX, version=FORMAT_VERSION)
     hit = _VIEWS.get((id(model), float(distance)))
@@ -156,7 +204,11 @@ def sparse_views(model: ObjectModel, n_views: int, n_lines: int, distance: float
             warnings.warn(f"cache file {path} is stale ({exc}); rebuilding it", stacklevel=2)
             views = None
     if views is None:
+        t0 = time.perf_counter()
+        print(f"gotrack_cv: building the sparse viewpoint model of {model.name or 'the mesh'} ({n_views} views, once per "
+              f"mesh{'; cached in ' + str(path.parent) if use_cache else ''}) ...", end="", file=sys.stderr, flush=True)
         built = build_sparse_views(model, n_views, n_lines, distance)
+        print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
         stored = {k: a.astype(np.float32) for k, a in asdict(built).items()}
         views = SparseViews(**{k: a.astype(np.float64) for k, a in stored.items()})  # as a cache hit reads it
         if use_cache:

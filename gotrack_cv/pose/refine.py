@@ -91,6 +91,9 @@ class JointRefiner(RefinerBase):
         p, jp = self.params, self.params.joint
         out = RefineResult(T.copy())
         tm = Timings(out.timings)
+        if self._joint is None:
+            with tm.stage("viewpoints"):  # first use: the joint fit and its sparse viewpoint model (once per mesh)
+                self.joint  # noqa: B018
         with tm.stage("score"):
             self.joint.start(img, T)
             out.terms = self.joint.score_terms(T)
