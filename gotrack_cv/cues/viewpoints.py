@@ -90,11 +90,18 @@ def _extents(mask, start, n) -> tuple[np.ndarray, np.ndarray]:
     """Px from ``start`` along ``-n`` until ``mask`` ends (the object's extent inwards) and along
     ``n`` until it begins (the background's extent outwards), each capped at MAX_EXTENT_PX."""
     H, W = mask.shape
-    steps = np.r_[-np.arange(1, MAX_EXTENT_PX + 1), np.arange(1, MAX_EXTENT_PX + 1)]
-    x = np.rint(start[:, :1] + steps * n[:, :1]).astype(int)
-    y = np.rint(start[:, 1:] + steps * n[:, 1:]).astype(int)
-    off = (x < 0) | (x >= W) | (y < 0) | (y >= H)
-    m = mask[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)] & ~off
+    steps = np.r_[-np.arange(1, MAX_EXTENT_PX + 1), np.arange(1, MAX_EXTENT_PX + 1)].astype(np.float64)
+    x = np.rint(start[:, :1] + steps * n[:, :1]).astype(np.intp)
+    y = np.rint(start[:, 1:] + steps * n[:, 1:]).astype(np.intp)
+    # samples off the image read a False pixel: the mask padded by one pixel of False all round
+    # (steps run at most MAX_EXTENT_PX px, so the ones beyond the pad are clipped onto it)
+    padded = np.zeros((H + 2, W + 2), bool)
+    padded[1:-1, 1:-1] = mask
+    np.clip(x + 1, 0, W + 1, out=x)
+    np.clip(y + 1, 0, H + 1, out=y)
+    y *= W + 2
+    y += x
+    m = padded.ravel().take(y)
     out = []
     for change in (~m[:, :MAX_EXTENT_PX], m[:, MAX_EXTENT_PX:]):
         out.append(np.where(change.any(1), change.argmax(1), MAX_EXTENT_PX).astype(np.float64))
