@@ -120,3 +120,51 @@ def test_edge_search_matches_the_plain_formulas(scene, path):
             assert found.sum() > 0.3 * len(found)
             assert np.array_equal(found, cand.any(1))
             assert np.array_equal(d, offs[k] + np.clip(sub, -0.5, 0.5) * scale)
+
+
+def _plain(fn, *args):
+    """``fn(*args)`` on the NumPy formulas (the compiled kernels switched off meanwhile)."""
+    get, kernels.get = kernels.get, lambda: None
+    try:
+        return fn(*args)
+    finally:
+        kernels.get = get
+
+
+def test_jacobians_and_point_residuals_match_the_plain_formulas(path):
+    """Projection Jacobians (against central differences of the projection under apply_update,
+    and exactly against the NumPy formula), their products with line normals and the point cue's
+    Huber-weighted reprojection residuals (written out), on random points, one behind the camera."""
+    from gotrack_cv.cues.base import normal_jacobian, projection_jacobian
+    from gotrack_cv.cues.points import PointModality
+    from gotrack_cv.fit.optimize import apply_update
+    rng = np.random.default_rng(3)
+    K = CAM.K
+    for N in (1, 7, 300):
+        X = rng.normal(0, 40, (N, 3))
+        pose = np.eye(4)
+        pose[:3, 3] = [5.0, -3.0, 600.0]
+        center = rng.normal(0, 5, 3)                  # the rotation pivot, model coordinates
+        P, c = X + pose[:3, 3], center + pose[:3, 3]
+        J = projection_jacobian(P, c, K)
+        assert np.array_equal(J, _plain(projection_jacobian, P, c, K))
+        for j in range(6):
+            e = np.zeros(6)
+            e[j] = 1e-6
+            uv = [CAM.project(X @ T[:3, :3].T + T[:3, 3]) for T in (apply_update(pose, s * e, center) for s in (1, -1))]
+            np.testing.assert_allclose(J[:, :, j], (uv[0] - uv[1]) / 2e-6, rtol=1e-4, atol=1e-3)
+        n = rng.normal(size=(N, 2))
+        assert np.array_equal(normal_jacobian(P, c, K, n), (n[:, :, None] * J).sum(1))
+        x = CAM.project(P) + rng.normal(0, 3, (N, 2))
+        X[0, 2] = -700.0   # behind the camera: weight 0
+        mod = PointModality(K, X, x, rng.uniform(0.5, 1, N), sigma_px=1.5, huber_px=2.0)
+        mod.center = center
+        res = mod.residuals(pose)
+        P = X + pose[:3, 3]
+        front = P[:, 2] > 1e-9
+        uv = P[:, :2] / np.where(front, P[:, 2], 1.0)[:, None] * K[[0, 1], [0, 1]] + K[:2, 2]
+        r = (uv - x) / 1.5
+        e = np.sqrt(r[:, 0] ** 2 + r[:, 1] ** 2)
+        w = np.where(e <= 2.0 / 1.5, 1.0, (2.0 / 1.5) / np.maximum(e, 1e-12)) * mod.pw * front
+        assert np.array_equal(res.r, r.ravel()) and np.array_equal(res.w, np.repeat(w, 2)) and res.w[0] == 0
+        assert np.array_equal(res.J, (_plain(projection_jacobian, P, c, K) / 1.5).reshape(-1, 6))

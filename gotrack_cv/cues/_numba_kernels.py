@@ -128,3 +128,68 @@ def edge_pick(sx, sy, nx, ny, offs, cos_t, min_contrast, relative_peak, scale):
                 sub = 0.5 * (a - cc) / den
         d[i] = offs[kbest] + min(max(sub, -0.5), 0.5) * scale
     return d, found
+
+
+@_jit
+def projection_jacobian(P, c, fx, fy):
+    """(N, 2, 6) d(u, v) / d theta of camera points ``P`` (:func:`gotrack_cv.cues.base.projection_jacobian`)."""
+    N = len(P)
+    J = np.empty((N, 2, 6))
+    for i in range(N):
+        _projection_row(P, c, fx, fy, i, J[i])
+    return J
+
+
+@_jit
+def normal_jacobian(P, c, fx, fy, n):
+    """(N, 6): ``n[i] . J_i`` of each point's projection Jacobian (the einsum of the line cues)."""
+    N = len(P)
+    out = np.empty((N, 6))
+    Ji = np.empty((2, 6))
+    for i in range(N):
+        _projection_row(P, c, fx, fy, i, Ji)
+        for j in range(6):
+            out[i, j] = n[i, 0] * Ji[0, j] + n[i, 1] * Ji[1, j]
+    return out
+
+
+@_jit
+def _projection_row(P, c, fx, fy, i, J):
+    X, Y, Z = P[i, 0], P[i, 1], max(P[i, 2], 1e-9)
+    Z2 = Z ** 2
+    a, b = fx / Z, -fx * X / Z2
+    cc, d = fy / Z, -fy * Y / Z2
+    q0, q1, q2 = P[i, 0] - c[0], P[i, 1] - c[1], P[i, 2] - c[2]
+    J[0, 0] = q1 * b
+    J[0, 1] = q2 * a - q0 * b
+    J[0, 2] = -q1 * a
+    J[1, 0] = q1 * d - q2 * cc
+    J[1, 1] = -q0 * d
+    J[1, 2] = q0 * cc
+    J[0, 3], J[0, 4], J[0, 5] = a, 0.0, b
+    J[1, 3], J[1, 4], J[1, 5] = 0.0, cc, d
+
+
+@_jit
+def point_residuals(P, c, x, fx, fy, cx, cy, sigma, huber, pw):
+    """Reprojection residuals (2N,), Jacobian (2N, 6) and Huber weights (2N,) of camera points
+    ``P`` against pixels ``x`` (:meth:`gotrack_cv.cues.points.PointModality.residuals`)."""
+    N = len(P)
+    r = np.empty(2 * N)
+    J = np.empty((2 * N, 6))
+    w = np.empty(2 * N)
+    Ji = np.empty((2, 6))
+    for i in range(N):
+        front = P[i, 2] > 1e-9
+        Z = P[i, 2] if front else 1.0
+        r0 = ((P[i, 0] / Z) * fx + cx - x[i, 0]) / sigma
+        r1 = ((P[i, 1] / Z) * fy + cy - x[i, 1]) / sigma
+        _projection_row(P, c, fx, fy, i, Ji)
+        for j in range(6):
+            J[2 * i, j] = Ji[0, j] / sigma
+            J[2 * i + 1, j] = Ji[1, j] / sigma
+        e = math.sqrt(r0 * r0 + r1 * r1)
+        h = 1.0 if e <= huber else huber / max(e, 1e-12)
+        wi = (h * pw[i]) * (1.0 if front else 0.0)
+        r[2 * i], r[2 * i + 1], w[2 * i], w[2 * i + 1] = r0, r1, wi, wi
+    return r, J, w

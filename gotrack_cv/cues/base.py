@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from ..core.camera import Camera, as_bgr, as_gray
+from . import kernels
 
 
 class Frame:
@@ -65,6 +66,9 @@ def projection_jacobian(P_cam: np.ndarray, c_cam: np.ndarray, K: np.ndarray) -> 
     """(N, 2, 6) derivative of the pinhole projection ``(u, v)`` of camera-frame points ``P_cam``
     with respect to ``theta`` (rotation about ``c_cam``, then translation)."""
     P = np.asarray(P_cam, np.float64)
+    k = kernels.get()
+    if k is not None:
+        return k.projection_jacobian(P, np.asarray(c_cam, np.float64), float(K[0, 0]), float(K[1, 1]))
     X, Y, Z = P[:, 0], P[:, 1], np.maximum(P[:, 2], 1e-9)
     fx, fy = K[0, 0], K[1, 1]
     # d(u, v) / dP = (a, 0, b), (0, c, d)
@@ -85,6 +89,16 @@ def projection_jacobian(P_cam: np.ndarray, c_cam: np.ndarray, K: np.ndarray) -> 
     J[:, 0, 3], J[:, 0, 4], J[:, 0, 5] = a, 0.0, b
     J[:, 1, 3], J[:, 1, 4], J[:, 1, 5] = 0.0, c, d
     return J
+
+
+def normal_jacobian(P_cam: np.ndarray, c_cam: np.ndarray, K: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(N, 6) derivative of ``n . (u, v)`` (``n`` (N, 2): fixed image directions, e.g. contour
+    normals) of camera-frame points ``P_cam`` with respect to ``theta`` (:func:`projection_jacobian`)."""
+    k = kernels.get()
+    if k is not None:
+        return k.normal_jacobian(np.asarray(P_cam, np.float64), np.asarray(c_cam, np.float64), float(K[0, 0]),
+                                 float(K[1, 1]), np.asarray(n, np.float64))
+    return np.einsum("nk,nkj->nj", n, projection_jacobian(P_cam, c_cam, K))
 
 
 @dataclass

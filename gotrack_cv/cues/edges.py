@@ -32,7 +32,7 @@ from ..core.errors import InvalidInputError
 from ..core.geometry import invert, transform_points
 from ..core.model import ObjectModel
 from . import kernels
-from .base import Frame, Modality, Residuals, as_frame, projection_jacobian
+from .base import Frame, Modality, Residuals, as_frame, normal_jacobian
 from ..core.render import Light, RaycastRenderer
 from .viewpoints import sparse_views
 
@@ -276,8 +276,7 @@ class EdgeModality(Modality):
         sigma = p.sigma_px * self.scale
         r = np.where(found, -d, 0.0) / sigma                          # n . (uv - edge), edge = uv + d n
         c = pose[:3, :3] @ self.model.center + pose[:3, 3]
-        Jp = projection_jacobian(P, c, self.camera.K)                 # (N, 2, 6)
-        J = np.einsum("nk,nkj->nj", n, Jp) / sigma
+        J = normal_jacobian(P, c, self.camera.K, n) / sigma           # (N, 6)
         u = np.minimum(np.abs(r) / p.tukey, 1)
         w = np.where(found & front, (1 - u * u) ** 2, 0.0)
         if p.normalize:

@@ -5,6 +5,7 @@ import numpy as np
 
 from ..core.errors import InvalidInputError
 from ..core.pnp import reprojection_errors
+from . import kernels
 from .base import Frame, Modality, Residuals, huber_weights, projection_jacobian
 
 
@@ -41,10 +42,15 @@ class PointModality(Modality):
         if not len(self.X):
             return Residuals.empty()
         P = self.X @ pose[:3, :3].T + pose[:3, 3]
+        c = pose[:3, :3] @ self.center + pose[:3, 3]
+        k = kernels.get()
+        if k is not None:
+            K = self.K
+            return Residuals(*k.point_residuals(P, c, self.x, K[0, 0], K[1, 1], K[0, 2], K[1, 2], self.sigma,
+                                                self.huber / self.sigma, self.pw))
         front = P[:, 2] > 1e-9
         Z = np.where(front, P[:, 2], 1.0)
         uv = P[:, :2] / Z[:, None] * self.K[[0, 1], [0, 1]] + self.K[:2, 2]
-        c = pose[:3, :3] @ self.center + pose[:3, 3]
         J = projection_jacobian(P, c, self.K) / self.sigma
         r = (uv - self.x) / self.sigma
         e = np.linalg.norm(r, axis=1)

@@ -30,7 +30,7 @@ from ..core.errors import InvalidInputError
 from ..core.geometry import transform_points
 from ..core.model import ObjectModel
 from . import kernels
-from .base import Frame, Modality, Residuals, as_frame, huber_weights, projection_jacobian
+from .base import Frame, Modality, Residuals, as_frame, huber_weights, normal_jacobian
 from .viewpoints import sparse_views
 
 BINS_BITS = 4          # 16 bins per colour channel (ICG's default): 4096-bin joint BGR histograms
@@ -353,8 +353,7 @@ class RegionModality(Modality):
         uv = P[:, :2] / np.maximum(P[:, 2:], 1e-9) * K[[0, 1], [0, 1]] + K[:2, 2]
         delta = ((uv - ln.c) * ln.n).sum(1)
         c_v = transform_points(T_c, self.model.center)[0]
-        Jp = projection_jacobian(P, c_v, K)                      # d(u, v)/d theta in crop axes
-        J = np.einsum("nk,nkj->nj", ln.n, Jp)
+        J = normal_jacobian(P, c_v, K, ln.n)                     # d(n . (u, v))/d theta in crop axes
         Rv = ln.crop.R
         J = np.concatenate([J[:, :3] @ Rv, J[:, 3:] @ Rv], 1)    # to the original camera's axes
         r = (delta - ln.mean) / ln.sigma
