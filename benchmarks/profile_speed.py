@@ -3,8 +3,9 @@ with and without the compiled kernels (gotrack_cv.cues.kernels), against cv2.rap
 
 On RBOT-like sequences (benchmarks/track_rbot.py's: the same objects, seeds and JPEG frames):
 
-- per object, ms per update of ours (TrackerGoTrack defaults) with the kernels, with the NumPy
-  formulas (a child process with ``GOTRACK_CV_NUMBA=0``) and cv2.rapid (track_rbot.py's settings),
+- per object (and on ViSP's real cube video, track_real.py's), ms per update of ours
+  (TrackerGoTrack defaults) with the kernels, ours on the NumPy formulas and cv2.rapid
+  (track_rbot.py's and track_real.py's settings), the three updating in turn frame by frame,
   and the largest difference between the two paths' poses over every frame;
 - the tracked frame's stages from cProfile (cumulative ms per update; cProfile's own cost
   inflates them: read them as shares);
@@ -19,8 +20,8 @@ On RBOT-like sequences (benchmarks/track_rbot.py's: the same objects, seeds and 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
-import json
 import os
 import pstats
 import subprocess
@@ -29,18 +30,23 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, publish  # noqa: E402
+import real_data  # noqa: E402
 import track_rbot  # noqa: E402
+from peers import CvRapid  # noqa: E402
+from track_real import RAPID as CUBE_RAPID  # noqa: E402
 from gotrack_cv.core.geometry import perturb_pose  # noqa: E402
 from gotrack_cv.cues import kernels  # noqa: E402
 from gotrack_cv.cues.viewpoints import build_sparse_views  # noqa: E402
 from gotrack_cv.data import synthetic  # noqa: E402
 
 HEADING = "Speed profile (benchmarks/profile_speed.py)"
+CUBE = "ViSP cube (real)"
 OBJECTS = ("ape", "duck grey", "driller")
 # the stages of a tracked frame: (label, source file suffix, function) whose cumulative time is shown
 TRACK_STAGES = (("update (all)", "tracking/track.py", "update"),
@@ -76,22 +82,27 @@ ESTIMATE_STAGES = (("estimate (all)", "pose/estimate.py", "estimate"),
                    ("renders", "core/render.py", "render"))
 
 
-def sequences(names, frames, cache):
-    """name -> (model, frames, poses): track_rbot.py's regular x1 sequences of these objects."""
+def sequences(names, frames, cache, cube: bool):
+    """name -> (model, camera, frames, pose at frame 0): track_rbot.py's regular x1 sequences of
+    these objects, and with ``cube`` ViSP's real cube video (track_real.py's)."""
     objs = track_rbot.objects(names)
     cam = synthetic.rbot_camera()
     out = {}
     for k, m in objs.items():
         seed = 100 * list(objs).index(k) + 10 * track_rbot.motion.MOTION_VARIANTS.index("regular") + 1
-        out[k] = (m, *track_rbot.load_sequence(m, cam, k, "regular", frames, seed, 1.0, cache))
-    return out, cam
+        f, p = track_rbot.load_sequence(m, cam, k, "regular", frames, seed, 1.0, cache)
+        out[k] = (m, cam, f, p[0])
+    if cube:
+        seq = real_data.visp_cube()
+        out[CUBE] = (seq.model, seq.camera, [seq.image(i) for i in range(len(seq.frames))], seq.pose0)
+    return out
 
 
-def track(model, cam, frames, poses, prof: cProfile.Profile | None = None):
-    """(poses (N, 4, 4) of updates 1..N-1, mean ms per update) of ours from the truth at frame 0;
+def track(model, cam, frames, pose0, prof: cProfile.Profile | None = None):
+    """(poses (N, 4, 4) of updates 1..N-1, mean ms per update) of ours from ``pose0`` at frame 0;
     ``prof`` profiles the updates."""
     t = gt.TrackerGoTrack.create(model, cam)
-    t.init(frames[0], poses[0])
+    t.init(frames[0], pose0)
     out, ms = [], []
     for img in frames[1:]:
         t0 = time.perf_counter()
@@ -102,13 +113,39 @@ def track(model, cam, frames, poses, prof: cProfile.Profile | None = None):
     return np.stack(out), float(np.mean(ms))
 
 
-def rapid_ms(model, cam, frames, poses) -> float:
-    r = track_rbot.make_methods(model, cam)[track_rbot.RAPID]()
-    r.init(frames[0], poses[0])
-    t0 = time.perf_counter()
+@contextlib.contextmanager
+def numpy_path():
+    """The cues run their NumPy formulas inside the block (the compiled kernels switched off)."""
+    get, kernels.get = kernels.get, lambda: None
+    try:
+        yield
+    finally:
+        kernels.get = get
+
+
+def interleaved(name, model, cam, frames, pose0) -> dict:
+    """Ours with the kernels, ours on the NumPy formulas and cv2.rapid (track_rbot.py's settings,
+    track_real.py's on the cube) tracking the same frames, one update of each in turn (a load that
+    drifts weighs on all three alike): method -> (poses (N-1, 4, 4), wall ms, CPU ms per update)."""
+    make = {"kernels": lambda: gt.TrackerGoTrack.create(model, cam),
+            "numpy": lambda: gt.TrackerGoTrack.create(model, cam),
+            "rapid": lambda: CvRapid(cv2.rapid.Rapid_create, model, cam,
+                                     *(CUBE_RAPID if name == CUBE else track_rbot.RAPID_SETTINGS))}
+    trackers, rec = {}, {}
+    for k, f in make.items():
+        with numpy_path() if k == "numpy" else contextlib.nullcontext():
+            trackers[k] = f()
+            trackers[k].init(frames[0], pose0)
+        rec[k] = ([], [], [])
     for img in frames[1:]:
-        r.update(img)
-    return (time.perf_counter() - t0) * 1e3 / (len(frames) - 1)
+        for k, t in trackers.items():
+            with numpy_path() if k == "numpy" else contextlib.nullcontext():
+                w0, c0 = time.perf_counter(), time.process_time()
+                pose = t.update(img)[1]
+                rec[k][1].append((time.perf_counter() - w0) * 1e3)
+                rec[k][2].append((time.process_time() - c0) * 1e3)
+            rec[k][0].append(pose)
+    return {k: (np.stack(p), float(np.mean(w)), float(np.mean(c))) for k, (p, w, c) in rec.items()}
 
 
 def stage_rows(prof: cProfile.Profile, stages, per: int) -> list[list]:
@@ -130,27 +167,8 @@ def profiled(fn, *args):
     return out, prof
 
 
-def child(args) -> None:
-    """``--child``: track the sequences here (the parent set GOTRACK_CV_NUMBA) and save poses and ms."""
-    seqs, cam = sequences(args.objects.split(","), args.frames, args.cache)
-    res = {k: track(m, cam, f, p) for k, (m, f, p) in seqs.items()}
-    np.savez(args.child, **{k: v[0] for k, v in res.items()})
-    Path(args.child + ".json").write_text(json.dumps({k: v[1] for k, v in res.items()}))
-
-
-def run_child(args, numba: bool, out: str):
-    env = dict(os.environ, GOTRACK_CV_NUMBA="1" if numba else "0")
-    cmd = [sys.executable, __file__, "--child", out, "--frames", str(args.frames), "--objects", args.objects]
-    subprocess.run(cmd + (["--cache", args.cache] if args.cache else []), env=env, check=True)
-    return dict(np.load(out)), json.loads(Path(out + ".json").read_text())
-
-
-COMPILE = ("import time; t0 = time.perf_counter(); from gotrack_cv.cues import kernels; k = kernels.get(); t1 = time.perf_counter(); "
-           "import numpy as np; b = np.zeros((64, 64), np.int32); c = np.full((50, 2), 32.0); n = np.zeros((50, 2)); "
-           "n[:, 0] = 1; s, v = k.region_segments(b, c, n, 18, 2, 8, np.zeros(4096, np.float32)); "
-           "k.region_posterior(np.full((50, 18), 0.5, np.float32), np.linspace(0.9, 0.1, 8), 11); "
-           "g = np.ones((15, 50), np.float32); k.edge_pick(g, g, n[:, 0], n[:, 1], np.arange(-7, 8.0), 0.7, 12.0, "
-           "0.3, 1.0); print(t1 - t0, time.perf_counter() - t1, k.CACHED)")
+COMPILE = ("import time; t0 = time.perf_counter(); from gotrack_cv.cues import kernels; k = kernels.get(); "
+           "t1 = time.perf_counter(); k.warm_up(); print(t1 - t0, time.perf_counter() - t1, k.CACHED)")
 
 
 def kernel_costs() -> list[list]:
@@ -184,43 +202,43 @@ def main():
     ap.add_argument("--objects", default=",".join(OBJECTS))
     ap.add_argument("--cache", help="folder for rendered sequences (JPEG), as track_rbot.py's")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
-    ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--no-cube", action="store_true", help="leave out ViSP's cube video (a ~75 MB download on first use)")
     args = ap.parse_args()
-    if args.child:
-        return child(args)
-    seqs, cam = sequences(args.objects.split(","), args.frames, args.cache)
-    with tempfile.TemporaryDirectory() as tmp:
-        p_fast, ms_fast = run_child(args, True, tmp + "/fast.npz")
-        p_np, ms_np = run_child(args, False, tmp + "/numpy.npz")
-    rows, worst = [], 0.0
-    for k, (m, f, p) in seqs.items():
-        r = rapid_ms(m, cam, f, p)
-        dt = np.abs(p_fast[k][:, :3, 3] - p_np[k][:, :3, 3]).max() / m.diameter
-        dr = np.abs(p_fast[k][:, :3, :3] - p_np[k][:, :3, :3]).max()
+    seqs = sequences(args.objects.split(","), args.frames, args.cache, not args.no_cube)
+    rows, worst, sums = [], 0.0, np.zeros(6)
+    for k, (m, cam, f, p0) in seqs.items():
+        r = interleaved(k, m, cam, f, p0)
+        (pk, wk, ck), (pn, wn, cn), (_, wr, cr) = r["kernels"], r["numpy"], r["rapid"]
+        dt = np.abs(pk[:, :3, 3] - pn[:, :3, 3]).max() / m.diameter
+        dr = np.abs(pk[:, :3, :3] - pn[:, :3, :3]).max()
         worst = max(worst, dt, dr)
-        rows.append([k, f"{ms_fast[k]:.2f}", f"{ms_np[k]:.2f}", f"{r:.2f}", f"{ms_fast[k] / r:.2f}",
-                     f"{ms_np[k] / r:.2f}", f"{ms_np[k] / ms_fast[k]:.2f}", f"{dt:.1e} / {dr:.1e}"])
-    mf, mn, mr = (float(np.mean([float(r[i]) for r in rows])) for i in (1, 2, 3))
-    rows.append(["mean", f"{mf:.2f}", f"{mn:.2f}", f"{mr:.2f}", f"{mf / mr:.2f}", f"{mn / mr:.2f}", f"{mn / mf:.2f}",
+        if k != CUBE:
+            sums += [wk, wn, wr, ck, cn, cr]
+        rows.append([k, f"{wk:.2f} / {ck:.2f}", f"{wn:.2f} / {cn:.2f}", f"{wr:.2f} / {cr:.2f}", f"{wk / wr:.2f} / {ck / cr:.2f}",
+                     f"{wn / wr:.2f} / {cn / cr:.2f}", f"{wn / wk:.2f} / {cn / ck:.2f}", f"{dt:.1e} / {dr:.1e}"])
+    n = max(len([k for k in seqs if k != CUBE]), 1)
+    wk, wn, wr, ck, cn, cr = sums
+    rows.append(["RBOT-like (mean ms)", f"{wk / n:.2f} / {ck / n:.2f}", f"{wn / n:.2f} / {cn / n:.2f}", f"{wr / n:.2f} / {cr / n:.2f}",
+                 f"{wk / wr:.2f} / {ck / cr:.2f}", f"{wn / wr:.2f} / {cn / cr:.2f}", f"{wn / wk:.2f} / {cn / ck:.2f}",
                  "identical" if worst == 0 else f"max {worst:.1e}"])
-    speed = markdown_table(["sequence", "ours ms (kernels)", "ours ms (NumPy)", "cv2.rapid ms", "x rapid (kernels)",
-                            "x rapid (NumPy)", "kernel speed-up", "pose difference (t / d, R)"], rows)
+    speed = markdown_table(["sequence", "ours ms (kernels)", "ours ms (NumPy)", "cv2.rapid ms", "ours x rapid (kernels)",
+                            "ours x rapid (NumPy)", "kernel speed-up", "pose difference (t / d, R)"], rows)
     # stages of a tracked frame (kernels as installed), one object
     k0 = next(iter(seqs))
-    m, f, p = seqs[k0]
+    m, cam, f, p0 = seqs[k0]
     prof = cProfile.Profile()
-    track(m, cam, f, p, prof)
+    track(m, cam, f, p0, prof)
     stages = markdown_table(["stage (cProfile, cumulative)", "ms per update", "% of update"],
                             stage_rows(prof, TRACK_STAGES, len(f) - 1))
     # one refinement and one estimate on the first frame
-    T0 = perturb_pose(p[0], np.random.default_rng(0), 10.0, 10.0)
+    T0 = perturb_pose(p0, np.random.default_rng(0), 10.0, 10.0)
     refiner = gt.Refiner(m, cam)
     refiner.refine(f[0], T0)  # first use: the viewpoints, the renderer
     res, prof = profiled(refiner.refine, f[0], T0)
     refine = markdown_table(["refinement stage (cProfile, cumulative)", "ms", "% of refine"],
                             stage_rows(prof, REFINE_STAGES, 1))
     refine_ms = [refiner.refine(f[0], T0).timings.get("total", float("nan")) for _ in range(3)]
-    box = gt.box_from_pose(m, cam, p[0])
+    box = gt.box_from_pose(m, cam, p0)
     est = gt.PoseEstimator(m, cam)
     est.estimate(f[0], box)  # first use: templates
     t0 = time.perf_counter()
@@ -230,22 +248,25 @@ def main():
     t0 = time.perf_counter()
     est.estimate(f[0], box)
     est_ms = (time.perf_counter() - t0) * 1e3
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     build_sparse_views(m, 1000, 200, 10.0)
-    views_s = time.perf_counter() - t0
+    views_s, views_cpu = time.perf_counter() - t0, time.process_time() - c0
     costs = markdown_table(["kernels", "import s", "first calls s", "cached on disk", "process s"], kernel_costs())
-    notes = [f"Data: track_rbot.py's regular x1 sequences of {', '.join(seqs)}, {args.frames} frames each (RBOT "
-             "camera 640x512, JPEG 95). Ours: TrackerGoTrack defaults; kernels: gotrack_cv.cues.kernels "
-             f"({'numba' if kernels.ENABLED else 'numba missing: both columns are NumPy'}); NumPy: the same code in a "
-             "child process with GOTRACK_CV_NUMBA=0. cv2.rapid: track_rbot.py's settings, in this process. "
-             "Times are ratios within this run only (shared machine).",
+    notes = [f"Data: track_rbot.py's regular x1 sequences of {', '.join(k for k in seqs if k != CUBE)}, "
+             f"{args.frames} frames each (RBOT camera 640x512, JPEG 95)"
+             + ("; ViSP's real cube video, 218 grey frames 640x480 (track_real.py, its cv2.rapid settings)"
+                if CUBE in seqs else "") + ". Ours: TrackerGoTrack defaults; kernels: gotrack_cv.cues.kernels "
+             f"({'numba' if kernels.get() is not None else 'numba missing: both columns are NumPy'}); NumPy: the same "
+             "code with the kernels switched off. The three update in turn on every frame; each cell: wall ms / CPU ms "
+             "(this process's CPU time, all its threads: less sensitive to other jobs on a shared machine) per update, "
+             "mean over the sequence. Times are ratios within this run only.",
              "Pose difference: the largest |difference| over every update of the translation (over the diameter) "
              "and of the rotation matrix's entries between the two paths.",
              f"Refinement from 10 deg / 10 mm off ({k0}, frame 0): {np.median(refine_ms):.0f} ms median of 3 "
              f"(target <= 100 ms); estimate from the box: {est_ms:.0f} ms (target <= 1500 ms), "
              f"{'ok' if e.ok else 'not ok'}.",
              f"First use of a mesh: the sparse viewpoint model ({k0}, 1000 views x 200 lines) builds in "
-             f"{views_s:.1f} s (target <= 3 s).",
+             f"{views_s:.1f} s wall, {views_cpu:.1f} s CPU (target <= 3 s).",
              f"Install: {install_mb()}."]
     publish(args.doc, HEADING, notes, [speed, f"Stages of a tracked frame ({k0}):\n\n" + stages, refine, estimate,
                                        "Compiled kernels (child processes, one fresh cache folder):\n\n" + costs])

@@ -184,6 +184,8 @@ def _run_local(fn, tasks, names, engine) -> RunResult:
             return False
         return True
 
+    from ..cues import kernels
+    kernels.warm()  # on a cold cache the compiled cue kernels are built once here, not by every worker
     pool, inflight = new_pool(), {}
     out.startup_s = time.perf_counter() - t0
     saved = {k: os.environ.get(k) for k in THREAD_ENV}

@@ -193,3 +193,19 @@ def point_residuals(P, c, x, fx, fy, cx, cy, sigma, huber, pw):
         wi = (h * pw[i]) * (1.0 if front else 0.0)
         r[2 * i], r[2 * i + 1], w[2 * i], w[2 * i + 1] = r0, r1, wi, wi
     return r, J, w
+
+
+def warm_up() -> None:
+    """Call every kernel once with the argument types the cues pass (compiling, or loading from
+    the disk cache, what a tracked frame needs)."""
+    bins = np.zeros((64, 64), np.int32)
+    c, n = np.full((50, 2), 32.0), np.zeros((50, 2))
+    n[:, 0] = 1.0
+    region_segments(bins, c, n, 18, 2, 8, np.zeros(4096, np.float32))
+    region_posterior(np.full((50, 18), 0.5, np.float32), np.linspace(0.9, 0.1, 8), 11)
+    g = np.ones((15, 50), np.float32)
+    edge_pick(g, g, n[:, 0], n[:, 1], np.arange(-7, 8.0), 0.7, 12.0, 0.3, 1.0)
+    P = np.full((50, 3), 500.0)
+    projection_jacobian(P, P[0], 600.0, 600.0)
+    normal_jacobian(P, P[0], 600.0, 600.0, n)
+    point_residuals(P, P[0], c, 600.0, 600.0, 320.0, 240.0, 1.0, 2.0, np.ones(50))

@@ -60,3 +60,19 @@ def get():
         else:
             _impl = _numba_kernels
     return _impl
+
+
+def warm() -> bool:
+    """Compile the kernels into the disk cache now when no process has (so that one process
+    compiles them, e.g. before worker processes start, instead of each worker); True when it did.
+    Costs nothing when they are switched off or already cached (numba is not even imported)."""
+    if not ENABLED:
+        return False
+    folder = Path(os.environ.get("NUMBA_CACHE_DIR") or cache_root() / "numba")
+    if any(folder.glob("**/_numba_kernels.*.nbi")):
+        return False
+    k = get()
+    if k is None:
+        return False
+    k.warm_up()
+    return True
