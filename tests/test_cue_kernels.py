@@ -168,3 +168,33 @@ def test_jacobians_and_point_residuals_match_the_plain_formulas(path):
         w = np.where(e <= 2.0 / 1.5, 1.0, (2.0 / 1.5) / np.maximum(e, 1e-12)) * mod.pw * front
         assert np.array_equal(res.r, r.ravel()) and np.array_equal(res.w, np.repeat(w, 2)) and res.w[0] == 0
         assert np.array_equal(res.J, (_plain(projection_jacobian, P, c, K) / 1.5).reshape(-1, 6))
+
+
+RUN_CUES = ("import sys, numpy as np\n"
+            "from gotrack_cv.cues import kernels\n"
+            "from gotrack_cv.cues.base import projection_jacobian\n"
+            "J = projection_jacobian(np.full((5, 3), 500.0), np.zeros(3), np.eye(3) * 600)\n"
+            "print(kernels.get() is not None, 'numba' in sys.modules, getattr(kernels.get(), 'CACHED', None))\n")
+
+
+def _run(env):
+    import os
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-c", RUN_CUES], env={**os.environ, **env}, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.split()
+
+
+def test_switched_off_kernels_never_import_numba():
+    assert _run({"GOTRACK_CV_NUMBA": "0"}) == ["False", "False", "None"]
+
+
+@pytest.mark.slow
+def test_kernels_work_when_their_cache_folder_cannot_be_written(tmp_path):
+    """A read-only install or home: the kernels compile in memory (no cache, no error)."""
+    if kernels.get() is None:
+        pytest.skip("numba is not installed")
+    (tmp_path / "file").write_text("")
+    assert _run({"NUMBA_CACHE_DIR": str(tmp_path / "file" / "cache")}) == ["True", "True", "False"]
