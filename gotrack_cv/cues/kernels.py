@@ -1,19 +1,23 @@
-"""Compiled kernels of the tracker's hot path: the region cue's correspondence lines and the edge
-cue's search (docs/METHOD.md, section Joint pose fit), with numba when it is installed.
+"""Compiled kernels of the tracker's hot path, with numba when it is installed: the region cue's
+correspondence lines (sampling, segment log odds, contour posterior), the edge cue's search along
+the normals, projection Jacobians and the point cue's residuals (docs/METHOD.md, section Joint pose
+fit).
 
-Each kernel computes exactly what the NumPy formulas of :mod:`gotrack_cv.cues.region` and
-:mod:`gotrack_cv.cues.edges` compute, operation for operation in the same floating-point order
-(NumPy's sums of fewer than 8 values run left to right, of 8 to 128 values over 8 partial sums,
-:func:`_pairwise`), so the tracker's poses do not change with them (tests/test_cue_kernels.py
-compares both paths).  What they save is NumPy's per-call cost: a tracked frame makes a few
-hundred small-array operations, each a few microseconds of dispatch around a few hundred values.
+Each kernel (:mod:`gotrack_cv.cues._numba_kernels`) computes what the NumPy formulas of the cues
+compute, operation for operation in the same floating-point order (NumPy's sums of fewer than 8
+values run left to right, of 8 to 128 over 8 partial sums; matrix products stay in NumPy), so the
+tracker's poses do not change with them (tests/test_cue_kernels.py compares both paths; on the
+RBOT-like sequences the poses are bit-identical).  What they save is NumPy's per-call cost: a
+tracked frame makes a few hundred operations on arrays of a few hundred values.
 
-numba is optional (``pip install gotrack_cv[fast]``): without it, or with ``GOTRACK_CV_NUMBA=0``,
-:data:`ENABLED` is False and the cues run their NumPy formulas.  Compiled kernels are cached on
-disk in ``$GOTRACK_CV_CACHE/numba`` (default ``~/.cache/gotrack_cv/numba``; numba's own
-``NUMBA_CACHE_DIR`` wins when set before the first import of numba), so only a process that
-finds no cache pays the compile (benchmarks/profile_speed.py measures it); a cache folder that
-cannot be written (a read-only install, a read-only home) compiles in memory per process instead.
+numba is optional (``pip install gotrack_cv[fast]``, ~210 MB with llvmlite): without it, or with
+``GOTRACK_CV_NUMBA=0``, :func:`get` gives None and the cues run their NumPy formulas; numba is
+imported on the first :func:`get` only (about a second).  Compiled kernels are cached on disk in
+``$GOTRACK_CV_CACHE/numba`` (default ``~/.cache/gotrack_cv/numba``; a ``NUMBA_CACHE_DIR`` set
+before wins), so only the first process on a machine compiles them (5-9 s; :func:`warm` lets one
+process do it before worker processes start); a cache folder that cannot be written (a read-only
+install or home) compiles in memory per process instead.  benchmarks/profile_speed.py measures
+the win, the compile and the install size.
 """
 from __future__ import annotations
 
