@@ -58,7 +58,7 @@ TRACK_STAGES = (("update (all)", "tracking/track.py", "update"),
                 ("--- edge search", "cues/edges.py", "search"),
                 ("-- point residuals", "cues/points.py", "residuals"),
                 ("-- region residuals", "cues/region.py", "residuals"),
-                ("-- Jacobians (projection_jacobian)", "cues/base.py", "projection_jacobian"),
+                ("-- line cues' Jacobians (normal_jacobian)", "cues/base.py", "normal_jacobian"),
                 ("points-only fit + joint steps (fit)", "fit/optimize.py", "fit"),
                 ("health (edge + region scores)", "tracking/step.py", "_health_at"),
                 ("region statistics (learn)", "cues/region.py", "learn"),
@@ -205,7 +205,7 @@ def main():
     ap.add_argument("--no-cube", action="store_true", help="leave out ViSP's cube video (a ~75 MB download on first use)")
     args = ap.parse_args()
     seqs = sequences(args.objects.split(","), args.frames, args.cache, not args.no_cube)
-    rows, worst, sums = [], 0.0, np.zeros(6)
+    rows, worst, sums, ratio = [], 0.0, np.zeros(6), {}
     for k, (m, cam, f, p0) in seqs.items():
         r = interleaved(k, m, cam, f, p0)
         (pk, wk, ck), (pn, wn, cn), (_, wr, cr) = r["kernels"], r["numpy"], r["rapid"]
@@ -214,10 +214,13 @@ def main():
         worst = max(worst, dt, dr)
         if k != CUBE:
             sums += [wk, wn, wr, ck, cn, cr]
+        else:
+            ratio[CUBE] = (wk / wr, ck / cr)
         rows.append([k, f"{wk:.2f} / {ck:.2f}", f"{wn:.2f} / {cn:.2f}", f"{wr:.2f} / {cr:.2f}", f"{wk / wr:.2f} / {ck / cr:.2f}",
                      f"{wn / wr:.2f} / {cn / cr:.2f}", f"{wn / wk:.2f} / {cn / ck:.2f}", f"{dt:.1e} / {dr:.1e}"])
     n = max(len([k for k in seqs if k != CUBE]), 1)
     wk, wn, wr, ck, cn, cr = sums
+    ratio["RBOT-like"] = (wk / wr, ck / cr)
     rows.append(["RBOT-like (mean ms)", f"{wk / n:.2f} / {ck / n:.2f}", f"{wn / n:.2f} / {cn / n:.2f}", f"{wr / n:.2f} / {cr / n:.2f}",
                  f"{wk / wr:.2f} / {ck / cr:.2f}", f"{wn / wr:.2f} / {cn / cr:.2f}", f"{wn / wk:.2f} / {cn / ck:.2f}",
                  "identical" if worst == 0 else f"max {worst:.1e}"])
@@ -252,6 +255,14 @@ def main():
     build_sparse_views(m, 1000, 200, 10.0)
     views_s, views_cpu = time.perf_counter() - t0, time.process_time() - c0
     costs = markdown_table(["kernels", "import s", "first calls s", "cached on disk", "process s"], kernel_costs())
+    met = lambda ok: "yes" if ok else "no"  # noqa: E731
+    goals = [[f"tracker <= 2x cv2.rapid per frame, {k} (wall / CPU)", f"{w:.2f}x / {c:.2f}x", met(max(w, c) <= 2)]
+             for k, (w, c) in ratio.items()]
+    goals += [["refinement at its defaults <= 100 ms", f"{np.median(refine_ms):.0f} ms", met(np.median(refine_ms) <= 100)],
+              ["pose from a box <= 1.5 s per estimate", f"{est_ms / 1e3:.2f} s", met(est_ms <= 1500)],
+              ["first use of a mesh (viewpoints) <= 3 s", f"{views_s:.1f} s wall, {views_cpu:.1f} s CPU", met(views_s <= 3)],
+              ["same poses with and without the kernels", "identical" if worst == 0 else f"max {worst:.1e}", met(worst == 0)]]
+    targets = markdown_table(["target (issue 31)", "measured", "met"], goals)
     notes = [f"Data: track_rbot.py's regular x1 sequences of {', '.join(k for k in seqs if k != CUBE)}, "
              f"{args.frames} frames each (RBOT camera 640x512, JPEG 95)"
              + ("; ViSP's real cube video, 218 grey frames 640x480 (track_real.py, its cv2.rapid settings)"
@@ -268,7 +279,7 @@ def main():
              f"First use of a mesh: the sparse viewpoint model ({k0}, 1000 views x 200 lines) builds in "
              f"{views_s:.1f} s wall, {views_cpu:.1f} s CPU (target <= 3 s).",
              f"Install: {install_mb()}."]
-    publish(args.doc, HEADING, notes, [speed, f"Stages of a tracked frame ({k0}):\n\n" + stages, refine, estimate,
+    publish(args.doc, HEADING, notes, [speed, targets, f"Stages of a tracked frame ({k0}):\n\n" + stages, refine, estimate,
                                        "Compiled kernels (child processes, one fresh cache folder):\n\n" + costs])
 
 

@@ -248,8 +248,8 @@ class EdgeModality(Modality):
             g, qx.astype(np.float32), qy.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)))
         k = kernels.get()
         if k is not None:
-            return k.edge_pick(sx, sy, nx, ny, offs, float(np.cos(np.radians(p.orient_deg))), p.min_contrast,
-                                     p.relative_peak, float(scale))
+            return k.edge_pick(sx, sy, nx, ny, offs, float(np.cos(np.radians(p.orient_deg))), float(p.min_contrast),
+                               float(p.relative_peak), float(scale))
         along = np.abs(sx * nx + sy * ny)                                       # |g . n|
         cand = along >= np.cos(np.radians(p.orient_deg)) * np.sqrt(sx * sx + sy * sy)  # aligned ...
         cand &= along >= np.maximum(p.min_contrast, p.relative_peak * along.max(0))  # ... strong ...

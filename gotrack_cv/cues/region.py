@@ -311,7 +311,7 @@ class RegionModality(Modality):
 
     def _segments(self, bins, ln: _Lines, lut, L: int, s: int):
         """(segment log odds (M, L) of the lines to keep, which lines: a slice or (N,) bool) at
-        segments of ``s`` samples (the NumPy formula of :func:`gotrack_cv.cues.kernels.region_segments`)."""
+        segments of ``s`` samples (the NumPy formula of :func:`gotrack_cv.cues._numba_kernels.region_segments`)."""
         F = self.params.function_length
         v, inside = self._sample(bins, ln.c, ln.n, np.arange(L * s) + 0.5 - L * s / 2)
         # a line needs its central window in the crop; samples beyond the crop carry no information
@@ -328,7 +328,7 @@ class RegionModality(Modality):
     def _posterior(self, seg_f: np.ndarray) -> np.ndarray:
         """(M, D) posterior over the D contour positions from the (M, L) segment probabilities:
         product over the F segments around each (the NumPy formula of
-        :func:`gotrack_cv.cues.kernels.region_posterior`; in (position, line) layout every
+        :func:`gotrack_cv.cues._numba_kernels.region_posterior`; in (position, line) layout every
         operation runs over all lines at once)."""
         F, D = self.params.function_length, self.params.distribution_length
         seg_t = np.ascontiguousarray(seg_f.T)
