@@ -26,7 +26,6 @@ from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from ..core.cache import cache_path, load_arrays, save_arrays
 from ..core.camera import Camera
@@ -118,6 +117,8 @@ def _silhouettes(rend: RaycastRenderer, poses, cam: Camera, batch: int = 64):
     uv1 = np.stack([u.ravel(), v.ravel(), np.ones(u.size, np.float32)], 1)
     d_cam = uv1 @ np.linalg.inv(cam.K).T.astype(np.float32)   # as RaycastRenderer's pinhole ray grid
     pix = np.arange(H * W).reshape(H, W)
+    from scipy.spatial import ConvexHull, QhullError  # here: `import gotrack_cv` does not load scipy.spatial
+
     V = rend.model.vertices
     try:  # the projected hull's box is the projected mesh's box (the views see the object from outside it)
         V = V[ConvexHull(V).vertices]
