@@ -13,6 +13,7 @@ from .core.boxes import box_from_pose
 from .core.camera import Camera
 from .core.crop import VirtualCrop, make_crop
 from .core.errors import GoTrackError, InputFileError, InvalidInputError, InvalidTypeError, ModelFileError
+from .core.geometry import look_at_pose, pose_from_rt, pose_from_rvec_tvec, rvec_tvec_from_pose
 from .core.flow import FlowBackend, available_flows, create_flow, register_flow
 from .core.model import ObjectModel
 from .core.pnp import PnPParams, solve_pnp
@@ -48,6 +49,8 @@ __all__ = [
     "geometry", "metrics", "viz",
     # errors
     "GoTrackError", "InvalidInputError", "InvalidTypeError", "InputFileError", "ModelFileError",
+    # pose helpers (4x4 model->camera <-> cv2.solvePnP's rvec/tvec, R/t; a camera looking at a point)
+    "pose_from_rvec_tvec", "rvec_tvec_from_pose", "pose_from_rt", "look_at_pose",
     # inputs: camera, mesh, poses, frames
     "Camera", "ObjectModel", "FrameSource", "load_camera", "load_mesh", "load_pose", "parse_pose", "pose_to_json",
     # rendering, crops, boxes

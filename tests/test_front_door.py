@@ -206,9 +206,10 @@ def test_every_matcher_is_documented():
         assert f"`{name}`" in section, f"matcher {name!r} is not in docs/USAGE.md, section Matchers"
 
 
-def test_readme_tests_run_with_the_environments_python():
-    readme = (ROOT / "README.md").read_text()
-    assert "python -m pytest" in readme and "python3 -m venv" in readme
+def test_install_docs_run_the_tests_with_the_environments_python():
+    readme, usage = (ROOT / "README.md").read_text(), (ROOT / "docs" / "USAGE.md").read_text()
+    assert 'python3 -m pytest -q -m "not slow"' in readme and "docs/USAGE.md#install" in readme
+    assert "python -m pytest" in usage and "python3 -m venv" in usage
 
 
 # -- a wheel, installed elsewhere, finds its model file --------------------------------------------

@@ -217,10 +217,11 @@ def test_every_command_and_box_option_is_documented():
     readme, usage = (root / "README.md").read_text(), (root / "docs" / "USAGE.md").read_text()
     sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
     for name in sub.choices:
+        assert f"gotrack-cv {name}" in usage and f"`{name}`" in usage, name
+    assert "--init-box" in usage and "--init-box=-10" in usage and "GOTRACK_CV_CACHE" in usage
+    for name in ("demo", "track", "refine", "estimate", "eval", "info"):       # the README's short list
         assert f"gotrack-cv {name}" in readme, name
-        assert f"`{name}`" in usage, name
-    for text in (readme, usage):
-        assert "--init-box" in text and "--init-box=-10" in text and "GOTRACK_CV_CACHE" in text
+    assert "docs/USAGE.md" in readme
 
 
 # -- 12: the refine message counts what --iterations sets ------------------------------------------

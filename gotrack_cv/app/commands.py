@@ -76,9 +76,12 @@ def _progress(iterable, total=None, desc=""):
 
 
 def _mkparent(path):
+    """Create the folder an output file goes to (refused in one line when that is not possible)."""
     parent = Path(path).resolve().parent
-    if not parent.is_dir():
-        raise CliError(f"{path}: output folder {parent} does not exist")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"{path}: cannot create the output folder {parent} ({exc.strerror or exc})") from None
 
 
 # ---------------------------------------------------------------------------------------------
