@@ -1,16 +1,15 @@
 """Generated inputs for the examples when none are given: a textured box (100 x 70 x 50 mm)
 moving over a real photo, written as the files a user would have (video, mesh, camera, pose).
 
-Where the examples write: the folder named by the environment variable GOTRACK_CV_EXAMPLES_OUT
-(created, kept), else a temporary folder that is deleted when the example ends.
+Where the examples write: the folder named by the environment variable GOTRACK_CV_EXAMPLES_OUT, else
+gotrack_examples/<example> in the system's temporary folder; either is created when missing and kept,
+so every file an example says it wrote is there when it ends.
 """
 from __future__ import annotations
 
 import argparse
-import atexit
 import json
 import os
-import shutil
 import sys
 import tempfile
 
@@ -54,20 +53,15 @@ def fail(args, exc) -> None:
 
 
 def output_folder() -> str:
-    """$GOTRACK_CV_EXAMPLES_OUT (created if needed, kept), else a new temporary folder that is
-    removed when the interpreter exits (the example says so)."""
+    """$GOTRACK_CV_EXAMPLES_OUT, else <temporary folder>/gotrack_examples/<example name> (said on
+    stdout); created when missing, kept after the example ends."""
     chosen = os.environ.get(OUT_ENV)
-    if chosen:
-        os.makedirs(chosen, exist_ok=True)
-        return chosen
-    folder = tempfile.mkdtemp(prefix="gotrack_example_")
-
-    def remove():
-        shutil.rmtree(folder, ignore_errors=True)
-        print(f"(removed the temporary folder {folder}; set {OUT_ENV}=FOLDER to keep the outputs)")
-
-    atexit.register(remove)
-    return folder
+    if not chosen:
+        name = os.path.splitext(os.path.basename(sys.argv[0]))[0] or "example"
+        chosen = os.path.join(tempfile.gettempdir(), "gotrack_examples", name)
+        print(f"writing into {chosen} (set {OUT_ENV}=FOLDER to choose another)")
+    os.makedirs(chosen, exist_ok=True)
+    return chosen
 
 
 def make_demo_inputs(folder: str | None = None, n_frames: int = 30, seed: int = 0, scale: float = 0.5) -> dict:

@@ -1,6 +1,7 @@
 """The gotrack-cv commands, run on generated data (mesh, camera, video, frames, BOP scene)."""
 import csv
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,7 +13,7 @@ from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.bop import BopSceneWriter, read_results_csv
 from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, rvec_tvec_from_pose, translation_error
 
-from cli_run import run_cli
+from cli_run import run_cli_process
 
 N_FRAMES = 10
 
@@ -92,6 +93,31 @@ def test_demo_small(tmp_path, capsys):
     assert sheet is not None and sheet.shape[1] == 4 * 320
 
 
+def test_demo_files_and_commands_for_refine_and_estimate(tmp_path, capsys):
+    """Issue 29, item 8: the demo writes a still frame, each frame's true pose and frame 0's box, and
+    prints track / refine / estimate commands that run on them as printed."""
+    import shlex
+
+    out = tmp_path / "demo"
+    rc, stdout, _ = run_main(capsys, "demo", "--out", out, "--frames", 4)
+    assert rc == 0
+    doc = json.loads((out / "poses.json").read_text())
+    still = cv2.imread(str(out / "frame_000.png"))
+    assert still is not None and still.shape[:2] == (doc["camera"]["height"], doc["camera"]["width"])
+    for k in range(4):
+        np.testing.assert_allclose(io.load_pose(out / "gt_poses" / f"{k:03d}.json"), doc["frames"][k]["gt_pose"])
+    commands = {ln.split()[1]: shlex.split(ln)[1:] for ln in stdout.splitlines() if ln.startswith("  gotrack-cv ")}
+    assert sorted(commands) == ["estimate", "refine", "track"], stdout
+    assert f"--box={(out / 'box.txt').read_text().strip()}" in commands["estimate"]
+    for name in ("track", "estimate"):            # every file they name is there
+        assert all(Path(a).is_file() for a in commands[name] if a.startswith(str(out)) and "/" + name not in a)
+    rc, stdout, err = run_main(capsys, *commands["refine"])
+    assert rc == 0, err
+    res, gt = json.loads((out / "refine" / "refined.json").read_text()), np.array(doc["frames"][0]["gt_pose"])
+    assert rotation_error_deg(np.array(res["pose"]), gt) < rotation_error_deg(io.load_pose(out / "init_pose.json"), gt)
+    assert (out / "refine" / "refined.png").is_file()
+
+
 @pytest.mark.slow
 def test_demo_with_sparse_lk_flow(tmp_path, capsys):
     # "lk" (the tracker's own default) is a valid --flow, though not a dense flow backend
@@ -101,9 +127,11 @@ def test_demo_with_sparse_lk_flow(tmp_path, capsys):
     assert s["success_5cm5deg"] >= 80
 
 
+@pytest.mark.slow   # 120 frames; the same command with 8 / 4 frames: test_demo_small, test_demo_files_...
 def test_demo_default_runs(tmp_path):
-    """The README's first command as it is (its time is the demo's own "time:" line, not a test)."""
-    r = run_cli("demo", "--out", tmp_path / "demo", timeout=600)
+    """The README's first command as it is, in a fresh interpreter (its time is the demo's own "time:"
+    line, not a test)."""
+    r = run_cli_process("demo", "--out", tmp_path / "demo", timeout=600)
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "demo" / "poses.json").read_text())["summary"]
     assert s["frames"] == 120 and s["success_5cm5deg"] > 80
@@ -193,8 +221,12 @@ def test_eval_refine(data, tmp_path, capsys):
 
 
 def test_info(capsys):
+    import open3d
+
     rc, stdout, _ = run_main(capsys, "info")
     assert rc == 0 and "flows:" in stdout and "dis_ultrafast" in stdout and "CPUExecutionProvider" in stdout
+    # the open3d that imports, whichever package installed it (open3d-cpu on Linux x86_64: issue 29, item 1)
+    assert f"open3d {open3d.__version__}" in stdout and "not installed" not in stdout, stdout
 
 
 # --- bad input: one line on stderr naming the file, exit status 2, no traceback ---------------
@@ -265,14 +297,16 @@ def test_bad_frames_dir_and_eval_dir(data, bad_files, capsys):
 
 
 def test_console_script_bad_input_and_debug(data, bad_files):
+    """The console script's own process: one line, no traceback, FFmpeg's noise silenced before the
+    first video opens (only a fresh process shows that)."""
     args = _track_args(data, camera=bad_files / "malformed.json")
-    r = run_cli(*args)
+    r = run_cli_process(*args)
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "malformed.json" in r.stderr
     assert "Traceback" not in r.stderr
-    r = run_cli("--debug", *args)
+    r = run_cli_process("--debug", *args)
     assert r.returncode != 0 and "Traceback" in r.stderr
-    r = run_cli(*_track_args(data, video=bad_files / "garbage.mp4"))  # FFmpeg's own noise is silenced
+    r = run_cli_process(*_track_args(data, video=bad_files / "garbage.mp4"))  # FFmpeg's own noise is silenced
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 

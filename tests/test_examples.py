@@ -1,5 +1,7 @@
 """The examples: each runs with no arguments on generated data, prints help for --help, refuses a
-wrong number of arguments, and runs on the user's own files with a BOP-format pose file."""
+wrong number of arguments, and runs on the user's own files with a BOP-format pose file.  They run
+in this process (tests/cli_run.py run_script); one runs as a script in a fresh interpreter, where
+what it leaves behind when the interpreter exits shows."""
 import json
 import os
 import subprocess
@@ -9,6 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
+from cli_run import run_script
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 ALL = ["track_video.py", "opencv_loop.py", "swap_backends.py", "refine_image.py"]
@@ -22,16 +26,30 @@ def outputs(folder) -> list:
 
 def run(name, *args, cwd, env=None):
     env = dict(os.environ, TMPDIR=str(cwd), **(env or {}))  # the examples' generated inputs go there
-    return subprocess.run([sys.executable, str(EXAMPLES / name), *map(str, args)], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
+    env.pop("GOTRACK_CV_EXAMPLES_OUT", None)
+    return run_script(EXAMPLES / name, *args, cwd=cwd, env=env)
 
 
 @pytest.mark.parametrize("name", ALL)
 def test_example_runs(name, tmp_path):
-    r = run(name, cwd=tmp_path)
+    r = run(name, *(["--frames", "6"] if name == "swap_backends.py" else []), cwd=tmp_path)  # its option: 20 by default
     assert r.returncode == 0, f"{name} failed:\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}"
     assert "Traceback" not in r.stderr
     assert r.stdout.strip()
+
+
+def test_what_an_example_says_it_wrote_is_there_when_it_ends(tmp_path):
+    """In a fresh interpreter: every file the example says it wrote exists after the interpreter
+    exits, in the folder it names (no environment variable needed)."""
+    env = dict(os.environ, TMPDIR=str(tmp_path))
+    env.pop("GOTRACK_CV_EXAMPLES_OUT", None)
+    r = subprocess.run([sys.executable, str(EXAMPLES / "refine_image.py")], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    wrote = [ln.split("wrote ", 1)[1].split(":")[0] for ln in r.stdout.splitlines() if ln.startswith("wrote ")]
+    assert wrote and all(Path(p).is_file() and Path(p).stat().st_size > 1000 for p in wrote), r.stdout
+    folder = tmp_path / "gotrack_examples" / "refine_image"
+    assert all(Path(p).parent == folder for p in wrote) and f"writing into {folder}" in r.stdout
 
 
 @pytest.mark.parametrize("name", ALL)

@@ -176,25 +176,30 @@ def test_install_sh_runs_apt_only_when_needed(tmp_path, libs_present):
         assert "libusb-1.0-0" in r.stderr and "libgomp1" in r.stderr and "root" in r.stderr
 
 
-# -- examples: the user picks the output folder, else a temp folder that is removed ---------------
+# -- examples: the user picks the output folder, else one under the temporary folder; both are kept ----
 def test_examples_output_folder(tmp_path):
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from _demo_inputs import output_folder\n"
             "d = output_folder(); open(d + '/out.txt', 'w').write('x'); print(d)")
     env = dict(os.environ, TMPDIR=str(tmp_path))
     env.pop("GOTRACK_CV_EXAMPLES_OUT", None)
-    r = subprocess.run([sys.executable, "-c", code, str(ROOT / "examples")], env=env, capture_output=True, text=True,
-                       timeout=60)
+    r = run_script_code(code, env)
     assert r.returncode == 0, r.stderr
-    assert Path(r.stdout.splitlines()[0]).parent == tmp_path and "removed the temporary folder" in r.stdout
-    assert list(tmp_path.glob("gotrack_example_*")) == []
+    folder = Path(r.stdout.splitlines()[-1])
+    assert folder.parent == tmp_path / "gotrack_examples" and f"writing into {folder}" in r.stdout
+    assert (folder / "out.txt").is_file()                       # kept
     env["GOTRACK_CV_EXAMPLES_OUT"] = str(tmp_path / "mine")
-    r = subprocess.run([sys.executable, "-c", code, str(ROOT / "examples")], env=env, capture_output=True, text=True,
-                       timeout=60)
+    r = run_script_code(code, env)
     assert r.returncode == 0 and (tmp_path / "mine" / "out.txt").is_file(), r.stderr
+    assert "writing into" not in r.stdout
     for name in ("track_video.py", "opencv_loop.py", "refine_image.py"):  # they all write there
         text = (ROOT / "examples" / name).read_text()
         assert "make_demo_inputs()" in text or "output_folder()" in text, name
         assert "mkdtemp" not in text, name
+
+
+def run_script_code(code, env):
+    return subprocess.run([sys.executable, "-c", code, str(ROOT / "examples")], env=env, capture_output=True,
+                          text=True, timeout=60)
 
 
 # -- docs: every registered matcher is documented ---------------------------------------------------

@@ -1,13 +1,14 @@
 """Front door, second pass (issue 22): validated demo options, honest summaries, box feedback in
 words about boxes, OpenCV/FFmpeg noise behind our one-line errors, quiet progress bars, the visible
-ground truth, the cache command.  Each test runs the user's command line in a fresh interpreter."""
+ground truth, the cache command.  The command lines run in this process (tests/cli_run.py), those that
+only a fresh interpreter can show (FFmpeg's log level, a terminal) in one."""
 import fcntl
+import io
 import json
 import os
 import pty
 import re
 import struct
-import subprocess
 import sys
 import termios
 from pathlib import Path
@@ -23,10 +24,11 @@ from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.images import PHOTOS
 
 import cli_run
+from test_dinov2 import MODEL, needs_model
 
 
-def run_cli(*argv, env=None, timeout=300):
-    return cli_run.run_cli(*argv, env=env, timeout=timeout)
+def run_cli(*argv, env=None):
+    return cli_run.run_cli(*argv, env=env)
 
 
 def lines(text):
@@ -52,8 +54,8 @@ def user(tmp_path_factory):
     return d, model, camera, frames
 
 
-def track(d, *extra, env=None):
-    return run_cli("track", "--mesh", d / "box.obj", "--camera", d / "camera.json", *extra, env=env)
+def track(d, *extra, env=None, run=run_cli):
+    return run("track", "--mesh", d / "box.obj", "--camera", d / "camera.json", *extra, env=env)
 
 
 # -- 4: validated demo options ---------------------------------------------------------------------
@@ -128,10 +130,15 @@ def test_refine_bad_overlay_image_name_is_one_line(user, tmp_path):
 def test_truncated_avi_has_no_ffmpeg_noise(user):
     d = user[0]
     env = {k: v for k, v in os.environ.items() if not k.startswith(("OPENCV_FFMPEG", "OPENCV_LOG"))}
-    r = track(d, "--video", d / "truncated.avi", "--init-pose", d / "pose_bop.json", env=env)
+    r = track(d, "--video", d / "truncated.avi", "--init-pose", d / "pose_bop.json", env=env, run=cli_run.run_cli_process)
     assert r.returncode == 1, r.stderr
     assert "@ 0x" not in r.stderr and "overread" not in r.stderr and "[" not in r.stderr, r.stderr
     assert all(ln.startswith("gotrack-cv: ") for ln in lines(r.stderr)), r.stderr
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
 
 
 # -- 7: progress bars only on a terminal, off inside library calls ---------------------------------
@@ -166,12 +173,29 @@ def on_a_terminal(args) -> str:
     return out.decode(errors="replace")
 
 
-def test_onboarding_bar_only_when_asked_and_on_a_terminal(tmp_path):
-    assert "onboarding" in on_a_terminal(["on", str(tmp_path)])  # the CLI's setting, on a terminal: a bar
-    quiet = on_a_terminal(["off", str(tmp_path)])  # a library call: no bar even on a terminal
-    assert "done" in quiet and "onboarding" not in quiet
-    r = subprocess.run([sys.executable, "-c", ONBOARD, "on", str(tmp_path)], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and "onboarding" not in r.stderr and "\r" not in r.stderr  # redirected: no bar
+def test_onboarding_bar_only_when_asked_and_on_a_terminal(tmp_path, monkeypatch):
+    assert "onboarding" in on_a_terminal(["on", str(tmp_path)])  # the CLI's setting, on a real terminal: a bar
+    from gotrack_cv.pose.onboarding import OnboardingParams
+    m, c = meshes.textured_box(seed=0), synthetic.rbot_camera().scaled(0.5)
+    p = OnboardingParams(n_views=12, n_inplane=4)
+    for kw, stderr in ((dict(), _Terminal()), (dict(progress=True), io.StringIO())):  # a library call: no bar
+        monkeypatch.setattr(sys, "stderr", stderr)                                   # even on a terminal;
+        g.PoseEstimator.create(m, c, g.PoseEstimator.Params(onboarding=p, cache_dir=str(tmp_path),  # redirected:
+                                                            use_cache=False, **kw))                # none either
+        assert "onboarding" not in stderr.getvalue() and "\r" not in stderr.getvalue(), (kw, stderr.getvalue())
+
+
+@needs_model
+def test_dinov2_onboarding_bar_only_when_asked_and_on_a_terminal(box, camera, monkeypatch):
+    """Issue 29, item 2: the DINOv2 templates' bar follows the same rule as the classical one."""
+    from gotrack_cv.learned.dinov2 import Encoder
+    from gotrack_cv.pose.foundpose import FeatureParams, build_features
+
+    enc, p = Encoder(MODEL, block=8), FeatureParams(n_views=1, n_inplane=1, crop_px=56, model=str(MODEL))
+    for progress, stderr, bar in ((True, _Terminal(), True), (True, io.StringIO(), False), (False, _Terminal(), False)):
+        monkeypatch.setattr(sys, "stderr", stderr)
+        build_features(box, enc, p, progress=progress) if progress else build_features(box, enc, p)
+        assert ("onboarding" in stderr.getvalue()) == bar, (progress, stderr.isatty(), stderr.getvalue())
 
 
 # -- 6: a visible ground truth ---------------------------------------------------------------------
@@ -194,7 +218,7 @@ def test_ground_truth_is_visible_in_the_contact_sheet(tmp_path):
 
 
 # -- 8: the cache command --------------------------------------------------------------------------
-def test_cache_list_and_clear(tmp_path):
+def test_cache_list_and_clear(tmp_path, monkeypatch):
     env = dict(os.environ, GOTRACK_CV_CACHE=str(tmp_path))
     for kind, n in (("viewpoints", 2), ("templates", 1)):
         (tmp_path / kind).mkdir()
@@ -207,6 +231,31 @@ def test_cache_list_and_clear(tmp_path):
     assert r.returncode == 0 and "removed 2 files" in r.stdout
     assert not list((tmp_path / "viewpoints").glob("*.npz")) and len(list((tmp_path / "templates").glob("*"))) == 1
     assert "removed 1 files" in run_cli("cache", "clear", env=env).stdout
+
+
+@needs_model
+def test_cache_lists_every_kind_by_mesh_name_and_clears_dinov2_templates(tmp_path, monkeypatch):
+    """Issue 29, item 3: what pose from a box and the cues build, DINOv2 templates included, is
+    listed with the name of its mesh and can be cleared by kind."""
+    from gotrack_cv.cues.viewpoints import sparse_views
+    from gotrack_cv.learned.dinov2 import Encoder
+    from gotrack_cv.pose.foundpose import FeatureParams, onboard_features
+    from gotrack_cv.pose.onboarding import OnboardingParams, onboard
+
+    monkeypatch.setenv("GOTRACK_CV_CACHE", str(tmp_path))
+    model = meshes.textured_box(seed=0)
+    model.name = "my box-v2"                               # a user's file name, '-' and ' ' in it
+    sparse_views(model, 20, 20, distance=7.0)
+    onboard(model, OnboardingParams(n_views=4, n_inplane=1))
+    onboard_features(model, Encoder(MODEL, block=8), FeatureParams(n_views=1, n_inplane=1, crop_px=56, model=str(MODEL)))
+    r = run_cli("cache", "list")
+    assert r.returncode == 0 and "3 files" in r.stdout, r.stdout
+    listed = [ln.split() for ln in r.stdout.splitlines() if ln.startswith("  ")]
+    assert sorted(f[0] for f in listed) == ["dinov2_templates", "templates", "viewpoints"], r.stdout
+    assert all(f[f.index("mesh") + 1] == "my_box_v2" for f in listed), r.stdout
+    r = run_cli("cache", "clear", "--kind", "dinov2_templates")
+    assert r.returncode == 0 and "removed 1 files" in r.stdout, r.stdout + r.stderr
+    assert not list((tmp_path / "dinov2_templates").glob("*.npz")) and len(list(tmp_path.glob("*/*.npz"))) == 2
 
 
 # -- 5: every command documented -------------------------------------------------------------------

@@ -6,7 +6,7 @@
     gotrack-cv estimate --mesh M --camera C --image I --box x,y,w,h [--method dinov2] [--out pose.json] [--overlay o.png]
     gotrack-cv eval   SCENE_OR_SPLIT_DIR (--mesh M | --models DIR) [--mode track|refine] [--workers N | --ray [ADDRESS]]
     gotrack-cv info
-    gotrack-cv cache list|clear           # the on-disk cache of per-mesh precomputations (GOTRACK_CV_CACHE)
+    gotrack-cv cache list|clear [--kind K] # the on-disk cache of per-mesh precomputations (GOTRACK_CV_CACHE)
     gotrack-cv models fetch dinov2        # set-up: the DINOv2 backbone into the user cache (README's set-up runs it)
 
 Pose and camera files: the forms of :mod:`gotrack_cv.data.io` (docs/USAGE.md, section Inputs).
@@ -24,6 +24,7 @@ import sys
 import traceback
 import warnings
 
+from ..core.cache import KINDS as CACHE_KINDS
 from ..data.images import PHOTOS
 from .commands import (EXIT_INCOMPLETE, CliError, cmd_cache, cmd_demo, cmd_estimate, cmd_eval, cmd_generate,  # noqa: F401
                        cmd_info, cmd_models, cmd_refine, cmd_track)
@@ -143,9 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("info", help="versions, flow backends, matchers, ONNX providers")
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("cache", help="list or clear the cache of per-mesh precomputations (viewpoints, templates)")
-    p.add_argument("action", choices=("list", "clear"), help="list: files, sizes, last use; clear: remove them")
-    p.add_argument("--kind", choices=("viewpoints", "templates"), help="clear only this kind (default: all)")
+    p = sub.add_parser("cache", help="list or clear the cache of per-mesh precomputations (viewpoint models, "
+                       "onboarding templates, DINOv2 feature templates)")
+    p.add_argument("action", choices=("list", "clear"), help="list: files, sizes, last use, mesh; clear: remove them")
+    p.add_argument("--kind", choices=CACHE_KINDS, help="clear only this kind (default: all)")
     p.set_defaults(func=cmd_cache)
 
     p = sub.add_parser("models", help="set-up: fetch, check and convert a large learned model (no run-time downloads)")

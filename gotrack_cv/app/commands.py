@@ -117,7 +117,7 @@ def cmd_track(args) -> int:
     source = FrameSource(args.video, args.frames)
     camera = load_camera(args.camera)
     model = load_mesh(args.mesh)
-    pose0 = load_pose(args.init_pose) if args.init_pose else None
+    pose0 = model.check_pose(load_pose(args.init_pose), str(args.init_pose)) if args.init_pose else None
     box0 = _parse_box(args.init_box, "--init-box") if args.init_box else None
     for p in (args.out, args.overlay):
         if p:
@@ -183,7 +183,7 @@ def cmd_track(args) -> int:
 # ---------------------------------------------------------------------------------------------
 def _image_job(args):
     """(image, camera, model) of a one-image command (``--image``, ``--camera``, ``--mesh``), the
-    image checked against the camera size; the folders of ``--out`` / ``--overlay`` must exist."""
+    image checked against the camera size; the folders of ``--out`` / ``--overlay`` are created."""
     import cv2
 
     need_file(args.image, "image file")
@@ -207,7 +207,8 @@ def cmd_refine(args) -> int:
     from .. import viz
     from ..core.geometry import rotation_error_deg, translation_error
     img, camera, model = _image_job(args)
-    pose0 = load_pose(args.pose)
+    pose0 = model.check_pose(load_pose(args.pose), str(args.pose))  # errors name the file, not "pose0"
+    model.check_units(pose0, camera, str(args.pose))                 # a mesh in m with a pose in mm, or the reverse
     refiner = _refiner(model, camera, args)
     res = refiner.refine(img, pose0, args.iterations)
     dr, dt = rotation_error_deg(res.pose, pose0), translation_error(res.pose, pose0)

@@ -3,12 +3,16 @@
 :func:`run_demo` is what ``gotrack-cv demo`` runs: a video with the estimate (green; red when
 lost) and the ground truth (orange), a contact sheet, a template panel, an error plot,
 ``poses.json`` with a summary, and the inputs (``input.mp4``, ``camera.json``,
-``init_pose.json``, ``box.obj``) so that ``gotrack-cv track`` can be tried on the same data.
+``init_pose.json``, ``box.obj``) so that ``gotrack-cv track`` can be tried on the same data, and for
+``refine`` / ``estimate`` the first frame as a still (``frame_000.png``), every frame's true pose
+(``gt_poses/NNN.json``) and the first frame's box (``box.txt``); the printed report ends with those
+commands.
 """
 from __future__ import annotations
 
 import json
 import os
+import shlex
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +22,7 @@ import cv2
 import numpy as np
 
 from .. import viz
+from ..core.boxes import box_from_pose
 from ..core.crop import make_crop
 from ..data import meshes, synthetic
 from ..core.geometry import perturb_pose, rotation_error_deg, translation_error
@@ -31,6 +36,7 @@ from ..core.timing import Timings
 from ..data.images import PHOTOS
 from ..tracking.track import TrackerGoTrack
 
+STILL, GT_POSES, BOX_FILE = "frame_000.png", "gt_poses", "box.txt"  # frame 0, per-frame true poses, frame 0's box
 ESTIMATE_BGR, LOST_BGR, GROUND_TRUTH_BGR = (0, 255, 0), (0, 0, 255), (0, 165, 255)  # green, red, orange
 ESTIMATE_PX, GROUND_TRUTH_PX = 2, 9  # contour widths: the ground truth is drawn first, wider and with a dark
 # edge, so that it shows on both sides of a well-aligned estimate, on any photo (the default one has an orange
@@ -92,7 +98,22 @@ class DemoResult:
                 "template_panel.png, errors.png, poses.json (+ input.mp4, camera.json, init_pose.json, box.obj "
                 "for `gotrack-cv track`)",
                 f"time: {sum(t.values()):.1f} s in all (generating {t['generate']:.1f} s, tracking "
-                f"{t['init'] + t['track']:.1f} s, writing {t['write']:.1f} s)"]
+                f"{t['init'] + t['track']:.1f} s, writing {t['write']:.1f} s)",
+                f"try the commands on these files ({STILL}: frame 0; {GT_POSES}/NNN.json: each frame's true pose; "
+                f"{BOX_FILE}: frame 0's box):", *("  " + c for c in self.commands())]
+
+    def commands(self) -> list[str]:
+        """``gotrack-cv track``, ``refine`` and ``estimate`` command lines that run on the demo's files."""
+        o = self.out
+        q = lambda name: shlex.quote(str(o / name))  # noqa: E731
+        common = f"--mesh {q('box.obj')} --camera {q('camera.json')}"
+        box = (o / BOX_FILE).read_text().strip() if (o / BOX_FILE).is_file() else "x,y,w,h"
+        return [f"gotrack-cv track {common} --video {q('input.mp4')} --init-pose {q('init_pose.json')} "
+                f"--out {q('track/poses.jsonl')} --overlay {q('track/tracked.mp4')}",
+                f"gotrack-cv refine {common} --image {q(STILL)} --pose {q('init_pose.json')} "
+                f"--out {q('refine/refined.json')} --overlay {q('refine/refined.png')}",
+                f"gotrack-cv estimate {common} --image {q(STILL)} --box={box} "
+                f"--out {q('estimate/pose.json')} --overlay {q('estimate/pose.png')}"]
 
 
 def describe(params: DemoParams) -> str:
@@ -173,8 +194,14 @@ def _write_outputs(out, model, camera, frames, rows, rot, tra, summary, pose0, c
         warnings.simplefilter("ignore")
         model.save(out / "box.obj")
     viz.write_video(out / "input.mp4", (f.bgr for f in frames), fps=VIDEO_FPS)
+    # and for `gotrack-cv refine` / `estimate`: the first frame as a still, every frame's true pose, its box
+    cv2.imwrite(str(out / STILL), frames[0].bgr)
+    (out / GT_POSES).mkdir(exist_ok=True)
+    for f in frames:
+        (out / GT_POSES / f"{f.index:03d}.json").write_text(json.dumps({"pose": pose_to_json(f.pose)}))
+    (out / BOX_FILE).write_text(",".join(map(str, box_from_pose(model, camera, frames[0].pose))) + "\n")
     return ["demo.mp4", "contact_sheet.png", "template_panel.png", "errors.png", "poses.json", "input.mp4",
-            "camera.json", "init_pose.json", "box.obj"]
+            "camera.json", "init_pose.json", "box.obj", STILL, GT_POSES, BOX_FILE]
 
 
 def _summary(model, frames, rows, st, init_ms, p: DemoParams):

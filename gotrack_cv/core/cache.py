@@ -1,8 +1,9 @@
-"""On-disk cache of per-mesh precomputations (sparse viewpoint models, onboarding templates).
+"""On-disk cache of per-mesh precomputations (sparse viewpoint models, onboarding templates, DINOv2
+feature templates).
 
-Files live in ``$GOTRACK_CV_CACHE/<kind>/`` (default ``~/.cache/gotrack_cv/<kind>/``), named by the
-mesh's content hash and a hash of the parameters that produced them, so an edited mesh or changed
-parameters never reuse a stale file.  A corrupt or unreadable file is rebuilt with a warning; a
+Files live in ``$GOTRACK_CV_CACHE/<kind>/`` (default ``~/.cache/gotrack_cv/<kind>/``), named
+``<mesh name>-<mesh content hash>-<parameters hash>.npz``: the name says which mesh a file belongs
+to, the hashes make an edited mesh or changed parameters never reuse a stale file.  A corrupt or unreadable file is rebuilt with a warning; a
 cache folder that cannot be written only costs the rebuild next time.  Files are compressed
 ``.npz``; the cache is bounded: after each write the least recently used files go until the
 cache holds at most ``$GOTRACK_CV_CACHE_MAX_MB`` megabytes (default :data:`DEFAULT_MAX_MB`).
@@ -15,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import time
 import warnings
 from dataclasses import dataclass
@@ -23,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 DEFAULT_MAX_MB = 1000.0  # default size cap of the cache (GOTRACK_CV_CACHE_MAX_MB)
-KINDS = ("viewpoints", "templates")  # the kinds of cached precomputations (the cap and `clear` cover these)
+KINDS = ("viewpoints", "templates", "dinov2_templates")  # kinds of cached precomputations (the cap, `list` and `clear` cover these)
 
 
 def mesh_hash(model) -> str:
@@ -56,10 +58,16 @@ def max_bytes() -> float:
     return max(mb, 0.0) * 1e6
 
 
+def mesh_label(model) -> str:
+    """The mesh's name as it goes into a cache file name (letters, digits, ``_`` and ``.``; at most 40)."""
+    return re.sub(r"[^A-Za-z0-9_.]+", "_", str(getattr(model, "name", "") or ""))[:40].strip("_.") or "mesh"
+
+
 def cache_path(kind: str, model, params: dict, folder=None) -> Path:
-    """``<folder or cache_dir(kind)>/<mesh hash>-<params hash>.npz``; ``params`` must be JSON-able."""
+    """``<folder or cache_dir(kind)>/<mesh name>-<mesh hash>-<params hash>.npz``; ``params`` must be
+    JSON-able."""
     key = hashlib.sha1(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:12]
-    return Path(folder or cache_dir(kind)) / f"{mesh_hash(model)}-{key}.npz"
+    return Path(folder or cache_dir(kind)) / f"{mesh_label(model)}-{mesh_hash(model)}-{key}.npz"
 
 
 def load_arrays(path: Path) -> dict | None:
@@ -102,6 +110,12 @@ class CacheEntry:
     path: Path
     bytes: int
     used: float
+
+    @property
+    def mesh(self) -> str:
+        """The name of the mesh the file belongs to (``?`` for a file named otherwise)."""
+        parts = self.path.stem.split("-")
+        return parts[0] if len(parts) == 3 else "?"
 
 
 def entries(root=None) -> list[CacheEntry]:
@@ -157,7 +171,7 @@ def describe(root=None) -> list[str]:
     lines = [f"cache folder: {Path(root or cache_root())} (GOTRACK_CV_CACHE), cap {max_bytes() / 1e6:.0f} MB "
              "(GOTRACK_CV_CACHE_MAX_MB)"]
     for e in files:
-        lines.append(f"  {e.kind:10s} {e.bytes / 1e6:8.2f} MB  {time.strftime('%Y-%m-%d %H:%M', time.localtime(e.used))}"
-                     f"  {e.path.name}")
+        lines.append(f"  {e.kind:16s} {e.bytes / 1e6:8.2f} MB  {time.strftime('%Y-%m-%d %H:%M', time.localtime(e.used))}"
+                     f"  mesh {e.mesh:20s} {e.path.name}")
     lines.append(f"{len(files)} files, {sum(e.bytes for e in files) / 1e6:.2f} MB")
     return lines

@@ -135,7 +135,7 @@ def _patch_points(r, crop: VirtualCrop, T_crop, rows, cols, min_cov):
 
 
 def build_features(model: ObjectModel, encoder: Encoder, p: FeatureParams, light: Light | None = None,
-                   progress: bool = True) -> FeatureTemplates:
+                   progress: bool = False) -> FeatureTemplates:
     """Render, encode and describe every template (no cache)."""
     if p.crop_px % PATCH or p.crop_px < PATCH or p.n_views < 1 or p.n_inplane < 1:
         raise InvalidInputError(f"params: crop_px a multiple of {PATCH}, n_views, n_inplane >= 1 required, got {p}")
@@ -148,7 +148,8 @@ def build_features(model: ObjectModel, encoder: Encoder, p: FeatureParams, light
     it = range(0, len(poses), 8)
     if progress:
         from tqdm import tqdm
-        it = tqdm(it, desc=f"onboarding {model.name} (DINOv2)", unit="batch", leave=False)
+        # disable=None: a bar only when stderr is a terminal (none in a log)
+        it = tqdm(it, desc=f"onboarding {model.name} (DINOv2)", unit="batch", leave=False, disable=None)
     Tc, Ks, feats, xyz, tid = [], [], [], [], []
     for i0 in it:
         imgs = []
@@ -181,7 +182,7 @@ def cache_path(model: ObjectModel, p: FeatureParams, light: Light, encoder: Enco
 
 
 def onboard_features(model: ObjectModel, encoder: Encoder, p: FeatureParams, light: Light | None = None,
-                     cache_dir=None, use_cache: bool = True, progress: bool = True) -> FeatureTemplates:
+                     cache_dir=None, use_cache: bool = True, progress: bool = False) -> FeatureTemplates:
     """Feature templates of ``model``: from the cache when present and valid, else built and saved."""
     light = light or Light()
     path = cache_path(model, p, light, encoder, cache_dir)
@@ -233,7 +234,7 @@ class FeatureEstimator:
     """Retrieval and PnP over :class:`FeatureTemplates` (module docstring, steps 2 and 3)."""
 
     def __init__(self, model: ObjectModel, camera: Camera, p: FeatureParams, light: Light | None = None,
-                 cache_dir=None, use_cache: bool = True, progress: bool = True, encoder: Encoder | None = None):
+                 cache_dir=None, use_cache: bool = True, progress: bool = False, encoder: Encoder | None = None):
         self.model, self.camera, self.params = model, camera, p
         self.encoder = encoder or Encoder(p.model, block=p.block, threads=p.threads)
         self.templates = onboard_features(model, self.encoder, p, light, cache_dir, use_cache, progress)
