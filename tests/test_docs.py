@@ -74,6 +74,26 @@ def test_readme_headline_numbers_are_the_results_pages():
     assert numbers and not numbers - found, f"README numbers not in docs/BENCHMARKS.md: {sorted(numbers - found)}"
 
 
+CITED_SECTION = re.compile(r'BENCHMARKS\.md, sections? ((?:"[^"]+"(?:,? and )?)+|[A-Z][^.;:()"]+)')
+
+
+def test_cited_benchmark_sections_exist():
+    """A 'docs/BENCHMARKS.md, section X' in the docs, the models' card or the code names a heading
+    of the page (each part of X around '...' and ',' is in one heading)."""
+    headings = re.findall(r"^###? (.+)$", (ROOT / "docs/BENCHMARKS.md").read_text(), re.M)
+    files = [ROOT / d for d in DOCS] + [ROOT / "models/README.md"] + sorted((ROOT / "gotrack_cv").rglob("*.py"))
+    bad, n = [], 0
+    for f in files:
+        text = " ".join(re.sub(r"^\s*#\s?", "", f.read_text(), flags=re.M).split())   # comments joined, one line
+        for m in CITED_SECTION.finditer(text):
+            for cited in re.findall(r'"([^"]+)"', m.group(1)) or [m.group(1)]:
+                parts = [p.strip(" .") for p in re.split(r"\.\.\.|,", cited) if p.strip(" .")]
+                n += 1
+                if not any(all(p in h for p in parts) for h in headings):
+                    bad.append(f"{f.relative_to(ROOT)}: {cited!r}")
+    assert n >= 8 and not bad, f"cited sections that docs/BENCHMARKS.md lacks: {bad}"
+
+
 PAGE = """# Benchmarks
 
 Intro.
