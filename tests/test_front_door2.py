@@ -244,15 +244,18 @@ def test_cache_lists_every_kind_by_mesh_name_and_clears_dinov2_templates(tmp_pat
 
     monkeypatch.setenv("GOTRACK_CV_CACHE", str(tmp_path))
     model = meshes.textured_box(seed=0)
-    model.name = "my box-v2"                               # a user's file name, '-' and ' ' in it
+    model.name = "my box-v2"                               # a user's file name
     sparse_views(model, 20, 20, distance=7.0)
     onboard(model, OnboardingParams(n_views=4, n_inplane=1))
     onboard_features(model, Encoder(MODEL, block=8), FeatureParams(n_views=1, n_inplane=1, crop_px=56, model=str(MODEL)))
+    copy = meshes.textured_box(seed=0)
+    copy.name = "same content"                             # another name: shares the files, builds nothing
+    sparse_views(copy, 20, 20, distance=7.0)
     r = run_cli("cache", "list")
     assert r.returncode == 0 and "3 files" in r.stdout, r.stdout
-    listed = [ln.split() for ln in r.stdout.splitlines() if ln.startswith("  ")]
-    assert sorted(f[0] for f in listed) == ["dinov2_templates", "templates", "viewpoints"], r.stdout
-    assert all(f[f.index("mesh") + 1] == "my_box_v2" for f in listed), r.stdout
+    listed = [ln for ln in r.stdout.splitlines() if ln.startswith("  ")]
+    assert sorted(ln.split()[0] for ln in listed) == ["dinov2_templates", "templates", "viewpoints"], r.stdout
+    assert all(ln.endswith("mesh my box-v2") for ln in listed), r.stdout
     r = run_cli("cache", "clear", "--kind", "dinov2_templates")
     assert r.returncode == 0 and "removed 1 files" in r.stdout, r.stdout + r.stderr
     assert not list((tmp_path / "dinov2_templates").glob("*.npz")) and len(list(tmp_path.glob("*/*.npz"))) == 2

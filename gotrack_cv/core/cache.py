@@ -2,8 +2,9 @@
 feature templates).
 
 Files live in ``$GOTRACK_CV_CACHE/<kind>/`` (default ``~/.cache/gotrack_cv/<kind>/``), named
-``<mesh name>-<mesh content hash>-<parameters hash>.npz``: the name says which mesh a file belongs
-to, the hashes make an edited mesh or changed parameters never reuse a stale file.  A corrupt or unreadable file is rebuilt with a warning; a
+``<mesh content hash>-<parameters hash>.npz``, so an edited mesh or changed parameters never reuse a
+stale file and meshes of the same content share their files whatever their names; beside them
+``<mesh content hash>.name`` holds the names of the meshes that wrote them (for ``cache list``).  A corrupt or unreadable file is rebuilt with a warning; a
 cache folder that cannot be written only costs the rebuild next time.  Files are compressed
 ``.npz``; the cache is bounded: after each write the least recently used files go until the
 cache holds at most ``$GOTRACK_CV_CACHE_MAX_MB`` megabytes (default :data:`DEFAULT_MAX_MB`).
@@ -16,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
 import time
 import warnings
 from dataclasses import dataclass
@@ -58,16 +58,41 @@ def max_bytes() -> float:
     return max(mb, 0.0) * 1e6
 
 
-def mesh_label(model) -> str:
-    """The mesh's name as it goes into a cache file name (letters, digits, ``_`` and ``.``; at most 40)."""
-    return re.sub(r"[^A-Za-z0-9_.]+", "_", str(getattr(model, "name", "") or ""))[:40].strip("_.") or "mesh"
+_NAMES: dict = {}  # mesh content hash -> the model's name, as cache_path saw it (save_arrays writes it down)
 
 
 def cache_path(kind: str, model, params: dict, folder=None) -> Path:
-    """``<folder or cache_dir(kind)>/<mesh name>-<mesh hash>-<params hash>.npz``; ``params`` must be
-    JSON-able."""
+    """``<folder or cache_dir(kind)>/<mesh hash>-<params hash>.npz``; ``params`` must be JSON-able."""
     key = hashlib.sha1(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:12]
-    return Path(folder or cache_dir(kind)) / f"{mesh_label(model)}-{mesh_hash(model)}-{key}.npz"
+    h = mesh_hash(model)
+    _NAMES[h] = " ".join(str(getattr(model, "name", "") or "mesh").split())
+    return Path(folder or cache_dir(kind)) / f"{h}-{key}.npz"
+
+
+def _name_file(path: Path) -> Path:
+    return path.with_name(path.name.split("-")[0] + ".name")
+
+
+def _note_name(path: Path) -> None:
+    """Add the name of the mesh whose hash starts ``path``'s name to its ``.name`` file."""
+    name = _NAMES.get(path.name.split("-")[0])
+    if not name:
+        return
+    f = _name_file(path)
+    try:
+        known = f.read_text().splitlines() if f.exists() else []
+        if name not in known:
+            f.write_text("\n".join(known + [name]) + "\n")
+    except OSError:
+        pass
+
+
+def mesh_names(path: Path) -> list[str]:
+    """The names of the meshes that wrote the cache file ``path`` (empty when unknown)."""
+    try:
+        return _name_file(Path(path)).read_text().splitlines()
+    except OSError:
+        return []
 
 
 def load_arrays(path: Path) -> dict | None:
@@ -96,6 +121,7 @@ def save_arrays(path: Path, **arrays) -> None:
         tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
         np.savez_compressed(tmp, **arrays)
         os.replace(tmp, path)
+        _note_name(path)
     except OSError as exc:
         warnings.warn(f"could not write the cache file {path}: {exc}", stacklevel=3)
         return
@@ -113,9 +139,8 @@ class CacheEntry:
 
     @property
     def mesh(self) -> str:
-        """The name of the mesh the file belongs to (``?`` for a file named otherwise)."""
-        parts = self.path.stem.split("-")
-        return parts[0] if len(parts) == 3 else "?"
+        """The name(s) of the mesh(es) of this content that wrote the file (``?`` when unknown)."""
+        return ", ".join(mesh_names(self.path)) or "?"
 
 
 def entries(root=None) -> list[CacheEntry]:
@@ -144,6 +169,10 @@ def clear(kind: str | None = None, root=None) -> tuple[int, int]:
             except OSError:
                 continue
             n, size = n + 1, size + e.bytes
+    for kind in KINDS:
+        for f in (Path(root or cache_root()) / kind).glob("*.name"):
+            if not any(f.parent.glob(f.stem + "-*.npz")):
+                f.unlink(missing_ok=True)
     return n, size
 
 
@@ -172,6 +201,6 @@ def describe(root=None) -> list[str]:
              "(GOTRACK_CV_CACHE_MAX_MB)"]
     for e in files:
         lines.append(f"  {e.kind:16s} {e.bytes / 1e6:8.2f} MB  {time.strftime('%Y-%m-%d %H:%M', time.localtime(e.used))}"
-                     f"  mesh {e.mesh:20s} {e.path.name}")
+                     f"  {e.path.name}  mesh {e.mesh}")
     lines.append(f"{len(files)} files, {sum(e.bytes for e in files) / 1e6:.2f} MB")
     return lines
