@@ -79,8 +79,11 @@ CITED_SECTION = re.compile(r'BENCHMARKS\.md, sections? ((?:"[^"]+"(?:,? and )?)+
 
 def test_cited_benchmark_sections_exist():
     """A 'docs/BENCHMARKS.md, section X' in the docs, the models' card or the code names a heading
-    of the page (each part of X around '...' and ',' is in one heading)."""
+    of the page (each part of X around '...' and ',' is in one heading), or the heading a script in
+    benchmarks/ writes with --doc (a section whose run is still to be pasted)."""
     headings = re.findall(r"^###? (.+)$", (ROOT / "docs/BENCHMARKS.md").read_text(), re.M)
+    headings += [h for p in (ROOT / "benchmarks").glob("*.py")
+                 for h in re.findall(r'^HEADING\w* = "([^"]+)"', p.read_text(), re.M)]
     files = [ROOT / d for d in DOCS] + [ROOT / "models/README.md"] + sorted((ROOT / "gotrack_cv").rglob("*.py"))
     bad, n = [], 0
     for f in files:
