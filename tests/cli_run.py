@@ -127,3 +127,22 @@ def run_cli_process(*argv, cwd=None, env=None, timeout=120):
     CompletedProcess (text output)."""
     return subprocess.run([sys.executable, "-c", CLI, *map(str, argv)], capture_output=True, text=True,
                           timeout=timeout, cwd=cwd, env=env)
+
+
+def write_user_files(folder, n_frames: int, scale: float = 0.5, seed: int = 1):
+    """The files a user brings to the commands, in ``folder``: ``box.obj`` (the textured box, mm),
+    ``camera.json`` (the RBOT camera scaled by ``scale``) and ``pose.json`` (frame 0's true pose);
+    returns (model, camera, frames) of an ``n_frames`` generated sequence."""
+    import json
+
+    from gotrack_cv.data import meshes, synthetic
+
+    model = meshes.textured_box(seed=0)
+    camera = synthetic.rbot_camera().scaled(scale)
+    frames = list(synthetic.make_sequence(model, camera, n_frames, seed=seed))
+    model.save(os.path.join(folder, "box.obj"))
+    with open(os.path.join(folder, "camera.json"), "w") as f:
+        json.dump(camera.to_dict(), f)
+    with open(os.path.join(folder, "pose.json"), "w") as f:
+        json.dump({"pose": frames[0].pose.tolist()}, f)
+    return model, camera, frames

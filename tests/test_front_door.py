@@ -21,7 +21,7 @@ from gotrack_cv.app import demo
 from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.core.geometry import perturb_pose
 
-from cli_run import run_cli
+from cli_run import run_cli, write_user_files
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -30,17 +30,12 @@ ROOT = Path(__file__).resolve().parent.parent
 def clip(tmp_path_factory):
     """A 16-frame video of the box, the same video with data zeroed mid-file, mesh, camera, pose."""
     d = tmp_path_factory.mktemp("front")
-    model = meshes.textured_box(seed=0)
-    camera = synthetic.rbot_camera().scaled(0.25)
-    frames = list(synthetic.make_sequence(model, camera, 16, seed=1))
+    _, _, frames = write_user_files(d, 16, scale=0.25, seed=1)
     viz.write_video(d / "clip.mp4", (f.bgr for f in frames), fps=30.0)
     raw = bytearray((d / "clip.mp4").read_bytes())
     n = len(raw)
     raw[n // 2:n // 2 + n // 5] = bytes(n // 5)  # corrupt data mid-file; the header still says 16 frames
     (d / "corrupt.mp4").write_bytes(bytes(raw))
-    model.save(d / "box.obj")
-    (d / "camera.json").write_text(json.dumps(camera.to_dict()))
-    (d / "pose.json").write_text(json.dumps({"pose": frames[0].pose.tolist()}))
     return d, frames
 
 

@@ -14,10 +14,9 @@ import pytest
 
 import gotrack_cv as g
 from gotrack_cv.core.model import ObjectModel
-from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.learned import dinov2
 
-from cli_run import run_cli
+from cli_run import run_cli, write_user_files
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -26,17 +25,13 @@ ROOT = Path(__file__).resolve().parent.parent
 def user(tmp_path_factory):
     """A box mesh in mm and the same mesh in metres, a camera, one image and its true pose (mm)."""
     d = tmp_path_factory.mktemp("user29")
-    model = meshes.textured_box(seed=0)
-    camera = synthetic.rbot_camera().scaled(0.5)
-    frame = next(iter(synthetic.make_sequence(model, camera, 1, seed=2)))
-    model.save(d / "box_mm.obj")
+    model, _, (frame,) = write_user_files(d, 1, seed=2)
+    (d / "box.obj").rename(d / "box_mm.obj")
     ObjectModel(model.vertices / 1000.0, model.faces, model.vertex_colors, model.triangle_uvs, model.texture,
                 name="box_m").save(d / "box_m.obj")
-    (d / "camera.json").write_text(json.dumps(camera.to_dict()))
     cv2.imwrite(str(d / "image.png"), frame.bgr)
     (d / "frames").mkdir()
     cv2.imwrite(str(d / "frames" / "0000.png"), frame.bgr)
-    (d / "pose.json").write_text(json.dumps({"pose": frame.pose.tolist()}))
     behind = frame.pose.copy()
     behind[:3, 3] *= -1
     (d / "behind.json").write_text(json.dumps({"pose": behind.tolist()}))
