@@ -10,7 +10,12 @@ from gotrack_cv.data.synthetic import rbot_camera
 
 @pytest.fixture(scope="session", autouse=True)
 def _private_cache(tmp_path_factory):
-    """Tests never read or fill the user's cache folder (onboarding templates, viewpoint models)."""
+    """Tests never read or fill the user's cache folder (onboarding templates, viewpoint models).
+
+    One folder for the whole session: what is built from a mesh (keyed by its content, whatever its
+    name or file) is built once per session and read back by every later test, by the command lines
+    run in this process (tests/cli_run.py) and by the few that start their own process (they inherit
+    the variable).  Tests of the cache itself use a folder of their own."""
     mp = pytest.MonkeyPatch()
     mp.setenv("GOTRACK_CV_CACHE", str(tmp_path_factory.mktemp("gotrack_cv_cache")))
     yield
