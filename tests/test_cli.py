@@ -13,7 +13,7 @@ from gotrack_cv.data import meshes, synthetic
 from gotrack_cv.data.bop import BopSceneWriter, read_results_csv
 from gotrack_cv.core.geometry import perturb_pose, rotation_error_deg, rvec_tvec_from_pose, translation_error
 
-from cli_run import run_cli_process
+from cli_run import run_cli, run_cli_process
 
 N_FRAMES = 10
 
@@ -75,10 +75,17 @@ def test_pose_forms_agree(data):
 
 
 # --- demo ---------------------------------------------------------------------------------------
-def test_demo_small(tmp_path, capsys):
-    out = tmp_path / "demo"
-    rc, stdout, _ = run_main(capsys, "demo", "--out", out, "--frames", 8)
-    assert rc == 0
+@pytest.fixture(scope="module")
+def demo8(tmp_path_factory):
+    """``gotrack-cv demo --frames 8``, run once for the tests below: (its folder, its stdout)."""
+    out = tmp_path_factory.mktemp("demo8") / "demo"
+    r = run_cli("demo", "--out", out, "--frames", 8)
+    assert r.returncode == 0, r.stderr
+    return out, r.stdout
+
+
+def test_demo_small(demo8):
+    out, stdout = demo8
     for name in ("demo.mp4", "contact_sheet.png", "template_panel.png", "errors.png", "poses.json", "input.mp4",
                  "camera.json", "init_pose.json", "box.obj"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
@@ -93,18 +100,16 @@ def test_demo_small(tmp_path, capsys):
     assert sheet is not None and sheet.shape[1] == 4 * 320
 
 
-def test_demo_files_and_commands_for_refine_and_estimate(tmp_path, capsys):
+def test_demo_files_and_commands_for_refine_and_estimate(demo8, capsys):
     """Issue 29, item 8: the demo writes a still frame, each frame's true pose and frame 0's box, and
     prints track / refine / estimate commands that run on them as printed."""
     import shlex
 
-    out = tmp_path / "demo"
-    rc, stdout, _ = run_main(capsys, "demo", "--out", out, "--frames", 4)
-    assert rc == 0
+    out, stdout = demo8
     doc = json.loads((out / "poses.json").read_text())
     still = cv2.imread(str(out / "frame_000.png"))
     assert still is not None and still.shape[:2] == (doc["camera"]["height"], doc["camera"]["width"])
-    for k in range(4):
+    for k in range(8):
         np.testing.assert_allclose(io.load_pose(out / "gt_poses" / f"{k:03d}.json"), doc["frames"][k]["gt_pose"])
     commands = {ln.split()[1]: shlex.split(ln)[1:] for ln in stdout.splitlines() if ln.startswith("  gotrack-cv ")}
     assert sorted(commands) == ["estimate", "refine", "track"], stdout
@@ -304,8 +309,7 @@ def test_console_script_bad_input_and_debug(data, bad_files):
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "malformed.json" in r.stderr
     assert "Traceback" not in r.stderr
-    r = run_cli_process("--debug", *args)
-    assert r.returncode != 0 and "Traceback" in r.stderr
+    # --debug's traceback: test_front_door.py test_debug_shows_traceback_and_exits_2 (in this process)
     r = run_cli_process(*_track_args(data, video=bad_files / "garbage.mp4"))  # FFmpeg's own noise is silenced
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
 

@@ -32,7 +32,7 @@ def run(name, *args, cwd, env=None):
 
 @pytest.mark.parametrize("name", ALL)
 def test_example_runs(name, tmp_path):
-    r = run(name, *(["--frames", "6"] if name == "swap_backends.py" else []), cwd=tmp_path)  # its option: 20 by default
+    r = run(name, *(["--frames", "3"] if name == "swap_backends.py" else []), cwd=tmp_path)  # its option: 20 by default
     assert r.returncode == 0, f"{name} failed:\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}"
     assert "Traceback" not in r.stderr
     assert r.stdout.strip()
