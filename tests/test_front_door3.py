@@ -114,15 +114,17 @@ def test_readme_names_every_matcher_and_the_shipped_network():
     assert "not available" not in readme and "`gotrack`" in readme and (ROOT / "models/gotrack_decoder.onnx").is_file()
 
 
-def test_ok_false_promise_states_the_learned_ok_exception():
-    """The README and RefineResult say that ok=False returns the given pose, except under learned_ok
-    (which returns the refined pose, flagged: tests/test_learned_score.py checks that behaviour)."""
+def test_ok_false_promise_matches_the_refiners_options():
+    """The README and the result's docstring promise that ok=False returns the given pose unchanged;
+    an option that breaks that promise (the former learned_ok gate) must be named where it is made."""
     from gotrack_cv.pose.base import Refinement
 
     readme = " ".join((ROOT / "README.md").read_text().split())
     doc = " ".join(Refinement.__doc__.split())
+    gates = [f for f in ("learned_ok",) if hasattr(g.JointRefiner.Params(), f)]
     for text in (readme, doc):
-        assert "learned_ok" in text and re.search(r"ok=?.?False.{0,200}unchanged|exactly the input pose", text), text
+        assert re.search(r"ok\W{0,4}False.{0,200}(unchanged|exactly the input pose)", text), text
+        assert all(f in text for f in gates) and ("learned_ok" in text) == bool(gates), (gates, text)
 
 
 # -- 11: pose helpers at the top level, in OpenCV's terms --------------------------------------------

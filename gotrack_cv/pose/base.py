@@ -41,8 +41,7 @@ class Refinement:
     ``pose`` 4x4 model->camera; ``ok`` True means the refiner found a pose that beats the input
     pose by its own ``score`` and passes its own thresholds, and ``pose`` is that pose; ``ok``
     False means it cannot vouch for any pose it found, and ``pose`` is then exactly the input pose
-    (do no harm), with one exception: when only the opt-in ``Refiner.Params.learned_ok`` gate turned
-    ``ok`` off, ``pose`` is the refined pose, not trusted, and ``reason`` says so.  ``score`` in [0, 1] at ``pose`` and ``score_start`` at the input pose (each
+    (do no harm).  ``score`` in [0, 1] at ``pose`` and ``score_start`` at the input pose (each
     refiner says what its score is), ``iterations`` run (each refiner says what one is),
     ``timings`` ms per stage (summed), ``reason`` why not ok, ``registration`` the best
     model-to-frame :class:`~gotrack_cv.pose.register.Registration` that ran (None when none ran),
