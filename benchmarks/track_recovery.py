@@ -153,11 +153,14 @@ def summarise(rows):
     return out
 
 
-def table(groups, key_header):
+def table(groups, key_header, methods=None):
+    """One row per group and method (``methods``: those only; default all)."""
     rows = []
     for key, by_method in groups.items():
         rapid = by_method[RAPID]["ms"]
         for name, s in by_method.items():
+            if methods is not None and name not in methods:
+                continue
             ours = name == OURS
             rows.append([*key, name, fmt(s["success"]), s["resets"], fmt(s["success_nr"]),
                          fmt(s.get("recovered")) if "recovered" in s else "-",
@@ -226,6 +229,8 @@ def main():
         f"first {SETTLE} from there, of all re-acquisitions and the lost updates (no-reset pass). "
         "ok=success and AUROC: ours' updates of both passes, scored frames.",
         "", "By split:", "", table(group(lambda s, o, e, r: (s,)), ["split"]),
+        "", "Ours by split and event (both renderers):", "",
+        table(group(lambda s, o, e, r: (s, e)), ["split", "event"], methods=(OURS,)),
         "", "By split and variant:", "", table(group(lambda s, o, e, r: (s, f"{e} {r}")), ["split", "variant"]),
         "", "By split and object:", "", table(group(lambda s, o, e, r: (s, o)), ["split", "object"])])
     print(body)
