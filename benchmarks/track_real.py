@@ -396,7 +396,7 @@ def main():
         lost = markdown_table(["ours, camera covered", "lost updates", "ms mean", "ms max", "registration steps",
                                "frames to re-acquire", "re-acquisition ms per lost update"],
                               [covered(seq, frames, 100, 15)])
-        tables += [f"Time while lost (`budget_ms` = {gt.TrackerGoTrack.Params().budget_ms:g}): the same run with "
+        tables += [f"Time while lost (`budget_ms` = {gt.TrackerGoTrack.Params().recovery.budget_ms:g}): the same run with "
                    "15 black frames; lost updates include the first one back.", lost]
     publish(args.doc, HEADING_CASTEL if castel else HEADING_CUBE_TUBE if tube else HEADING, notes, tables)
 

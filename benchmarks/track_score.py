@@ -54,7 +54,7 @@ def track(model, camera, bgr, poses):
 
 def perturbed(model, camera, bgr, poses, seed):
     """The check at perturbed ground truths: (score, success) on every second frame."""
-    params = gt.TrackerGoTrack.Params().edge_params
+    params = gt.TrackerGoTrack.Params().joint.edge_params
     check = EdgeModality(model, camera, params)
     rng = np.random.default_rng(seed)
     out = []

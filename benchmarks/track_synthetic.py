@@ -1,8 +1,8 @@
 """Tracking on synthetic RBOT-like sequences (640x512, five variants: four RBOT-like ones and a
 domain gap, test images drawn differently from the templates), RBOT protocol.
 
-Every method tracks the same pre-rendered frames: ours (``TrackerGoTrack`` defaults), ours in
-``mode="refine"`` (model-to-frame registration every frame), ``cv2.rapid`` Rapid / GOS / OLS, and a
+Every method tracks the same pre-rendered frames: ours (``TrackerGoTrack`` defaults), refine every
+frame (:class:`RefineEveryFrame`: GoTrack's model-to-frame registration alone, from the last pose), ``cv2.rapid`` Rapid / GOS / OLS, and a
 static tracker that never moves (the floor).  A frame succeeds when translation error < 50 mm and
 rotation error < 5 deg.  "With reset": on failure the tracker is re-initialised at that frame's
 ground truth and a reset is counted.  "Without reset": one run per sequence, never re-initialised.
@@ -47,6 +47,31 @@ TUNE_GRID = [(num, radius, calls) for num in (50, 100, 200) for radius in (3, 5,
 OURS, REFINE, RAPID, STATIC = "ours", "ours, refine every frame", "cv2.rapid Rapid", "static (floor)"
 
 
+class RefineEveryFrame:
+    """The reference of "no accuracy loss": two registration iterations (``gt.GoTrackRefiner``, no rotated
+    hypotheses) from the last pose on every frame; a refinement below the refiner's ``min_q`` or out
+    of view is a failure (ok False, the last good pose kept)."""
+
+    def __init__(self, model, camera, iterations: int = 2):
+        self.model, self.camera, self.iterations = model, camera, iterations
+        self.refiner = gt.GoTrackRefiner.create(model, camera, gt.GoTrackRefiner.Params(hypotheses_deg=0.0))
+
+    def init(self, bgr, pose):
+        self.pose, self.stats = np.asarray(pose, float).copy(), gt.TrackerStats()
+        return True
+
+    def update(self, bgr):
+        t0 = time.perf_counter()
+        res = self.refiner.refine(bgr, self.pose, self.iterations)
+        self.stats.registrations += 1
+        self.stats.frames += 1
+        self.stats.add("refine", (time.perf_counter() - t0) * 1e3)
+        ok = res.score >= self.refiner.params.min_q and self.model.in_view(res.pose, self.camera)
+        if ok:
+            self.pose = res.pose
+        return bool(ok), self.pose.copy()
+
+
 def objects():
     return {"box": meshes.textured_box(), "blob 20k": meshes.textured_blob(triangles=20000)}
 
@@ -54,7 +79,7 @@ def objects():
 def make_methods(model, camera):
     """name -> factory of a fresh tracker (one per pass) with ``init(bgr, pose)`` / ``update(bgr)``."""
     methods = {OURS: lambda: gt.TrackerGoTrack.create(model, camera),
-               REFINE: lambda: gt.TrackerGoTrack.create(model, camera, gt.TrackerGoTrack.Params(mode="refine"))}
+               REFINE: lambda: RefineEveryFrame(model, camera)}
     methods.update({name: (lambda f=f, s=s: CvRapid(f, model, camera, *s)) for name, (f, s) in CLASSICAL.items()})
     methods[STATIC] = Static
     return methods
@@ -95,7 +120,7 @@ def error_vector(pose, gt_pose):
 def run_pass(tracker, bgr, poses, reset, bar):
     """Track frames 1..N-1 from the ground truth at frame 0; per-frame records."""
     tracker.init(bgr[0], poses[0])
-    ours = isinstance(tracker, gt.TrackerGoTrack)
+    ours = isinstance(tracker, (gt.TrackerGoTrack, RefineEveryFrame))
     rec = dict(success=[], ok=[], ms=[], registered=[], add_pose=[], reset_before=[], resets=0)
     fresh = True  # no reset between this frame and the previous one
     for img, T in zip(bgr[1:], poses[1:]):

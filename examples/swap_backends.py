@@ -56,7 +56,7 @@ default = gt.TrackerGoTrack.Params()
 
 variants = {
     # name -> (flow, flow_kwargs, matcher)
-    f"default ({default.flow} + {default.refiner.matcher})": (default.flow, {}, default.refiner.matcher),
+    f"default ({default.points.flow} + {default.refiner.matcher})": (default.points.flow, {}, default.refiner.matcher),
     "flow by name: dis": ("dis", {}, "flow"),
     "flow by name: farneback": ("farneback", {}, "flow"),
     "flow by object: HalfResDIS()": (HalfResDIS(), {}, "flow"),
@@ -66,7 +66,8 @@ variants = {
 }
 print(f"\n{'variant':44s} {'rot deg':>8s} {'trans mm':>9s} {'ms/frame':>9s} {'registrations':>13s}")
 for name, (flow, flow_kwargs, matcher) in variants.items():
-    params = gt.TrackerGoTrack.Params(flow=flow, flow_kwargs=flow_kwargs, refiner=gt.JointRefiner.Params(matcher=matcher))
+    params = gt.TrackerGoTrack.Params(points=gt.TrackerGoTrack.PointParams(flow=flow, flow_kwargs=flow_kwargs),
+                                      refiner=gt.JointRefiner.Params(matcher=matcher))
     tracker = gt.TrackerGoTrack.create(model, camera, params)
     tracker.init(frames[0].bgr, frames[0].pose)
     err = []

@@ -86,7 +86,7 @@ class _ConfidentlyWrong(g.GoTrackRefiner):
 
 
 def test_tracker_refuses_a_registration_that_disagrees_with_the_tracked_points(box, camera, frames):
-    params = g.TrackerGoTrack.Params(register_every=2)
+    params = g.TrackerGoTrack.Params(recovery=g.TrackerGoTrack.RecoveryParams(register_every=2))
     liar = _ConfidentlyWrong(box, camera, params.refiner)
     tr = g.TrackerGoTrack.create(box, camera, params, refiner=liar)
     assert tr.init(frames[0].bgr, frames[0].pose)

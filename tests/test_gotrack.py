@@ -149,7 +149,7 @@ def test_tracker_registrations_and_reacquisition_through_gotrack(box):
     cam = rbot_camera()
     frames = list(make_sequence(box, cam, n_frames=14, seed=4, rot_speed_deg=1.0))
     reg = gt.GoTrackRefiner.Params(matcher="gotrack", matcher_kwargs=dict(encoder=str(DINO)), hypotheses_deg=0.0)
-    tr = gt.TrackerGoTrack.create(box, cam, gt.TrackerGoTrack.Params(refiner=reg, init_iterations=2))
+    tr = gt.TrackerGoTrack.create(box, cam, gt.TrackerGoTrack.Params(refiner=reg, recovery=gt.TrackerGoTrack.RecoveryParams(init_iterations=2)))
     assert isinstance(tr.refiner.matcher, GoTrackMatcher)
     assert tr.init(frames[0].bgr, frames[0].pose)
     out = [tr.update(np.zeros_like(f.bgr) if 5 <= i < 8 else f.bgr) for i, f in enumerate(frames[1:], 1)]

@@ -9,7 +9,7 @@ from gotrack_cv.tracking.track import tracker_flows
 
 
 def test_the_trackers_default_flow_is_listed():
-    default = gt.TrackerGoTrack.Params().flow
+    default = gt.TrackerGoTrack.Params().points.flow
     assert default == "lk" and default in gt.available_flows() and tracker_flows() == gt.available_flows()
 
 
@@ -17,7 +17,7 @@ def test_unknown_flow_error_lists_lk(box, camera):
     with pytest.raises(InvalidInputError, match="'lk'"):
         gt.create_flow("nosuch")
     with pytest.raises(InvalidInputError, match="'lk'"):
-        gt.TrackerGoTrack.create(box, camera, gt.TrackerGoTrack.Params(flow="nosuch"))
+        gt.TrackerGoTrack.create(box, camera, gt.TrackerGoTrack.Params(points=gt.TrackerGoTrack.PointParams(flow="nosuch")))
 
 
 def test_lk_as_a_dense_backend_measures_a_known_shift():

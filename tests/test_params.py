@@ -12,11 +12,12 @@ import pytest
 import gotrack_cv as gt
 from gotrack_cv.core.errors import InvalidInputError, InvalidTypeError
 from gotrack_cv.core.params import check_params
+from gotrack_cv.fit.optimize import FitParams
 from gotrack_cv.pose.estimate import RefinementParams, RetrievalParams
 
 MAX_FIELDS = 20
-# still over the limit, each waiting for its owner's split (issue 27: the tracker's; strike a name once it fits)
-PENDING = {"TrackerGoTrack.Params", "RegionParams"}
+# still over the limit, each waiting for its owner's split (strike a name once it fits)
+PENDING = {"RegionParams"}
 
 
 def _all_params():
@@ -38,13 +39,14 @@ PARAMS = _all_params()
 
 
 def test_every_public_params_has_at_most_20_fields():
-    assert {"PoseEstimator.Params", "RetrievalParams", "RefinementParams", "PnPParams", "JointRefiner.Params"} <= set(PARAMS)
+    assert {"PoseEstimator.Params", "RetrievalParams", "RefinementParams", "PnPParams", "JointRefiner.Params",
+            "TrackerGoTrack.Params", "PointParams", "JointParams", "RecoveryParams"} <= set(PARAMS)
     over = {n: len(dataclasses.fields(c)) for n, c in PARAMS.items() if len(dataclasses.fields(c)) > MAX_FIELDS}
     assert {n: k for n, k in over.items() if n not in PENDING} == {}, "Params over 20 fields: group them by component"
 
 
-@pytest.mark.parametrize("name", sorted(n for n, c in PARAMS.items() if c.__module__.startswith(("gotrack_cv.pose",
-                                                                                                 "gotrack_cv.core"))))
+@pytest.mark.parametrize("name", sorted(n for n, c in PARAMS.items() if c.__module__.startswith(
+    ("gotrack_cv.pose", "gotrack_cv.core", "gotrack_cv.tracking"))))
 def test_each_field_is_documented_on_its_line(name):
     cls = PARAMS[name]
     own = {f.name for f in dataclasses.fields(cls)} - {f.name for b in cls.__mro__[1:] if dataclasses.is_dataclass(b)
@@ -113,3 +115,45 @@ def test_bad_settings_fail_where_they_are_written(make, message):
 def test_the_estimator_refuses_settings_of_another_kind(box, camera):
     with pytest.raises(InvalidTypeError, match=r"params: expected PoseEstimator\.Params, got RetrievalParams"):
         gt.PoseEstimator(box, camera, RetrievalParams())
+
+
+def test_the_trackers_old_flat_settings_still_work_and_name_their_new_place():
+    """``TrackerGoTrack.Params(flow="farneback")`` (the form of earlier releases) sets ``points.flow``
+    for one more release, with a DeprecationWarning naming the new place; reading works the same way."""
+    P = gt.TrackerGoTrack.Params
+    with pytest.warns(DeprecationWarning) as got:
+        p = P(flow="farneback", flow_kwargs={"levels": 2})
+        q = P(budget_ms=5.0, edges=False, seed=3)
+    said = [str(w.message) for w in got]
+    assert said[0].startswith("TrackerGoTrack.Params.flow moved to TrackerGoTrack.Params.points.flow: "
+                              "write TrackerGoTrack.Params(points=PointParams(flow=...))")
+    assert [s.split(":")[0] for s in said[1:]] == [
+        "TrackerGoTrack.Params.flow_kwargs moved to TrackerGoTrack.Params.points.flow_kwargs",
+        "TrackerGoTrack.Params.budget_ms moved to TrackerGoTrack.Params.recovery.budget_ms",
+        "TrackerGoTrack.Params.edges moved to TrackerGoTrack.Params.joint.edges"]
+    with pytest.warns(DeprecationWarning, match=r"\.fit moved to TrackerGoTrack\.Params\.joint\.points_fit"):
+        r = P(fit=FitParams(iterations=7))
+    assert p == P(points=gt.TrackerGoTrack.PointParams(flow="farneback", flow_kwargs={"levels": 2}))
+    assert q == P(recovery=gt.TrackerGoTrack.RecoveryParams(budget_ms=5.0), joint=gt.TrackerGoTrack.JointParams(edges=False),
+                  seed=3)
+    assert r.joint.points_fit.iterations == 7
+    with pytest.warns(DeprecationWarning, match=r"\.lk_window moved to TrackerGoTrack\.Params\.points\.lk_window"):
+        assert p.lk_window == 11
+    with pytest.raises(InvalidInputError, match=r"TrackerGoTrack\.Params\.points\.tau_i: expected a ratio"), \
+            pytest.warns(DeprecationWarning):
+        P(tau_i=1.5)  # checked where it lands
+    with pytest.raises(TypeError):
+        P(no_such_setting=1)
+    with pytest.raises(AttributeError, match="no_such_setting"):
+        P().no_such_setting
+
+
+def test_the_trackers_groups_are_checked():
+    with pytest.raises(InvalidTypeError, match=r"TrackerGoTrack\.Params\.points: expected PointParams, got dict"):
+        gt.TrackerGoTrack.Params(points={"n_points": 10})
+    with pytest.raises(InvalidInputError, match=r"points\.n_points: expected >= min_points \(12\), got 10"):
+        gt.TrackerGoTrack.PointParams(n_points=10)
+    with pytest.raises(InvalidInputError, match=r"recovery\.budget_ms: expected a positive number"):
+        gt.TrackerGoTrack.RecoveryParams(budget_ms=0)
+    with pytest.raises(InvalidTypeError, match=r"TrackerGoTrack\.Params\.refiner: expected RegisterParams or None"):
+        gt.TrackerGoTrack.Params(refiner=gt.PnPParams())

@@ -57,13 +57,6 @@ def test_tracks_accurately_and_uses_frame_to_frame(box, camera, sequence):
     assert set(st.stage_ms) >= {"f2f_flow", "f2f_fit", "edges"}
 
 
-def test_refine_every_frame_mode(box, camera, sequence):
-    tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(mode="refine"))
-    out, rot, tra = run(tr, sequence[:12])
-    assert all(ok for ok, _ in out) and rot.max() < 3.0
-    assert tr.stats.registrations == tr.stats.frames and tr.stats.f2f_accepted == 0
-
-
 def test_loss_is_reported_and_recovered(box, camera, slow_sequence):
     frames = slow_sequence
     tr = g.TrackerGoTrack.create(box, camera)
@@ -77,7 +70,7 @@ def test_loss_is_reported_and_recovered(box, camera, slow_sequence):
         if 15 <= i < 19:
             assert not ok and tr.score < 0.5 and tr.last_event == "lost"
             # the points and their frame stay those of the last tracked frame (Lucas-Kanade from there re-acquires)
-            assert tr.last_grey.max() > 0 and len(tr.tracked_pixels) >= tr.params.min_points
+            assert tr.last_grey.max() > 0 and len(tr.tracked_pixels) >= tr.params.points.min_points
         if tr.last_event == "reacquired":
             assert rotation_error_deg(pose, f.pose) < 3.0
     assert all(oks[:14])
@@ -98,7 +91,7 @@ def test_object_leaving_view_is_a_state(box, camera, sequence):
 
 @pytest.mark.parametrize("flow", ["lk"] + [f for f in g.available_flows() if f != "onnx"])
 def test_every_flow_backend_tracks(box, camera, sequence, flow):
-    tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(flow=flow, flow_kwargs={}))
+    tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(points=g.TrackerGoTrack.PointParams(flow=flow, flow_kwargs={})))
     out, rot, _ = run(tr, sequence[:4])
     assert all(ok for ok, _ in out) and rot.max() < 3.0
 
@@ -112,7 +105,7 @@ def test_user_flow_object(box, camera, sequence):
             return cv2.calcOpticalFlowFarneback(g.core.camera.as_gray(a), g.core.camera.as_gray(b), None,
                                                 0.5, 3, 15, 3, 5, 1.2, 0)
 
-    tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(flow=Farneback()))
+    tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(points=g.TrackerGoTrack.PointParams(flow=Farneback())))
     out, rot, _ = run(tr, sequence[:4])
     assert Farneback.calls >= 3 and rot.max() < 3.0
 
@@ -133,7 +126,7 @@ def test_bad_input(box, camera, sequence):
     with pytest.raises(InvalidInputError, match="does not match"):
         tr.update(cv2.resize(sequence[1].bgr, (320, 256)))
     with pytest.raises(InvalidInputError, match="tau_i"):
-        g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(tau_i=1.5))
+        g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(points=g.TrackerGoTrack.PointParams(tau_i=1.5)))
     # grayscale and BGRA frames are converted, not rejected
     ok1, _ = tr.update(cv2.cvtColor(sequence[1].bgr, cv2.COLOR_BGR2GRAY))
     ok2, p2 = tr.update(cv2.cvtColor(sequence[2].bgr, cv2.COLOR_BGR2BGRA))
@@ -173,7 +166,8 @@ def test_drift_is_corrected_without_appearance(grey_box, camera, sequence):
     err = {}
     for edges in (False, True):
         # no registration at all (none at init, no corrections): only the contour cues can pull
-        params = g.TrackerGoTrack.Params(edges=edges, region=edges, init_iterations=0, register_every=0)
+        params = g.TrackerGoTrack.Params(joint=g.TrackerGoTrack.JointParams(edges=edges, region=edges),
+                                         recovery=g.TrackerGoTrack.RecoveryParams(init_iterations=0, register_every=0))
         tr = g.TrackerGoTrack.create(grey_box, camera, params)
         tr.init(sequence[0].bgr, pose0)
         for f in sequence[1:16]:
@@ -211,7 +205,7 @@ def test_time_while_lost_is_bounded(box, camera, slow_sequence, monkeypatch):
     frames = slow_sequence
     blank = np.zeros_like(frames[0].bgr)
     for budget in (1e-3, 30.0):
-        tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(budget_ms=budget))
+        tr = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(recovery=g.TrackerGoTrack.RecoveryParams(budget_ms=budget)))
         tr.init(frames[0].bgr, frames[0].pose)
         clock = _Clock(2.0)
         for mod in (track, step, reacquire):
@@ -266,7 +260,7 @@ def test_tracking_goes_on_when_the_points_fail(grey_box, camera):
     for f in frames[1:]:
         ok, pose = tr.update(f.bgr)
         assert tr.last_event != "lost" and cm_deg_success(pose, f.pose)
-        starved += tr.health.points < tr.params.tau_i
+        starved += tr.health.points < tr.params.points.tau_i
     assert starved >= 3  # the points really failed on several frames
 
 
@@ -308,6 +302,6 @@ def test_region_cue_leads_where_the_points_lack_texture(box, camera, sequence):
     sharp = g.tracking.f2f.Frame(sequence[0].bgr, camera)
     smooth = g.tracking.f2f.Frame(cv2.GaussianBlur(sequence[0].bgr, (0, 0), 4), camera)
     assert tr._region_boost(sharp, x) < 1.5
-    assert tr._region_boost(smooth, x) == pytest.approx(tr.params.region_boost)
-    off = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(region_boost=1.0))
+    assert tr._region_boost(smooth, x) == pytest.approx(tr.params.joint.region_boost)
+    off = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(joint=g.TrackerGoTrack.JointParams(region_boost=1.0)))
     assert off._region_boost(smooth, x) == 1.0

@@ -56,7 +56,7 @@ def _tracker(model, camera, args):
 
     flow, fkw = _backend_spec("flow", args.flow, getattr(args, "flow_model", None))
     matcher, mkw = _backend_spec("matcher", args.matcher, getattr(args, "matcher_model", None))
-    params = TrackerGoTrack.Params(flow=flow, flow_kwargs=fkw,
+    params = TrackerGoTrack.Params(points=TrackerGoTrack.PointParams(flow=flow, flow_kwargs=fkw),
                                    refiner=JointRefiner.Params(matcher=matcher, matcher_kwargs=mkw))
     return TrackerGoTrack.create(model, camera, params)
 

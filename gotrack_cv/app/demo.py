@@ -130,7 +130,7 @@ def run_demo(out, params: DemoParams | None = None, progress: Callable = lambda 
         frames = list(progress(synthetic.make_sequence(model, camera, p.frames, p.seed, background_name=_photo(p)),
                                p.frames, "generating"))
     tracker = TrackerGoTrack.create(model, camera, TrackerGoTrack.Params(
-        flow=p.flow, flow_kwargs=p.flow_kwargs,
+        points=TrackerGoTrack.PointParams(flow=p.flow, flow_kwargs=p.flow_kwargs),
         refiner=JointRefiner.Params(matcher=p.matcher, matcher_kwargs=p.matcher_kwargs)))
     rng = np.random.default_rng(p.seed)
     pose0 = perturb_pose(frames[0].pose, rng, p.init_rot_deg, p.init_trans)

@@ -245,8 +245,8 @@ def _estimator(model, camera, p: EvalParams):
     rp = JointRefiner.Params(matcher=p.matcher, matcher_kwargs=dict(p.matcher_kwargs))
     if p.mode == "refine":
         return JointRefiner.create(model, camera, rp)
-    return TrackerGoTrack.create(model, camera, TrackerGoTrack.Params(flow=p.flow, flow_kwargs=dict(p.flow_kwargs),
-                                                                      refiner=rp))
+    return TrackerGoTrack.create(model, camera, TrackerGoTrack.Params(
+        points=TrackerGoTrack.PointParams(flow=p.flow, flow_kwargs=dict(p.flow_kwargs)), refiner=rp))
 
 
 def _check_inputs(tasks, p: EvalParams) -> None:

@@ -123,6 +123,7 @@ class Modality(ABC):
     whole contribution."""
 
     weight: float = 1.0
+    cover = None  # visibility hook: an object with hides(uv, dist) -> (N,) bool of points another object hides (cues/cover.py)
 
     @abstractmethod
     def prepare(self, frame: Frame, pose: np.ndarray, scale: float = 1.0) -> int:

@@ -178,15 +178,28 @@ class EdgeModality(Modality):
         P = cam.backproject(pts[ok], z[ok])
         return transform_points(invert(pose), P), self.camera.project(P), n[ok].astype(np.float64)
 
-    def contour(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def contour(self, pose: np.ndarray, uncovered: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Contour samples of the sparse view nearest to ``pose``: model points (N, 3) and their
-        outward 3D normals (N, 3); empty when the object is behind the camera."""
+        outward 3D normals (N, 3), but (``uncovered``) those whose search line ``cover`` hides
+        (:func:`~gotrack_cv.cues.cover.hidden_samples`); empty when the object is behind the camera."""
+        from .cover import hidden_samples
         v = self.views.nearest(pose, self.model.center)
         used = self.views.fg[v] > 0
         X, N = self.views.X[v][used], self.views.N[v][used]
         if (transform_points(pose, X)[:, 2] <= 0).any():
             return np.zeros((0, 3)), np.zeros((0, 3))
-        return X, N
+        if self.cover is None or not uncovered or not len(X):
+            return X, N
+        keep = ~hidden_samples(self.cover, self, pose, X, N)
+        return X[keep], N[keep]
+
+    def visible_share(self, pose: np.ndarray) -> float:
+        """Share of the contour samples at ``pose`` that ``cover`` does not hide (1 without a cover)."""
+        from .cover import hidden_samples
+        if self.cover is None:
+            return 1.0
+        X, N = self.contour(pose, uncovered=False)
+        return float((~hidden_samples(self.cover, self, pose, X, N)).mean()) if len(X) else 1.0
 
     def _project(self, pose, X, N, X_probe=None):
         """Camera points (N, 3), pixels (N, 2) and 2D unit normals (N, 2) of samples ``X``, ``N``

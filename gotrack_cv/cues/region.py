@@ -144,13 +144,15 @@ class RegionModality(Modality):
         return got
 
     def _lines_at(self, pose, crop) -> _Lines | None:
-        """Lines of the nearest sparse view, placed at ``pose`` in ``crop``; None when out of view
-        (the last answer is kept: the score and the learning of one frame ask at the same pose)."""
+        """Lines of the nearest sparse view, placed at ``pose`` in ``crop``, but those ``cover`` hides
+        (:func:`~gotrack_cv.cues.cover.uncovered_lines`); None when out of view (the last answer is
+        kept: the score and the learning of one frame ask at the same pose)."""
+        from .cover import uncovered_lines
         if crop is None:
             return None
         last = self._last_lines
         if last is not None and last[0] is crop and np.array_equal(last[1], pose):
-            return last[2]
+            return uncovered_lines(self.cover, last[2], pose, self.params.band_px)
         v = self.views.nearest(pose, self.model.center)
         X, N, fg, bg = self._view(v)
         if len(X) < 8:
@@ -171,7 +173,7 @@ class RegionModality(Modality):
             px = K[0, 0] / P[ok, 2]
             out = _Lines(crop, X[ok], c[ok], n3[ok, :2] / norm[ok, None], fg[ok] * px, bg[ok] * px)
         self._last_lines = crop, np.array(pose, np.float64), out
-        return out
+        return uncovered_lines(self.cover, out, pose, self.params.band_px)
 
     @staticmethod
     def _sample(img, c, n, offsets):

@@ -5,7 +5,7 @@ Per frame the image is validated and converted to grey once; the tracked points 
 that was tracked in the previous frame move in one forward-backward Lucas-Kanade call over the
 union of their boxes (one image pyramid for all) when the objects are close together.  The
 objects are then fitted front to back, each seeing where the nearer ones (at their new poses, or
-predicted ones for those not yet fitted) cover it, as ICG's occlusion masks: a :class:`Cover`
+predicted ones for those not yet fitted) cover it, as ICG's occlusion masks: a :class:`~gotrack_cv.cues.cover.Cover`
 drawn from their silhouette outlines (their sparse viewpoint models, no render).  Its tracked
 points, region-cue lines and edge samples hidden there sit out of the fit, of the colour
 statistics it learns and of the loss detector's checks, so an object passing behind another is
@@ -16,56 +16,21 @@ until it comes out.  A lost object re-acquires on its own; it never stops the ot
 from __future__ import annotations
 
 import time
-from dataclasses import replace
-
-import cv2
 import numpy as np
 
 from ..core.camera import Camera
 from ..core.errors import GoTrackError, InvalidTypeError
 from ..core.geometry import transform_points
 from ..core.model import ObjectModel
-from ..cues.edges import EdgeModality
-from ..cues.region import RegionModality
+from ..cues.cover import COVER_GROW_PX, Cover
 from .f2f import Frame, lk_moves, object_roi
 from .from_box import is_box
 from .track import TrackerGoTrack
 
-# a Cover grows the other objects' outlines by this many px: cue samples next to them see them too
-COVER_GROW_PX = 4
 # an object whose contour other objects hide but for this share is not fitted: it coasts (update) ...
 MIN_VISIBLE = 0.35
 # ... its centre moving on at its mean velocity over the frames with at least this share in view
 CLEAR_VISIBLE = 0.8
-
-
-class Cover:
-    """Where other objects hide one object in one frame: over the object's image ``box`` (x0, y0,
-    x1, y1), the distance from the camera centre of the nearest of ``outlines`` ((M, 2) pixels of
-    another object's silhouette outline in order, its centre's distance; :func:`_outline`), each
-    filled and grown by :data:`COVER_GROW_PX` px.  :meth:`hides` tells which image points of the
-    object lie behind one of them.  An occluder is taken at its centre's distance: objects do not
-    interpenetrate, so the one in front is nearer everywhere they overlap."""
-
-    def __init__(self, outlines, box):
-        x0, y0, x1, y1 = box
-        self.origin = np.array([x0, y0], np.float64)
-        self.depth = np.full((y1 - y0, x1 - x0), np.inf, np.float32)
-        for px, dist in outlines:
-            poly = [np.round(px - self.origin).astype(np.int32)]
-            m = np.zeros(self.depth.shape, np.uint8)
-            cv2.fillPoly(m, poly, 1)
-            cv2.polylines(m, poly, True, 1, thickness=2 * COVER_GROW_PX + 1)
-            self.depth[m > 0] = np.minimum(self.depth[m > 0], dist)
-
-    def hides(self, uv, dist) -> np.ndarray:
-        """(N,) bool: image points ``uv`` (N, 2) at distances ``dist`` (N,) from the camera centre
-        (model units) lie behind an occluder."""
-        uv = np.asarray(uv).reshape(-1, 2)
-        x, y = np.floor(uv[:, 0] - self.origin[0]).astype(np.intp), np.floor(uv[:, 1] - self.origin[1]).astype(np.intp)
-        H, W = self.depth.shape
-        inside = (x >= 0) & (y >= 0) & (x < W) & (y < H)
-        return inside & (self.depth[np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)] < dist)
 
 
 def _outline(tracker: TrackerGoTrack, pose, camera: Camera):
@@ -80,56 +45,6 @@ def _outline(tracker: TrackerGoTrack, pose, camera: Camera):
     if len(P) < 3 or (P[:, 2] <= 0).any():
         return None
     return camera.project(P), float(np.linalg.norm(pose[:3, :3] @ c + pose[:3, 3]))
-
-
-class _CoveredRegion(RegionModality):
-    """The region cue without the correspondence lines another object hides at their centre or at
-    the inner end of the band its colour statistics come from (``band_px`` crop px in, or the
-    object's own extent): ``cover`` (a :class:`Cover` or None) is set by the MultiTracker."""
-
-    cover: Cover | None = None
-
-    def _lines_at(self, pose, crop):
-        ln = super()._lines_at(pose, crop)
-        if ln is None or self.cover is None:
-            return ln
-        dist = np.linalg.norm(transform_points(pose, ln.X), axis=1)
-        shares = np.array([0.0, 1.0])[:, None, None]
-        probes = (ln.c[None] - shares * np.minimum(ln.fg, self.params.band_px)[None, :, None] * ln.n[None]).reshape(-1, 2)
-        hidden = self.cover.hides(ln.crop.crop_to_image(probes), np.tile(dist, len(shares))).reshape(len(shares), -1)
-        keep = ~hidden.any(0)
-        if keep.all():
-            return ln
-        if keep.sum() < 8:
-            return None
-        return replace(ln, X=ln.X[keep], c=ln.c[keep], n=ln.n[keep], fg=ln.fg[keep], bg=ln.bg[keep])
-
-
-class _CoveredEdges(EdgeModality):
-    """The edge cue without the contour samples whose search line (``search`` px either way at
-    scale 1) another object hides (``cover``, as :class:`_CoveredRegion`'s)."""
-
-    cover: Cover | None = None
-
-    def contour(self, pose):
-        X, N = super().contour(pose)
-        keep = self._seen(pose, X, N)
-        return (X, N) if keep is None else (X[keep], N[keep])
-
-    def visible_share(self, pose) -> float:
-        """Share of the contour samples at ``pose`` that no other object hides."""
-        keep = self._seen(pose, *super().contour(pose))
-        return 1.0 if keep is None or not len(keep) else float(keep.mean())
-
-    def _seen(self, pose, X, N):
-        if self.cover is None or not len(X):
-            return None
-        P, uv, n = self._project(pose, X, N)
-        dist = np.linalg.norm(P, axis=1)
-        keep = np.ones(len(X), bool)
-        for k in (-self.params.search, 0, self.params.search):
-            keep &= ~self.cover.hides(uv + k * n, dist)
-        return keep
 
 
 class MultiTracker:
@@ -173,11 +88,6 @@ class MultiTracker:
         if not isinstance(model, ObjectModel):
             raise InvalidTypeError(f"model: expected gotrack_cv.ObjectModel, got {type(model).__name__}")
         tracker = TrackerGoTrack(model, self.camera, params or self.params, estimator=estimator)
-        # the object's cues learn to leave out what the other objects hide (a Cover per frame)
-        if tracker.region is not None:
-            tracker.region.__class__ = _CoveredRegion
-        if tracker.edges is not None and tracker.edges.views is not None:
-            tracker.edges.__class__ = _CoveredEdges
         fr = Frame(frame, self.camera, "frame")
         if self._frame is not None and np.array_equal(self._frame.grey, fr.grey):
             fr = self._frame  # same frame: the objects share its Lucas-Kanade call
@@ -209,7 +119,7 @@ class MultiTracker:
             t = self.trackers[i]
             others = self._occluders(t.model, ahead[i], ahead, skip=i)
             self._set_cover(t, others, ahead[i])
-            seen = t.edges.visible_share(ahead[i]) if t.tracking and isinstance(t.edges, _CoveredEdges) else 1.0
+            seen = t.edges.visible_share(ahead[i]) if t.tracking and t.edges is not None else 1.0
             if t.tracking and seen < MIN_VISIBLE:
                 # too little of it to fit: its centre coasts on at the velocity it had in clear
                 # view, its orientation stays (turns estimated from single frames are too noisy to
@@ -239,7 +149,7 @@ class MultiTracker:
         """(index, pose) of the tracked objects (but ``skip``) at ``poses`` that may hide ``model``
         at ``pose``: their boxes overlap its own and their bounding spheres reach nearer to the
         camera than its own does."""
-        mine = object_roi(model, pose, self.camera, 2 * self.params.lk_window)
+        mine = object_roi(model, pose, self.camera, 2 * self.params.points.lk_window)
         far = np.linalg.norm(pose[:3, :3] @ model.center + pose[:3, 3]) + model.radius
         out = []
         for j, o in enumerate(self.trackers):
@@ -263,8 +173,8 @@ class MultiTracker:
         outlines = [o for o in (_outline(self.trackers[j], P, self.camera) for j, P in others) if o is not None]
         cover = Cover(outlines, box) if box is not None and outlines else None
         for cue in (t.region, t.edges):
-            if isinstance(cue, (_CoveredRegion, _CoveredEdges)):
-                cue.cover = cover
+            if cue is not None and cue.views is not None:  # (an edge cue on renders has no sparse contour to cover)
+                cue.cover = cover  # the cues' visibility hook (gotrack_cv/cues/cover.py)
 
     def _shared_moves(self, fr: Frame) -> dict:
         """index -> (moved, good) for the Lucas-Kanade objects tracked in the previous frame: one
@@ -272,9 +182,9 @@ class MultiTracker:
         boxes together (the image pyramid is built once); else {} (each object runs its own)."""
         p = self.params
         group = [i for i, t in enumerate(self.trackers)
-                 if t.tracking and t.flow is None and t.last_grey is self._frame.grey and t.params.mode == "f2f"
-                 and (t.params.lk_window, t.params.lk_levels, t.params.fb_px) == (p.lk_window, p.lk_levels, p.fb_px)]
-        rois = [object_roi(self.trackers[i].model, self.trackers[i].pose, self.camera, 2 * p.lk_window) for i in group]
+                 if t.tracking and t.flow is None and t.last_grey is self._frame.grey
+                 and (t.params.points.lk_window, t.params.points.lk_levels, t.params.points.fb_px) == (p.points.lk_window, p.points.lk_levels, p.points.fb_px)]
+        rois = [object_roi(self.trackers[i].model, self.trackers[i].pose, self.camera, 2 * p.points.lk_window) for i in group]
         group = [i for i, r in zip(group, rois) if r is not None]
         rois = [r for r in rois if r is not None]
         if not group:
@@ -285,7 +195,7 @@ class MultiTracker:
         xs = [self.trackers[i].tracked_pixels for i in group]
         guesses = [self.trackers[i].expected_pixels() for i in group]
         guess = np.vstack([x if g is None else g for x, g in zip(xs, guesses)])  # the motion predictions
-        moved, good = lk_moves(self._frame.grey, fr.grey, np.vstack(xs), box, p.lk_window, p.lk_levels, p.fb_px, guess)
+        moved, good = lk_moves(self._frame.grey, fr.grey, np.vstack(xs), box, p.points.lk_window, p.points.lk_levels, p.points.fb_px, guess)
         out, k = {}, 0
         for i, x in zip(group, xs):
             out[i] = (moved[k:k + len(x)], good[k:k + len(x)])

@@ -32,7 +32,7 @@ class Recovery:
         t0 = time.perf_counter()
         self.stats.registrations += 1
         try:
-            reg = self.refiner.register(frame.bgr, pose, size=self.params.register_size)
+            reg = self.refiner.register(frame.bgr, pose, size=self.params.recovery.register_size)
         except InvalidInputError:  # the pose went behind the camera
             reg = None
         self.stats.add("m2f", (time.perf_counter() - t0) * 1e3)
@@ -41,7 +41,7 @@ class Recovery:
         return reg.pose, float(reg.q), int(reg.correspondences.inliers.sum())
 
     def _trusted(self, q, n_inliers) -> bool:
-        return q >= self.params.trust_score and n_inliers >= self.refiner.params.min_inliers
+        return q >= self.params.recovery.trust_score and n_inliers >= self.refiner.params.min_inliers
 
     def _correct(self, frame: Frame):
         """A registration replaces the tracked pose only when trustworthy and consistent with the
@@ -54,13 +54,13 @@ class Recovery:
         err = PointModality(self.camera.K, tr.X, pinhole_pixels(self.camera, tr.x)).errors(new) \
             if new is not None and len(tr) else np.zeros(0)
         if (new is None or not self._trusted(q, n_in) or not self.model.in_view(new, self.camera) or not len(err)
-                or np.median(err) > p.consistency_px):
+                or np.median(err) > p.recovery.consistency_px):
             # an object the registration cannot see (e.g. a grey model of a textured object) is
             # asked less and less often: the interval doubles, up to 8 x register_every
-            self._reg_interval = min(2 * self._reg_interval, 8 * p.register_every)
+            self._reg_interval = min(2 * self._reg_interval, 8 * p.recovery.register_every)
             self._sees = False
             return
-        self._reg_interval = p.register_every
+        self._reg_interval = p.recovery.register_every
         self._sees = True
         hit, _, X, n = cast(self.caster.scene, new, self.camera, tr.x)
         self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
@@ -82,11 +82,11 @@ class Recovery:
         None where the object's colours are absent around ``T`` (a covered camera: the time goes
         to the other searches) or the fit leaves the view."""
         p = self.params
-        if self.region.score(frame, T) < p.reacquire_min_region:
+        if self.region.score(frame, T) < p.recovery.reacquire_min_region:
             return None
-        fp = replace(p.fit, iterations=2, final_cost=False, step_rot=p.region_params.step_rot,
-                     step_trans=p.region_params.step_trans)
-        for s in p.reacquire_scales:
+        fp = replace(p.joint.points_fit, iterations=2, final_cost=False, step_rot=p.joint.region_params.step_rot,
+                     step_trans=p.joint.region_params.step_trans)
+        for s in p.recovery.reacquire_scales:
             if not self.region.prepare(frame, T, s):
                 return None
             T = fit([self.region], T, self.model.center, self.model.diameter, fp).pose
@@ -126,13 +126,13 @@ class Recovery:
         search's hypotheses (:class:`~gotrack_cv.tracking.search.GlobalSearch`) while the update
         stays within ``budget_ms``; restarts at the first the loss detector calls ok."""
         p = self.params
-        if self._lost_updates <= p.search.after:
+        if self._lost_updates <= p.recovery.search.after:
             return False
         now = time.perf_counter()
         turn = None
         if self._velocity is not None:  # the rotation the object had per frame, kept up while lost
             turn = cv2.Rodrigues(cv2.Rodrigues(self._velocity[:3, :3])[0] * self._lost_updates)[0]
-        while (now - t0) * 1e3 + 1.25 * self._search_ms <= p.budget_ms:
+        while (now - t0) * 1e3 + 1.25 * self._search_ms <= p.recovery.budget_ms:
             H = self.search.next(frame.bgr, self.region, self.last_good, self.model.center, self.model.radius,
                                  self.camera, turn)
             if H is None:
@@ -165,13 +165,13 @@ class Recovery:
         p, tr = self.params, self.tracks
         if self.region is not None and (self._region_reacquire(frame) or self._search_image(frame, t0)):
             return
-        need = max(p.min_points, int(0.3 * len(tr)))
+        need = max(p.points.min_points, int(0.3 * len(tr)))
         if len(tr) >= need:
             roi = (0, 0, self.camera.width, self.camera.height)
-            moved, good = lk_moves(self._grey, frame.grey, tr.x, roi, p.lk_window, p.lk_levels + 1, 2 * p.fb_px)
+            moved, good = lk_moves(self._grey, frame.grey, tr.x, roi, p.points.lk_window, p.points.lk_levels + 1, 2 * p.points.fb_px)
             if good.sum() >= need:
                 fit_ = solve_pnp(tr.X[good], pinhole_pixels(self.camera, moved[good]), self.camera.K,
-                                 PnPParams(threshold=p.threshold), self.rng)
+                                 PnPParams(threshold=p.points.threshold), self.rng)
                 if fit_.ok and fit_.inliers.sum() >= need and self.model.in_view(fit_.pose, self.camera):
                     keep = np.flatnonzero(good)[fit_.inliers]
                     self.stats.reacquisitions += 1
@@ -180,14 +180,14 @@ class Recovery:
                     self._judge_restart(float(fit_.inliers.mean()))
                     return
         # a step runs only when 1.25 x its estimated time still fits (step times vary with the load)
-        if (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms > p.budget_ms:
+        if (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms > p.recovery.budget_ms:
             # no room this time: the estimate decays, so a step is tried again once the machine is
             # less busy (a single slow step must not stop re-acquisition for good)
             self._step_ms *= 0.9
-        while (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms <= p.budget_ms:
+        while (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms <= p.recovery.budget_ms:
             if not self._queue:
                 self._queue = [(self.last_good, 0)] + [
-                    (H, 0) for H in rotated_about_center(self.last_good, self.model.center, p.hypotheses_deg)]
+                    (H, 0) for H in rotated_about_center(self.last_good, self.model.center, p.recovery.hypotheses_deg)]
             hyp, depth = self._queue.pop(0)
             ts = time.perf_counter()
             new, q, n_in = self._register(frame, hyp)
@@ -201,5 +201,5 @@ class Recovery:
                 self._restart(frame, new)
                 self._judge_restart(q)
                 return
-            if q >= 0.5 * p.trust_score and depth < 3:
+            if q >= 0.5 * p.recovery.trust_score and depth < 3:
                 self._queue.insert(0, (new, depth + 1))  # promising: refine it on the next step

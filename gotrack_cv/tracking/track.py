@@ -37,17 +37,18 @@ from ..core.camera import Camera, as_bgr
 from ..core.errors import GoTrackError, InvalidInputError
 from .health import Health, LossDetector, LossParams
 from .reacquire import Recovery
-from .search import GlobalSearch, SearchParams
+from .params import JointParams, PointParams, PredictParams, RecoveryParams, accept_flat
+from .search import GlobalSearch
 from .step import FrameStep
 from .f2f import Frame, PointTracks, object_roi, seed_tracks
 from ..core.flow import available_flows, create_flow
 from ..core.geometry import rotation_error_deg, transform_points
 from ..core.model import ObjectModel
-from ..fit.optimize import FitParams
-from ..pose.register import RegistrationRefiner
+from ..core.params import check_params
+from ..pose.register import RegisterParams, RegistrationRefiner
 from ..core.render import RaycastRenderer
-from ..cues.edges import EdgeModality, EdgeParams
-from ..cues.region import RegionModality, RegionParams
+from ..cues.edges import EdgeModality
+from ..cues.region import RegionModality
 from .from_box import box_estimator, is_box, validate_box
 
 
@@ -107,87 +108,46 @@ class TrackerGoTrack(FrameStep, Recovery):
     >>> ok, pose = tracker.update(frame)   # every frame; tracker.score, tracker.stats
     """
 
+    PointParams, JointParams, PredictParams, RecoveryParams = PointParams, JointParams, PredictParams, RecoveryParams
+
     @dataclass
     class Params:
-        """Tracker settings (one line per field)."""
+        """Tracker settings, one group per component (one line per field in each)."""
 
-        n_points: int = 200          # tracked points per object (well spread frame corners on the object)
-        tau_i: float = 0.5           # share of the tracked points that must be fit inliers to accept a frame
-        min_points: int = 12         # fewer fit inliers than this: lost
-        replenish: float = 0.7       # seed new points when fewer than this share of the last seeding remain
-        probation: int = 5           # a new point's fit weight grows to 1 over this many frames
-        flow: object = "lk"          # "lk" (sparse pyramidal Lucas-Kanade) or a dense flow backend name/object
-        flow_kwargs: dict = field(default_factory=dict)  # keyword arguments of a dense flow backend
-        lk_window: int = 11          # Lucas-Kanade window (px)
-        lk_levels: int = 3           # Lucas-Kanade pyramid levels above the frame
-        fb_px: float = 1.0           # forward-backward round-trip error (px) above which a point is dropped (0: no check)
-        threshold: float = 3.0       # reprojection error (px) of a fit inlier
-        fit: FitParams = field(default_factory=lambda: FitParams(iterations=3, final_cost=False))  # the points-only fit from the previous pose (only its pose is used)
-        edge_iterations: int = 1     # Gauss-Newton steps on the points and the silhouette edges that follow it
-        crop_size: int = 160         # virtual crop (px) of the dense flow backends
-        margin: float = 1.15         # padding of that crop around the bounding sphere
-        register_every: int = 15     # a registration step every N tracked frames as a correction (0: never)
-        register_size: int = 160     # crop (px) of the tracker's registration steps
-        trust_score: float = 0.6     # registration q needed to replace the tracked pose
-        consistency_px: float = 8.0  # ... and the tracked points' median reprojection (px) at its pose
-        edges: bool = True           # silhouette-to-edge cue in the fit and as the per-frame check (score)
-        edge_params: EdgeParams = field(default_factory=lambda: EdgeParams(
-            contour="views", search=6, min_contrast=12.0, normalize=False))  # that cue: no renders, grey frames
-        edge_every: int = 1          # the edge cue joins the fit (and re-scores) every N tracked frames
-        reanchor_every: int = 3      # lift the tracked pixels onto the model again every N edge steps ...
-        reanchor: bool = True        # ... when the edges agree with the pose there
-        edge_weight: float = 3.0     # weight of the edge cue against the points in the joint fit
-        min_score: float = 0.4       # score (edge cue: share of the contour on image edges) for ok
-        region: bool = True          # the region cue (colour statistics along the contour's normals) in the fit
-        region_params: RegionParams = field(default_factory=lambda: RegionParams(view_distance=10.0, reuse_crop=True))  # its settings (views from 10 radii as the edge cue's; one crop per frame)
-        region_scales: tuple = (4, 2, 1)  # its segment lengths (crop px), coarse to fine, one joint step each
-        region_weight: float = 1.0   # weight of the region cue against the points
-        region_boost: float = 5.0    # ... times up to this when the points' texture is weak (1: off; tracking/step.py _region_boost)
-        point_texture: float = 2e-3  # corner strength (cv2.cornerMinEigenVal over lk_window) at which a point counts as textured
-        region_rate: float = 0.2     # learning rate of its colour statistics on each ok frame (ICG's)
-        predict: float = 1.0         # constant-velocity motion prediction: share of the last frame's motion (0: off)
-        extra_iterations: int = 2    # at most this many extra fine joint steps, while a step still moves ...
-        extra_step_deg: float = 0.3  # ... more than this rotation (deg) or this share of the diameter:
-        extra_step: float = 0.003    # ... the residual still pulls
+        points: PointParams = field(default_factory=PointParams)  # the tracked points (seeding, moves, acceptance)
+        joint: JointParams = field(default_factory=JointParams)  # the joint fit over the points, edges and region cue
+        motion: PredictParams = field(default_factory=PredictParams)  # the motion prediction the fit starts from
         loss: LossParams = field(default_factory=LossParams)  # the loss detector (score, ok, loss) with the region cue
-        reacquire_scales: tuple = (6, 4, 2, 1)  # region-cue fit (2 steps per scale) that re-acquires from the last poses ...
-        reacquire_min_region: float = 0.05  # ... where the region separation at its start reaches this
-        mode: str = "f2f"            # "f2f" (point tracking) or "refine" (full refinement every frame)
-        refiner: RegistrationRefiner.Params = field(default_factory=_default_refiner)  # registration settings (a joint Refiner.Params lends its matcher, crop, PnP)
-        init_iterations: int = 5     # registration iterations of init's own refinement
-        registration_iterations: int = 2  # refinement iterations per frame in mode "refine"
-        budget_ms: float = 30.0      # time budget of an update while lost (re-acquisition is spread over frames)
-        hypotheses_deg: float = 20.0  # re-acquisition also tries the last pose rotated by this about each axis
-        search: SearchParams = field(default_factory=SearchParams)  # whole-image search for a lost object (with the region cue)
+        recovery: RecoveryParams = field(default_factory=RecoveryParams)  # registration corrections and re-acquisition
+        refiner: RegisterParams | None = None  # registration settings (None: GoTrack's, no rotated hypotheses; a JointRefiner.Params lends its matcher, crop, PnP)
         seed: int = 0                # random seed (RANSAC)
+
+        def __post_init__(self):
+            if self.refiner is None:
+                self.refiner = _default_refiner()
+            check_params(self, kinds={"refiner": RegisterParams}, where="TrackerGoTrack.Params")
+
+    accept_flat(Params, {"points": PointParams, "joint": JointParams, "motion": PredictParams,
+                         "recovery": RecoveryParams}, "TrackerGoTrack.Params")
 
     def __init__(self, model: ObjectModel, camera: Camera, params: "TrackerGoTrack.Params | None" = None,
                  refiner: RegistrationRefiner | None = None, estimator=None):
         self.params = p = params or TrackerGoTrack.Params()
-        if p.mode not in ("f2f", "refine"):
-            raise InvalidInputError(f"mode: expected 'f2f' or 'refine', got {p.mode!r}")
-        if not 0.0 < p.tau_i <= 1.0:
-            raise InvalidInputError(f"tau_i: expected a ratio in (0, 1], got {p.tau_i}")
-        if p.n_points < p.min_points or p.min_points < 6:
-            raise InvalidInputError(f"n_points/min_points: need n_points >= min_points >= 6, got "
-                                    f"{p.n_points}/{p.min_points}")
-        if p.budget_ms <= 0:
-            raise InvalidInputError(f"budget_ms: expected a positive time budget, got {p.budget_ms}")
         rp = p.refiner if isinstance(p.refiner, RegistrationRefiner.Params) else replace(
             _default_refiner(), **p.refiner.registration_settings())  # the method stays GoTrack's registration
         self.refiner = refiner or RegistrationRefiner(model, camera, rp)
         self.model, self.camera = self.refiner.model, self.refiner.camera
         rr = self.refiner.renderer
         self.caster = rr if isinstance(rr, RaycastRenderer) else RaycastRenderer(self.model)
-        self.flow = None if p.flow == "lk" else create_flow(p.flow, **p.flow_kwargs)
-        self.edges = EdgeModality(self.model, self.camera, p.edge_params) if p.edges else None
+        self.flow = None if p.points.flow == "lk" else create_flow(p.points.flow, **p.points.flow_kwargs)
+        self.edges = EdgeModality(self.model, self.camera, p.joint.edge_params) if p.joint.edges else None
         if self.edges is not None:
-            self.edges.weight = p.edge_weight
-        self.region = RegionModality(self.model, self.camera, p.region_params) if p.region else None
+            self.edges.weight = p.joint.edge_weight
+        self.region = RegionModality(self.model, self.camera, p.joint.region_params) if p.joint.region else None
         if self.region is not None:
-            self.region.weight = p.region_weight
+            self.region.weight = p.joint.region_weight
         self.loss = LossDetector(p.loss)
-        self.search = GlobalSearch(p.search)
+        self.search = GlobalSearch(p.recovery.search)
         self.health = Health()  # what the fit saw at the last tracked pose
         self.rng = np.random.default_rng(p.seed)
         # what init(frame, box) hands the box to: an object with estimate(image, box) -> result with
@@ -284,17 +244,17 @@ class TrackerGoTrack(FrameStep, Recovery):
             self.score = self.loss.score(self.health)
             self.ok = self.score >= self.params.loss.threshold
         elif self.edges is not None:
-            roi = object_roi(self.model, self.pose, self.camera, 2 * self.params.edge_params.search)
+            roi = object_roi(self.model, self.pose, self.camera, 2 * self.params.joint.edge_params.search)
             if roi is not None:
                 self.score = self.edges.score(Frame(frame.grey, self.camera, roi=roi), self.pose)
-            self.ok = self.score >= self.params.min_score
+            self.ok = self.score >= self.params.joint.min_score
         return bool(registered or self.ok)
 
     def _init_registration(self, frame: Frame, T):
         """Up to ``init_iterations`` registration steps from ``T`` (GoTrack's render -> match -> PnP,
         the tracker's :class:`~gotrack_cv.pose.register.RegistrationRefiner`): (best trusted pose or None, its q)."""
         best, best_q, cur = None, 0.0, T
-        for _ in range(self.params.init_iterations):
+        for _ in range(self.params.recovery.init_iterations):
             try:
                 reg = self.refiner.register(frame.bgr, cur)
             except InvalidInputError:  # the estimate went behind the camera
@@ -325,8 +285,6 @@ class TrackerGoTrack(FrameStep, Recovery):
         self._registered_now = False
         if not self._tracking:
             self._reacquire(frame, t0)
-        elif self.params.mode == "refine":
-            self._refine_step(frame)
         else:
             self._track_step(frame, occluders, moves)
         self.last_event = ("lost" if not self._tracking else "reacquired" if not was_tracking
@@ -354,7 +312,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         self._grey = frame.grey
         self._since_reg = self._frames_tracked = 0
         self._edge_steps = -1  # the first edge step may re-anchor
-        self._reg_interval = self.params.register_every
+        self._reg_interval = self.params.recovery.register_every
         self._queue = []
         self._velocity = None  # last frame's motion (4x4, camera frame), for the prediction
         self._mono = frame.image.ndim == 2  # grey frames: the colour statistics are grey ones
@@ -369,7 +327,7 @@ class TrackerGoTrack(FrameStep, Recovery):
     def _seed(self, frame: Frame, pose, tracks: PointTracks, occluders) -> PointTracks:
         t0 = time.perf_counter()
         new = seed_tracks(self.caster.scene, self.model, pose, self.camera, frame.grey,
-                          self.params.n_points - len(tracks), tracks.x, occluders)
+                          self.params.points.n_points - len(tracks), tracks.x, occluders)
         self.stats.add("seed", (time.perf_counter() - t0) * 1e3)
         out = tracks.concat(new) if len(tracks) else new
         self._seeded = max(len(out), 1)  # replenish relative to what the object offers, not n_points
