@@ -72,15 +72,20 @@ def test_tracker_finds_an_object_that_moved_while_covered(carton, camera, moved)
     assert tr.init(at_a, A)
     for _ in range(3):
         assert tr.update(at_a)[0]
+    states = []
     for _ in range(6):  # the object is gone
         ok, _ = tr.update(empty)
         assert not ok
+        states.append(tr.state)
     assert tr.last_event == "lost"
+    # lost (the update that declares it, then search.after lost updates near the last poses), then searching
+    k, n = states.index("lost"), tr.params.recovery.search.after + 1
+    assert states[k:] == ["lost"] * n + ["searching"] * (len(states) - k - n), states
     back = []
     for _ in range(10):  # it is back, 150 mm away
         ok, pose = tr.update(at_b)
         back.append(ok and cm_deg_success(pose, B))
-    assert any(back[:8]) and back[-1]
+    assert any(back[:8]) and back[-1] and tr.state == "tracking"
     assert rotation_error_deg(pose, B) < 3.0 and translation_error(pose, B) < 10.0
     assert tr.stats.reacquisitions >= 1
 

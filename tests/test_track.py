@@ -301,7 +301,7 @@ def test_region_cue_leads_where_the_points_lack_texture(box, camera, sequence):
     x = tr.tracked_pixels
     sharp = g.tracking.f2f.Frame(sequence[0].bgr, camera)
     smooth = g.tracking.f2f.Frame(cv2.GaussianBlur(sequence[0].bgr, (0, 0), 4), camera)
-    assert tr._region_boost(sharp, x) < 1.5
-    assert tr._region_boost(smooth, x) == pytest.approx(tr.params.joint.region_boost)
+    assert tr.cues.region_boost(sharp, x) < 1.5
+    assert tr.cues.region_boost(smooth, x) == pytest.approx(tr.params.joint.region_boost)
     off = g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(joint=g.TrackerGoTrack.JointParams(region_boost=1.0)))
-    assert off._region_boost(smooth, x) == 1.0
+    assert off.cues.region_boost(smooth, x) == 1.0

@@ -41,7 +41,6 @@ class PointParams:
     threshold: float = 3.0       # reprojection error (px) of a fit inlier
     crop_size: int = 160         # virtual crop (px) of the dense flow backends
     margin: float = 1.15         # padding of that crop around the bounding sphere
-    point_texture: float = 2e-3  # corner strength (cv2.cornerMinEigenVal over lk_window) at which a point counts as textured
 
     def __post_init__(self):
         check_params(self, ratio=("tau_i",), at_least={"min_points": 6, "lk_window": 3, "lk_levels": 0, "fb_px": 0,
@@ -69,7 +68,8 @@ class JointParams:
     region_params: RegionParams = field(default_factory=lambda: RegionParams(view_distance=10.0, reuse_crop=True))  # its settings (views from 10 radii as the edge cue's; one crop per frame)
     region_scales: tuple = (4, 2, 1)  # its segment lengths (crop px), coarse to fine, one joint step each
     region_weight: float = 1.0   # weight of the region cue against the points
-    region_boost: float = 5.0    # ... times up to this when the points' texture is weak (1: off; tracking/step.py _region_boost)
+    region_boost: float = 5.0    # ... times up to this when the points' texture is weak (1: off; tracking/cue_fit.py region_boost)
+    point_texture: float = 2e-3  # corner strength (cv2.cornerMinEigenVal over lk_window) at which a point counts as textured
     region_rate: float = 0.2     # learning rate of its colour statistics on each ok frame (ICG's)
     extra_iterations: int = 2    # at most this many extra fine joint steps, while a step still moves ...
     extra_step_deg: float = 0.3  # ... more than this rotation (deg) or this share of the diameter:

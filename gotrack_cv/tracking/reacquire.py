@@ -13,7 +13,6 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-import cv2
 import numpy as np
 
 from ..core.errors import InvalidInputError
@@ -22,6 +21,10 @@ from ..core.pnp import PnPParams, solve_pnp
 from ..cues.points import PointModality
 from ..fit.optimize import fit
 from .f2f import Frame, PointTracks, cast, lk_moves, pinhole_pixels
+
+# the tracker's states (TrackerGoTrack.state): following the object frame to frame; lost, re-acquiring
+# near the last poses; lost for more than SearchParams.after updates, searching the whole image too
+TRACKING, LOST, SEARCHING = "tracking", "lost", "searching"
 
 
 class Recovery:
@@ -92,7 +95,7 @@ class Recovery:
             T = fit([self.region], T, self.model.center, self.model.diameter, fp).pose
         if not self.model.in_view(T, self.camera):
             return None
-        h = self._health_at(frame, T, 1.0)
+        h = self.cues.health_at(frame, T, 1.0)
         h.drop = 0.0 if self.loss.level is None else max(self.loss.level - h.region, 0.0)
         return T, self.loss.score(h), h
 
@@ -109,6 +112,8 @@ class Recovery:
         turn (one per lost update); restarts there when the loss detector calls the result ok."""
         p = self.params
         self._lost_updates += 1
+        if self._lost_updates > p.recovery.search.after:
+            self.state = SEARCHING  # the whole image is searched too (_search_image)
         T = self.last_good if self._lost_updates % 2 == 0 else self._estimate
         got = self._region_fit(frame, T)
         if got is None:
@@ -126,12 +131,10 @@ class Recovery:
         search's hypotheses (:class:`~gotrack_cv.tracking.search.GlobalSearch`) while the update
         stays within ``budget_ms``; restarts at the first the loss detector calls ok."""
         p = self.params
-        if self._lost_updates <= p.recovery.search.after:
+        if self.state != SEARCHING:
             return False
         now = time.perf_counter()
-        turn = None
-        if self._velocity is not None:  # the rotation the object had per frame, kept up while lost
-            turn = cv2.Rodrigues(cv2.Rodrigues(self._velocity[:3, :3])[0] * self._lost_updates)[0]
+        turn = self.motion.turn(self._lost_updates)  # the rotation the object had per frame, kept up while lost
         while (now - t0) * 1e3 + 1.25 * self._search_ms <= p.recovery.budget_ms:
             H = self.search.next(frame.bgr, self.region, self.last_good, self.model.center, self.model.radius,
                                  self.camera, turn)

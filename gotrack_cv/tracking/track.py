@@ -36,8 +36,10 @@ from ..core.boxes import box_from_pose
 from ..core.camera import Camera, as_bgr
 from ..core.errors import GoTrackError, InvalidInputError
 from .health import Health, LossDetector, LossParams
-from .reacquire import Recovery
+from .reacquire import LOST, TRACKING, Recovery
 from .params import JointParams, PointParams, PredictParams, RecoveryParams, accept_flat
+from .cue_fit import CueFit
+from .predict import MotionPredictor
 from .search import GlobalSearch
 from .step import FrameStep
 from .f2f import Frame, PointTracks, object_roi, seed_tracks
@@ -47,8 +49,6 @@ from ..core.model import ObjectModel
 from ..core.params import check_params
 from ..pose.register import RegisterParams, RegistrationRefiner
 from ..core.render import RaycastRenderer
-from ..cues.edges import EdgeModality
-from ..cues.region import RegionModality
 from .from_box import box_estimator, is_box, validate_box
 
 
@@ -140,12 +140,9 @@ class TrackerGoTrack(FrameStep, Recovery):
         rr = self.refiner.renderer
         self.caster = rr if isinstance(rr, RaycastRenderer) else RaycastRenderer(self.model)
         self.flow = None if p.points.flow == "lk" else create_flow(p.points.flow, **p.points.flow_kwargs)
-        self.edges = EdgeModality(self.model, self.camera, p.joint.edge_params) if p.joint.edges else None
-        if self.edges is not None:
-            self.edges.weight = p.joint.edge_weight
-        self.region = RegionModality(self.model, self.camera, p.joint.region_params) if p.joint.region else None
-        if self.region is not None:
-            self.region.weight = p.joint.region_weight
+        self.cues = CueFit(self.model, self.camera, p.joint, p.points.lk_window)
+        self.edges, self.region = self.cues.edges, self.cues.region  # (None when off)
+        self.motion = MotionPredictor(p.motion)
         self.loss = LossDetector(p.loss)
         self.search = GlobalSearch(p.recovery.search)
         self.health = Health()  # what the fit saw at the last tracked pose
@@ -154,6 +151,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         # .pose, or a factory (model, camera) -> one, called on first use (default: box_estimator)
         self.estimator = estimator
         self._initialized = False
+        self.state = LOST  # TRACKING, LOST or SEARCHING (init starts tracking)
         self.reset_stats()
         self.last_event = ""  # "f2f", "registration", "lost", "reacquired": what the last update did
 
@@ -176,7 +174,7 @@ class TrackerGoTrack(FrameStep, Recovery):
     def tracking(self) -> bool:
         """Whether the object is followed frame to frame (False before ``init`` and while lost,
         when updates re-acquire)."""
-        return self._initialized and self._tracking
+        return self._initialized and self.state == TRACKING
 
     @property
     def last_grey(self) -> np.ndarray | None:
@@ -281,18 +279,19 @@ class TrackerGoTrack(FrameStep, Recovery):
         other objects in front of which this one's points are hidden; ``moves``: this object's
         point moves already computed (by :class:`~gotrack_cv.tracking.multi.MultiTracker`)."""
         t0 = time.perf_counter()
-        was_tracking = self._tracking
+        was_tracking = self.state == TRACKING
         self._registered_now = False
-        if not self._tracking:
-            self._reacquire(frame, t0)
-        else:
+        if was_tracking:  # -> LOST when the points or the loss detector give up (_lose)
             self._track_step(frame, occluders, moves)
-        self.last_event = ("lost" if not self._tracking else "reacquired" if not was_tracking
+        else:  # LOST / SEARCHING -> TRACKING when re-acquired (_restart); LOST -> SEARCHING (_region_reacquire)
+            self._reacquire(frame, t0)
+        tracking = self.state == TRACKING
+        self.last_event = ("lost" if not tracking else "reacquired" if not was_tracking
                            else "registration" if self._registered_now else "f2f")
         ms = (time.perf_counter() - t0) * 1e3
         st = self.stats
         st.frames += 1
-        st.lost_frames += int(not self._tracking)
+        st.lost_frames += int(not tracking)
         st.total_ms += ms
         st.max_ms = max(st.max_ms, ms)
         if not was_tracking:
@@ -310,19 +309,19 @@ class TrackerGoTrack(FrameStep, Recovery):
         self.pose = self.last_good = self._estimate = pose
         self.tracks = tracks if tracks is not None else self._seed(frame, pose, PointTracks.empty(), occluders)
         self._grey = frame.grey
-        self._since_reg = self._frames_tracked = 0
-        self._edge_steps = -1  # the first edge step may re-anchor
+        self._since_reg = 0
+        self.cues.reset()
         self._reg_interval = self.params.recovery.register_every
         self._queue = []
-        self._velocity = None  # last frame's motion (4x4, camera frame), for the prediction
+        self.motion.reset()
         self._mono = frame.image.ndim == 2  # grey frames: the colour statistics are grey ones
         self._lost_updates = 0
         self.search.reset()
         if self.region is not None and learn:
             self.region.start(frame, pose)
-        self.health = self._health_at(frame, pose) if self.region is not None else Health()
+        self.health = self.cues.health_at(frame, pose) if self.region is not None else Health()
         self.loss.reset(self.health if self.region is not None else None)
-        self.ok = self._tracking = True
+        self.ok, self.state = True, TRACKING
 
     def _seed(self, frame: Frame, pose, tracks: PointTracks, occluders) -> PointTracks:
         t0 = time.perf_counter()
@@ -335,7 +334,7 @@ class TrackerGoTrack(FrameStep, Recovery):
 
     def _lose(self, score: float):
         self._estimate = self.pose
-        self.ok = self._tracking = False
+        self.ok, self.state = False, LOST
         self.score = float(score)
         self.pose = self.last_good
         self._queue = []
