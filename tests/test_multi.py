@@ -115,7 +115,7 @@ def test_objects_occlude_each_other(box, blob, camera):
         res = mt.update(frames[i])
         assert all(ok for ok, _ in res)
         cover = front.render(poses[0][i], camera, roi=True).mask
-        x = np.round(mt.trackers[1].tracks.x).astype(int)
+        x = np.round(mt.trackers[1].tracked_pixels).astype(int)
         assert len(x) >= 12 and not cover[x[:, 1], x[:, 0]].any()
         assert rotation_error_deg(res[1][1], poses[1][i]) < 3.0
 

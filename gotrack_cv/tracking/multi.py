@@ -125,9 +125,7 @@ class MultiTracker:
                 # view, its orientation stays (turns estimated from single frames are too noisy to
                 # extrapolate, those of the partly covered frames before are wrong); its points,
                 # colour statistics and loss detector wait until it comes out
-                t.pose = t.pose.copy()
-                t.pose[:3, 3] += self._drift.get(i, 0.0)
-                out[i] = (False, t.pose.copy())
+                out[i] = (False, t.coast(self._drift.get(i, 0.0)))
                 self._clear[i] = None
             else:
                 out[i] = t.step(fr, self._scenes(others), moves.get(i))
@@ -182,7 +180,7 @@ class MultiTracker:
         boxes together (the image pyramid is built once); else {} (each object runs its own)."""
         p = self.params
         group = [i for i, t in enumerate(self.trackers)
-                 if t.tracking and t.flow is None and t.last_grey is self._frame.grey
+                 if t.tracking and t.points.flow is None and t.last_grey is self._frame.grey
                  and (t.params.points.lk_window, t.params.points.lk_levels, t.params.points.fb_px) == (p.points.lk_window, p.points.lk_levels, p.points.fb_px)]
         rois = [object_roi(self.trackers[i].model, self.trackers[i].pose, self.camera, 2 * p.points.lk_window) for i in group]
         group = [i for i, r in zip(group, rois) if r is not None]

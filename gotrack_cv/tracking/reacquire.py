@@ -20,7 +20,7 @@ from ..core.geometry import rotated_about_center, rotation_error_deg
 from ..core.pnp import PnPParams, solve_pnp
 from ..cues.points import PointModality
 from ..fit.optimize import fit
-from .f2f import Frame, PointTracks, cast, lk_moves, pinhole_pixels
+from .f2f import Frame, pinhole_pixels
 
 # the tracker's states (TrackerGoTrack.state): following the object frame to frame; lost, re-acquiring
 # near the last poses; lost for more than SearchParams.after updates, searching the whole image too
@@ -53,7 +53,7 @@ class Recovery:
         self._since_reg = 0
         self._registered_now = True
         new, q, n_in = self._register(frame, self.pose)
-        tr = self.tracks
+        tr = self.points.tracks
         err = PointModality(self.camera.K, tr.X, pinhole_pixels(self.camera, tr.x)).errors(new) \
             if new is not None and len(tr) else np.zeros(0)
         if (new is None or not self._trusted(q, n_in) or not self.model.in_view(new, self.camera) or not len(err)
@@ -65,8 +65,7 @@ class Recovery:
             return
         self._reg_interval = p.recovery.register_every
         self._sees = True
-        hit, _, X, n = cast(self.caster.scene, new, self.camera, tr.x)
-        self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
+        self.points.reanchor(new)
         self.pose = new
         self.stats.corrections += 1
 
@@ -165,13 +164,12 @@ class Recovery:
     def _reacquire(self, frame: Frame, t0: float):
         """The region cue's fit from the last poses, Lucas-Kanade from the last good frame, then
         registration steps on the hypothesis queue while the update stays within ``budget_ms``."""
-        p, tr = self.params, self.tracks
+        p, tr = self.params, self.points.tracks
         if self.region is not None and (self._region_reacquire(frame) or self._search_image(frame, t0)):
             return
         need = max(p.points.min_points, int(0.3 * len(tr)))
         if len(tr) >= need:
-            roi = (0, 0, self.camera.width, self.camera.height)
-            moved, good = lk_moves(self._grey, frame.grey, tr.x, roi, p.points.lk_window, p.points.lk_levels + 1, 2 * p.points.fb_px)
+            moved, good = self.points.moves_anywhere(frame)
             if good.sum() >= need:
                 fit_ = solve_pnp(tr.X[good], pinhole_pixels(self.camera, moved[good]), self.camera.K,
                                  PnPParams(threshold=p.points.threshold), self.rng)
@@ -179,7 +177,7 @@ class Recovery:
                     keep = np.flatnonzero(good)[fit_.inliers]
                     self.stats.reacquisitions += 1
                     self._restart(frame, fit_.pose, tr.moved(keep, moved))
-                    self.tracks = self._seed(frame, self.pose, self.tracks, ())
+                    self.points.tracks = self._seed(frame, self.pose, self.points.tracks, ())
                     self._judge_restart(float(fit_.inliers.mean()))
                     return
         # a step runs only when 1.25 x its estimated time still fits (step times vary with the load)

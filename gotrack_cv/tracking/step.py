@@ -13,8 +13,7 @@ import numpy as np
 from ..core.geometry import transform_points
 from ..cues.points import PointModality
 from ..fit.optimize import fit
-from .f2f import (Frame, PointTracks, cast, dense_moves, facing_camera, lk_moves, object_roi, occluded,
-                  pinhole_pixels, union_roi)
+from .f2f import Frame, facing_camera, occluded, pinhole_pixels
 
 
 class FrameStep:
@@ -27,18 +26,11 @@ class FrameStep:
     def moves(self, frame: Frame, pred=None):
         """(moved (N, 2), good (N,)) of this object's tracked points from its last frame to ``frame``;
         ``pred``: the pose predicted there (Lucas-Kanade starts from the points' projections)."""
-        p, tr = self.params, self.tracks
-        if self.flow is None:
-            roi = object_roi(self.model, self.pose, self.camera, 2 * p.points.lk_window)
-            guess = self.expected_pixels() if pred is not None else None
-            if guess is not None:
-                roi = union_roi(roi, object_roi(self.model, pred, self.camera, 2 * p.points.lk_window))
-            return lk_moves(self._grey, frame.grey, tr.x, roi, p.points.lk_window, p.points.lk_levels, p.points.fb_px, guess)
-        return dense_moves(self.flow, self.model, self.pose, self.camera, self._grey, frame.grey, tr.x,
-                           p.points.crop_size, p.points.margin)
+        guess = self.expected_pixels() if pred is not None and self.points.flow is None else None
+        return self.points.moves(frame, self.pose, pred, guess)
 
     def _track_step(self, frame: Frame, occluders, moves):
-        p, st, tr = self.params, self.stats, self.tracks
+        p, st, tr = self.params, self.stats, self.points.tracks
         t0 = time.perf_counter()
         pred = self.predicted()
         if self.region is not None and (frame.image.ndim == 2) != self._mono:
@@ -93,28 +85,19 @@ class FrameStep:
             self.pose = pose  # the estimate re-acquisition may start from; the tracks and their
             return self._lose(self.score)  # frame stay those of the last tracked frame
         keep = np.flatnonzero(use)[inl]
-        self.tracks = tr.moved(keep, moved)
+        self.points.tracks = tr.moved(keep, moved)
         self.motion.observe(self.pose, pose)
         self.pose = pose
         if self.cues.reanchor_due(edges, edge_ok):
-            self._reanchor(pose)
-        self._grey = frame.grey
+            self.points.reanchor(pose, p.points.min_points)
+        self.points.grey = frame.grey
         st.f2f_accepted += 1
         self._since_reg += 1
         if self._reg_interval and self._since_reg >= self._reg_interval:
             self._correct(frame)
-        if len(self.tracks) < p.points.replenish * self._seeded and (self.ok or self.region is None):
-            self.tracks = self._seed(frame, self.pose, self.tracks, occluders)  # not at a pose in doubt
+        if self.points.needs_seeding() and (self.ok or self.region is None):
+            self.points.tracks = self._seed(frame, self.pose, self.points.tracks, occluders)  # not at a pose in doubt
         if self.ok:
             self.last_good = self.pose
             if self.region is not None:
                 self.region.learn(frame, self.pose, p.joint.region_rate)
-
-    def _reanchor(self, pose):
-        """Lift the tracked pixels onto the model at ``pose`` again: points seeded at a pose the edges
-        have since corrected would otherwise keep pulling back towards it."""
-        tr = self.tracks
-        hit, _, X, n = cast(self.caster.scene, pose, self.camera, tr.x)
-        if hit.sum() >= self.params.points.min_points:
-            self.tracks = PointTracks(X[hit], tr.x[hit], n[hit], tr.age[hit])
-

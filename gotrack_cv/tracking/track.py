@@ -39,11 +39,12 @@ from .health import Health, LossDetector, LossParams
 from .reacquire import LOST, TRACKING, Recovery
 from .params import JointParams, PointParams, PredictParams, RecoveryParams, accept_flat
 from .cue_fit import CueFit
+from .points import PointTracker
 from .predict import MotionPredictor
 from .search import GlobalSearch
 from .step import FrameStep
-from .f2f import Frame, PointTracks, object_roi, seed_tracks
-from ..core.flow import available_flows, create_flow
+from .f2f import Frame, PointTracks, object_roi
+from ..core.flow import available_flows
 from ..core.geometry import rotation_error_deg, transform_points
 from ..core.model import ObjectModel
 from ..core.params import check_params
@@ -139,7 +140,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         self.model, self.camera = self.refiner.model, self.refiner.camera
         rr = self.refiner.renderer
         self.caster = rr if isinstance(rr, RaycastRenderer) else RaycastRenderer(self.model)
-        self.flow = None if p.points.flow == "lk" else create_flow(p.points.flow, **p.points.flow_kwargs)
+        self.points = PointTracker(self.model, self.camera, self.caster.scene, p.points)
         self.cues = CueFit(self.model, self.camera, p.joint, p.points.lk_window)
         self.edges, self.region = self.cues.edges, self.cues.region  # (None when off)
         self.motion = MotionPredictor(p.motion)
@@ -179,21 +180,29 @@ class TrackerGoTrack(FrameStep, Recovery):
     @property
     def last_grey(self) -> np.ndarray | None:
         """The grey frame the tracked points were last seen in (None before ``init``)."""
-        return self._grey if self._initialized else None
+        return self.points.grey if self._initialized else None
 
     @property
     def tracked_pixels(self) -> np.ndarray:
         """(N, 2) pixels of the tracked points in :attr:`last_grey`."""
-        return self.tracks.x if self._initialized else np.zeros((0, 2), np.float32)
+        return self.points.tracks.x if self._initialized else np.zeros((0, 2), np.float32)
 
     def expected_pixels(self) -> np.ndarray | None:
         """(N, 2) where the tracked points are expected in the next frame (the motion prediction),
         or None when there is no prediction (the points' last pixels are the best guess)."""
         pred = self.predicted() if self.tracking else self.pose
-        if pred is self.pose or not len(self.tracks):
+        if pred is self.pose or not len(self.points.tracks):
             return None
-        P = transform_points(pred, self.tracks.X)
+        P = transform_points(pred, self.points.tracks.X)
         return self.camera.project(P) if (P[:, 2] > 0).all() else None
+
+    def coast(self, shift) -> np.ndarray:
+        """Move :attr:`pose` by ``shift`` (3,) (camera frame, model units) without fitting, for an
+        object hidden too much to fit (:class:`~gotrack_cv.tracking.multi.MultiTracker`); its points,
+        colour statistics and loss detector wait.  Returns a copy of the new pose."""
+        self.pose = self.pose.copy()
+        self.pose[:3, 3] += shift
+        return self.pose.copy()
 
     def occluder(self) -> tuple:
         """(ray-casting scene, pose) of this object, for the occlusion tests of other objects."""
@@ -307,8 +316,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         """Track from ``pose`` in ``frame``: ``tracks`` (or freshly seeded ones, none behind
         ``occluders``) at its pixels; the region cue learns its colour statistics there when ``learn``."""
         self.pose = self.last_good = self._estimate = pose
-        self.tracks = tracks if tracks is not None else self._seed(frame, pose, PointTracks.empty(), occluders)
-        self._grey = frame.grey
+        self.points.restart(frame, tracks if tracks is not None else self._seed(frame, pose, PointTracks.empty(), occluders))
         self._since_reg = 0
         self.cues.reset()
         self._reg_interval = self.params.recovery.register_every
@@ -325,11 +333,8 @@ class TrackerGoTrack(FrameStep, Recovery):
 
     def _seed(self, frame: Frame, pose, tracks: PointTracks, occluders) -> PointTracks:
         t0 = time.perf_counter()
-        new = seed_tracks(self.caster.scene, self.model, pose, self.camera, frame.grey,
-                          self.params.points.n_points - len(tracks), tracks.x, occluders)
+        out = self.points.seed(frame, pose, tracks, occluders)
         self.stats.add("seed", (time.perf_counter() - t0) * 1e3)
-        out = tracks.concat(new) if len(tracks) else new
-        self._seeded = max(len(out), 1)  # replenish relative to what the object offers, not n_points
         return out
 
     def _lose(self, score: float):
