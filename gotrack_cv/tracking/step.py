@@ -1,8 +1,7 @@
-"""The tracked frame of :class:`~gotrack_cv.tracking.track.TrackerGoTrack` (docs/METHOD.md, section
-Tracking): the motion prediction, the tracked points' moves, one robust fit of the points, the
-silhouette edges and the region cue (coarse to fine, extra fine steps while the residual still
-pulls), and what the fit saw there (:class:`~gotrack_cv.tracking.health.Health`) for the loss
-detector.
+"""The tracked frame of :class:`~gotrack_cv.tracking.track.TrackerGoTrack` (its ``tracking`` state;
+docs/METHOD.md, section Tracking): the motion prediction, the tracked points' moves, their fit and
+the joint fit over the cues, the loss detector's verdict on what the fit saw, the point tracks'
+upkeep and the registration correction when due.
 """
 from __future__ import annotations
 

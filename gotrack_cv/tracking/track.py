@@ -2,28 +2,33 @@
 registration as an occasional correction and a bounded re-acquisition (docs/METHOD.md, section
 Tracking).
 
-Per frame:
-1. the tracked points (model points seeded from the model at the user's pose: frame corners inside
-   the silhouette, lifted to 3D with the model's depth; :mod:`gotrack_cv.tracking.f2f`) move to the new frame
-   by sparse pyramidal Lucas-Kanade with a forward-backward check (``flow="lk"``, default) or by a
-   dense flow backend on a virtual crop;
-2. the pose is fitted from the motion prediction (constant velocity): to the points first, then
-   by one robust fit of the points, the silhouette edges and the region cue, coarse to fine
-   (:mod:`gotrack_cv.tracking.step`); with the region cue the fit goes on when too few points
-   survive (noise, no texture);
-3. the loss detector (:mod:`gotrack_cv.tracking.health`) turns what the fit saw (region
-   separation, edge agreement, point survival) into ``score`` and ``ok``; ``lose_after`` frames not
-   ok in a row: lost (without the region cue: fewer than ``min_points`` / ``tau_i`` inliers); the
-   inliers move on, new points are seeded at ok poses when fewer than ``replenish`` remain;
-4. every ``register_every`` frames one model-to-frame registration step runs; it replaces the
-   pose only when trustworthy (q >= ``trust_score``) and consistent with the tracked points
-   (median reprojection <= ``consistency_px``).  A failed registration never declares loss.
-Tracking failure is a state: ``update`` returns ``(False, last_good_pose)``; each lost update tries
-Lucas-Kanade from the last good frame, then registration steps on rotated hypotheses while the
-update stays within ``budget_ms``, so a lost tracker never stalls the caller's loop.
+Its components, each with its settings in ``TrackerGoTrack.Params`` (:mod:`gotrack_cv.tracking.params`):
+1. the point tracks (``points``, :class:`~gotrack_cv.tracking.points.PointTracker`): model points
+   seeded from the model at the user's pose (frame corners inside the silhouette, lifted to 3D with
+   the model's depth) move to the new frame by sparse pyramidal Lucas-Kanade with a
+   forward-backward check (``flow="lk"``, default) or by a dense flow backend on a virtual crop;
+2. the motion predictor (``motion``, :class:`~gotrack_cv.tracking.predict.MotionPredictor`):
+   constant velocity, where each frame's fit starts;
+3. the joint fit over the cues (``joint``, :class:`~gotrack_cv.tracking.cue_fit.CueFit`): to the
+   points first, then one robust fit of the points, the silhouette edges and the region cue, coarse
+   to fine; with the region cue the fit goes on when too few points survive (noise, no texture);
+4. the loss detector (``loss``, :class:`~gotrack_cv.tracking.health.LossDetector`) turns what the
+   fit saw (region separation, edge agreement, point survival) into ``score`` and ``ok``;
+   ``lose_after`` frames not ok in a row: lost (without the region cue: fewer than ``min_points`` /
+   ``tau_i`` inliers); the inliers move on, new points are seeded at ok poses when fewer than
+   ``replenish`` remain;
+5. the recovery (``recovery``, :mod:`gotrack_cv.tracking.reacquire`): every ``register_every``
+   frames one model-to-frame registration step replaces the pose only when trustworthy (q >=
+   ``trust_score``) and consistent with the tracked points (median reprojection <=
+   ``consistency_px``; a failed registration never declares loss); while lost, re-acquisition.
 
-This module holds the tracker's settings, state and public API; one tracked frame's fit lives in
-:mod:`gotrack_cv.tracking.step`, registration and re-acquisition in :mod:`gotrack_cv.tracking.reacquire`.
+``update`` is a state machine (:attr:`TrackerGoTrack.state`): ``tracking`` (one tracked frame,
+:mod:`gotrack_cv.tracking.step`) until the points or the loss detector give up; ``lost``: each update
+fits the region cue from the last poses, tries Lucas-Kanade from the last good frame, then
+registration steps on rotated hypotheses while it stays within ``budget_ms``; ``searching`` (lost
+for more than ``search.after`` updates): the whole image is searched too
+(:mod:`gotrack_cv.tracking.search`).  Tracking failure is a state, not an exception: ``update``
+returns ``(False, last_good_pose)``, and a lost tracker never stalls the caller's loop.
 """
 from __future__ import annotations
 
@@ -106,7 +111,9 @@ class TrackerGoTrack(FrameStep, Recovery):
 
     >>> tracker = TrackerGoTrack.create(model, camera)
     >>> tracker.init(frame, pose)          # 4x4 model->camera; tracking starts from this pose
-    >>> ok, pose = tracker.update(frame)   # every frame; tracker.score, tracker.stats
+    >>> ok, pose = tracker.update(frame)   # every frame; tracker.score, tracker.stats, tracker.state
+
+    Components (settings: TrackerGoTrack.Params.<group>): points, motion, cues (the joint fit), loss, recovery.
     """
 
     PointParams, JointParams, PredictParams, RecoveryParams = PointParams, JointParams, PredictParams, RecoveryParams
