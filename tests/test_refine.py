@@ -165,6 +165,16 @@ def test_out_of_view_is_a_state_not_an_exception(refiner, scenes):
     assert not res.ok and res.score == 0.0 and "out of view" in res.reason
 
 
+def test_a_pose_in_metres_is_not_ok_and_never_nan(refiner, scenes):
+    # the mesh in mm, the pose's translation in metres: the object sits a fraction of a mm from the
+    # camera, where no score can be measured; that must not pass as an improvement
+    s = scenes[0]
+    P = s.pose.copy()
+    P[:3, 3] /= 1000.0
+    res = refiner.refine(s.bgr, P)
+    assert not res.ok and np.isfinite(res.score) and np.array_equal(res.pose, P)
+
+
 def test_blank_image_is_not_ok(refiner, scenes):
     s = scenes[0]
     res = refiner.refine(np.zeros_like(s.bgr), s.pose)

@@ -34,6 +34,12 @@ class RefineResult(Refinement):
     terms: ScoreTerms | None = None
 
 
+def _finite(score: float) -> float:
+    """A score that cannot be measured (NaN: e.g. an object a fraction of a mm from the camera,
+    a pose in metres with a mesh in mm) counts as 0, so it can never look like an improvement."""
+    return float(score) if np.isfinite(score) else 0.0
+
+
 class JointRefiner(RefinerBase):
     """Refines a coarse pose of one object in one image: the joint region + edge fit
     (:mod:`gotrack_cv.fit.joint`, no appearance match, so it survives the render-to-photo gap),
@@ -97,7 +103,7 @@ class JointRefiner(RefinerBase):
         with tm.stage("score"):
             self.joint.start(img, T)
             out.terms = self.joint.score_terms(T)
-            out.score = out.score_start = self.joint.score(T, out.terms)
+            out.score = out.score_start = _finite(self.joint.score(T, out.terms))
         with tm.stage("fit"):
             pose = self.joint.run(T, iterations=iterations)
         out.iterations = len(jp.scales) * (iterations or jp.iterations_per_scale)
@@ -119,7 +125,7 @@ class JointRefiner(RefinerBase):
             for i, P in enumerate(candidates):
                 if np.isfinite(P).all() and self._in_view(P):
                     terms = self.joint.score_terms(P)
-                    scored.append((self.joint.score(P, terms), i, P, terms))
+                    scored.append((_finite(self.joint.score(P, terms)), i, P, terms))
         score, _, best, terms = max(scored, key=lambda x: (x[0], -x[1]), default=(0.0, 0, None, None))
         refit = [x for x in scored if x[1] == len(candidates) - 1 and trusted]
         if refit and refit[0][0] >= score - jp.refit_tolerance:   # the score saturates within a px or two:
