@@ -165,14 +165,14 @@ def table(groups, key_header, methods=None):
             rows.append([*key, name, fmt(s["success"]), s["resets"], fmt(s["success_nr"]),
                          fmt(s.get("recovered")) if "recovered" in s else "-",
                          fmt(s.get("rec_frames"), ".0f") if "recovered" in s else "-",
-                         f"{s['false_reacq']} / {s['wrong_reacq']} / {s['reacq']} / {s['lost']}" if ours else "-",
+                         f"{s['false_reacq']} / {s['wrong_reacq']} / {s['reacq']}; {s['lost']}" if ours else "-",
                          fmt(s["ok_agree"]) if ours else "-", fmt(s["auroc"], ".3f") if ours else "-",
                          fmt(s["ms"], ".2f"), fmt(s["ms"] / rapid, ".2f") if name != STATIC else "-",
                          f"{fmt(s['lost_ms'], '.1f')} / {fmt(s['lost_max'], '.1f')}" if ours else "-"])
     return markdown_table([*key_header, "method", "success w/ reset %", "resets", "success w/o reset %",
                            f"recovered in {RECOVER_IN} %", "median frames to recover",
-                           "re-acq. false / wrong / all / lost updates", "ok=success %", "score AUROC", "ms mean",
-                           "x cv2.rapid", "lost update ms mean / max"], rows)
+                           "re-acq. false / wrong / all; lost updates", "ok=success %", "AUROC", "ms",
+                           "x cv2.rapid", "lost ms mean / max"], rows)
 
 
 def main():
@@ -221,13 +221,11 @@ def main():
         f"- Command: `{prov['command']}`",
         f"- Machine: {prov['machine']}; date {prov['date']}; commit `{prov['commit']}`; wall {wall / 60:.1f} min. "
         "Compare times only as ratios within this run.",
-        f"- Data: `gotrack_cv.data.events.event_sequence`, RBOT camera 640x512 and motion, {args.frames} frames, "
-        "event from frame 30 (8 frames in, 20 held, 8 out), JPEG q95. Scored on frames with >= 10 % of the object "
-        "seen. Recovery (blackout, leave; no-reset pass): from the first frame with half the object seen again "
-        f"to the first successful and ok frame; 'recovered in {RECOVER_IN}' counts those within {RECOVER_IN} "
-        "frames. Re-acquisitions: false = reported at a failing pose, wrong = no successful frame among the "
-        f"first {SETTLE} from there, of all re-acquisitions and the lost updates (no-reset pass). "
-        "ok=success and AUROC: ours' updates of both passes, scored frames.",
+        f"- Data: `gotrack_cv.data.events.event_sequence`, RBOT camera and motion, {args.frames} frames, the event "
+        "from frame 30 (8 in, 20 held, 8 out), JPEG q95; dev and held-out splits of objects and variants (module "
+        "docstring). Scored where >= 10 % of the object is seen. Recovered: successful and ok within "
+        f"{RECOVER_IN} frames of half the object being seen again (no-reset pass). Re-acquisitions: false = at a "
+        f"failing pose, wrong = no success in the next {SETTLE} frames; per lost update. ok=success, AUROC: both passes.",
         "", "By split:", "", table(group(lambda s, o, e, r: (s,)), ["split"]),
         "", "Ours by split and event (both renderers):", "",
         table(group(lambda s, o, e, r: (s, e)), ["split", "event"], methods=(OURS,)),
