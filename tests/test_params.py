@@ -16,8 +16,6 @@ from gotrack_cv.fit.optimize import FitParams
 from gotrack_cv.pose.estimate import RefinementParams, RetrievalParams
 
 MAX_FIELDS = 20
-# still over the limit, each waiting for its owner's split (strike a name once it fits)
-PENDING = {"RegionParams"}
 
 
 def _all_params():
@@ -42,7 +40,7 @@ def test_every_public_params_has_at_most_20_fields():
     assert {"PoseEstimator.Params", "RetrievalParams", "RefinementParams", "PnPParams", "JointRefiner.Params",
             "TrackerGoTrack.Params", "PointParams", "JointParams", "RecoveryParams"} <= set(PARAMS)
     over = {n: len(dataclasses.fields(c)) for n, c in PARAMS.items() if len(dataclasses.fields(c)) > MAX_FIELDS}
-    assert {n: k for n, k in over.items() if n not in PENDING} == {}, "Params over 20 fields: group them by component"
+    assert {n: k for n, k in over.items()} == {}, "Params over 20 fields: group them by component"
 
 
 @pytest.mark.parametrize("name", sorted(n for n, c in PARAMS.items() if c.__module__.startswith(

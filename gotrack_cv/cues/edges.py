@@ -59,7 +59,6 @@ class EdgeParams:
     score_px: float = 2.0         # score: a contour sample is explained by an edge within this distance (px)
     min_interior: int = 30        # interior_score: fewer texture-edge pixels than this -> no interior score
     normalize: bool = True        # weights sum to 100 whatever the sample count (else 1 per sample)
-    weight: float = 1.0           # weight of the cue in the joint fit
 
 
 def _finite(a: np.ndarray) -> np.ndarray:
@@ -83,7 +82,6 @@ class EdgeModality(Modality):
         self.params = p = params or EdgeParams()
         if p.contour not in ("render", "views"):
             raise InvalidInputError(f"contour: expected 'render' or 'views', got {p.contour!r}")
-        self.weight = p.weight
         self.views = sparse_views(model, p.viewpoints, p.n_points, p.view_distance) if p.contour == "views" else None
         self.renderer = (renderer or RaycastRenderer(model)) if p.contour == "render" else None
         self.normals = np.zeros((0, 2))    # "render": outward 2D normals at the prepared pose

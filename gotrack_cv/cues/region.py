@@ -60,7 +60,6 @@ class RegionParams:
     step_trans: float = 2e4             # ... and translation (1 / diameter^2); ICG's regularisation
     score_px: int = 6                   # crop px on each side of the contour that score() compares
     reuse_crop: bool = False            # one crop per Frame, made at the first pose asked (a tracker: the poses of one frame's fit lie px apart)
-    weight: float = 1.0                 # weight of this cue in a joint fit
 
 
 @dataclass
@@ -106,7 +105,6 @@ class RegionModality(Modality):
                                     f"candidate sits on the contour), got {p.distribution_length}, {p.function_length}")
         if p.viewpoints < 20:
             raise InvalidInputError(f"viewpoints: expected >= 20, got {p.viewpoints}")
-        self.weight = p.weight
         self.views = sparse_views(model, p.viewpoints, p.n_lines, p.view_distance)
         self.hist_f = self.hist_b = None
         self.lines: _Lines | None = None
