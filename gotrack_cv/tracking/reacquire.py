@@ -103,7 +103,8 @@ class Recovery:
         level = self.loss.level
         self.stats.reacquisitions += 1
         self._restart(frame, T, learn=False)
-        self.loss.level = level if level is not None else self.loss.level
+        if level is not None:  # the restart's own level would forget the separation seen while tracking
+            self.loss.level = level
         self.score, self.health = score, h
 
     def _region_reacquire(self, frame: Frame) -> bool:
@@ -134,9 +135,10 @@ class Recovery:
             return False
         now = time.perf_counter()
         turn = self.motion.turn(self._lost_updates)  # the rotation the object had per frame, kept up while lost
+        found = self.search.locate(frame.bgr, self.region, self.last_good, self.model.center, self.model.radius,
+                                   self.camera)  # where it can be in this frame: once per update
         while (now - t0) * 1e3 + 1.25 * self._search_ms <= p.recovery.budget_ms:
-            H = self.search.next(frame.bgr, self.region, self.last_good, self.model.center, self.model.radius,
-                                 self.camera, turn)
+            H = self.search.next(found, self.last_good, self.model.center, self.camera, turn)
             if H is None:
                 return False
             own = Frame(frame.image, self.camera)  # the region cue's crop is made at this hypothesis
@@ -155,7 +157,8 @@ class Recovery:
         """The pose to restart at from a whole-image hypothesis the region cue fitted to ``T`` and
         its loss detector called ok, or None when it is not the object: where the registration has
         seen this object in this video (its last try at init or as a correction was trusted), one
-        registration step at ``T`` must be trusted (its pose is the restart); elsewhere (a grey model of a textured object) ``T`` stands."""
+        registration step at ``T`` must be trusted (its pose is the restart); elsewhere (a grey
+        model of a textured object) ``T`` stands."""
         if not self._sees:
             return T
         new, q, n_in = self._register(frame, T)

@@ -49,15 +49,18 @@ class GlobalSearch:
     def reset(self) -> None:
         """Forget the hypotheses in turn (the object was found, or tracking restarted)."""
         self._turn = 0
+        self._lut = None  # (hist_f, hist_b, foreground probability per colour bin) of foreground()
 
     def foreground(self, bgr: np.ndarray, region: RegionModality, scale: float) -> np.ndarray:
         """Foreground probability of every pixel of ``bgr`` reduced by ``scale``, from the region
         cue's learned histograms; a colour the object never showed reads ~0 (a uniform background
-        prior instead of the learned background's absence)."""
+        prior instead of the learned background's absence).  The per-bin table is made once per
+        pair of histograms (they do not change while the object is lost)."""
         small = cv2.resize(bgr, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         hf, hb = region.hist_f, region.hist_b
-        lut = (hf / (hf + hb + 1.0 / len(hf))).astype(np.float32)
-        return lut[RegionModality._bins(small)]
+        if self._lut is None or self._lut[0] is not hf or self._lut[1] is not hb:
+            self._lut = hf, hb, (hf / (hf + hb + 1.0 / len(hf))).astype(np.float32)
+        return self._lut[2][RegionModality._bins(small)]
 
     def candidates(self, bgr: np.ndarray, region: RegionModality, radius_px: float) -> list[tuple[float, float, float]]:
         """Up to ``candidates`` (x, y, mean foreground) in full-image pixels: peaks of the foreground
@@ -91,29 +94,31 @@ class GlobalSearch:
         ``hypotheses_deg`` about each camera axis."""
         c = last_good[:3, :3] @ center + last_good[:3, 3]
         ray = np.linalg.solve(camera.K, np.array([at[0], at[1], 1.0]))
+        C = ray * (c[2] / ray[2])  # the centre's new place
         T = last_good.copy()
-        T[:3, 3] += ray * (c[2] / ray[2]) - c
+        T[:3, 3] += C - c
         out = [T]
         if turn is not None:
             P = T.copy()
             P[:3, :3] = turn @ T[:3, :3]
-            P[:3, 3] = turn @ (T[:3, 3] - ray * (c[2] / ray[2])) + ray * (c[2] / ray[2])
+            P[:3, 3] = turn @ (T[:3, 3] - C) + C
             out.insert(0, P)
         return out + rotated_about_center(out[0], center, self.params.hypotheses_deg)
 
-    def next(self, bgr, region: RegionModality, last_good, center, radius: float, camera: Camera,
-             turn: np.ndarray | None = None):
-        """The next pose hypothesis for this frame (:meth:`hypotheses` at the next candidate), or
-        None when the frame shows no candidate."""
-        c = last_good[:3, :3] @ center + last_good[:3, 3]
-        if c[2] <= 0:
-            return None
-        found = self.candidates(bgr, region, radius * camera.K[0, 0] / c[2])
+    def locate(self, bgr, region: RegionModality, last_good, center, radius: float, camera: Camera) -> list:
+        """:meth:`candidates` for an object of bounding ``radius`` (model units) at the distance of
+        ``last_good`` (none when that lies behind the camera): once per frame, for :meth:`next`."""
+        z = (last_good[:3, :3] @ center + last_good[:3, 3])[2]
+        return self.candidates(bgr, region, radius * camera.K[0, 0] / z) if z > 0 else []
+
+    def next(self, found: list, last_good, center, camera: Camera, turn: np.ndarray | None = None):
+        """The next pose hypothesis at the candidates ``found`` in this frame (:meth:`locate`):
+        :meth:`hypotheses` of the strongest candidate first, then of the next one, ...; None when
+        there is no candidate."""
         if not found:
             return None
         per = (2 if turn is not None else 1) + (6 if self.params.hypotheses_deg > 0 else 0)
         k = self._turn % (len(found) * per)
         self._turn += 1
-        # the hypotheses of the strongest candidate first, then of the next one, ...
         x, y, _ = found[k // per]
         return self.hypotheses(last_good, center, camera, (x, y), turn)[k % per]
