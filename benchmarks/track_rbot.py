@@ -66,21 +66,34 @@ def load_sequence(model, camera, name, variant, n, seed, speed, cache):
     """(frames [N] BGR uint8 after a JPEG round trip, poses (N, 4, 4)); cached as JPEG files."""
     path = cache and Path(cache) / f"{name.replace(' ', '_')}_{variant}_x{speed:g}_{seed}_{n}"
     if path and (path / "poses.npy").exists():
-        return [cv2.imread(str(path / f"{i:04d}.jpg")) for i in range(n)], np.load(path / "poses.npy")
-    params = motion.MotionParams(speed=speed)
-    gen = motion.rbot_sequence(model, camera, n, seed, variant, params)
-    frames, poses = [], []
-    for f in tqdm(gen, total=n, leave=False, desc=f"render {name} {variant} x{speed:g}"):
+        return read_stream(path, n)
+    gen = motion.rbot_sequence(model, camera, n, seed, variant, motion.MotionParams(speed=speed))
+    frames, poses, _ = jpeg_stream(gen, n, path, f"render {name} {variant} x{speed:g}")
+    return frames, poses
+
+
+def jpeg_stream(gen, n, path, desc):
+    """The frames of ``gen`` (:class:`gotrack_cv.data.synthetic.Frame`) through JPEG (quality 95),
+    as a camera stream would: (BGR frames [N], their poses (N, 4, 4), their ``meta`` dicts); also
+    written to the folder ``path`` (JPEG files and poses.npy, :func:`read_stream`) when given."""
+    frames, poses, metas = [], [], []
+    for f in tqdm(gen, total=n, leave=False, desc=desc):
         buf = cv2.imencode(".jpg", f.bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])[1]
         frames.append(cv2.imdecode(buf, cv2.IMREAD_COLOR))
         poses.append(f.pose)
+        metas.append(f.meta)
         if path:
             path.mkdir(parents=True, exist_ok=True)
             (path / f"{f.index:04d}.jpg").write_bytes(buf.tobytes())
     poses = np.stack(poses)
     if path:
         np.save(path / "poses.npy", poses)
-    return frames, poses
+    return frames, poses, metas
+
+
+def read_stream(path, n):
+    """(frames, poses) that :func:`jpeg_stream` wrote to ``path``."""
+    return [cv2.imread(str(path / f"{i:04d}.jpg")) for i in range(n)], np.load(path / "poses.npy")
 
 
 def make_methods(model, camera, ours_params=None):

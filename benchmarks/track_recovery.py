@@ -25,16 +25,13 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import open3d as o3d
-from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, provenance, write_section  # noqa: E402
 from refine_real import auroc, untextured  # noqa: E402
-from track_rbot import OURS, RAPID, STATIC, fmt, make_methods  # noqa: E402
+from track_rbot import OURS, RAPID, STATIC, fmt, jpeg_stream, make_methods, read_stream  # noqa: E402
 from real_data import lmo_models  # noqa: E402
 from gotrack_cv.app.eval import rbot_step  # noqa: E402
 from gotrack_cv.data import events, synthetic  # noqa: E402
@@ -66,20 +63,12 @@ def load_sequence(model, camera, name, event, renderer, n, seed, cache):
     """(frames [N] BGR after a JPEG round trip, poses (N, 4, 4), shown (N,)), cached as JPEG files."""
     path = Path(cache) / f"{name.replace(' ', '_')}_{event}_{renderer}_{seed}_{n}"
     if (path / "shown.npy").exists():
-        return ([cv2.imread(str(path / f"{i:04d}.jpg")) for i in range(n)], np.load(path / "poses.npy"),
-                np.load(path / "shown.npy"))
-    frames, poses, shown = [], [], []
-    path.mkdir(parents=True, exist_ok=True)
-    gen = events.event_sequence(model, camera, n, seed, event, renderer, occluder=None)
-    for f in tqdm(gen, total=n, leave=False, desc=f"render {name} {event} {renderer}"):
-        buf = cv2.imencode(".jpg", f.bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])[1]
-        (path / f"{f.index:04d}.jpg").write_bytes(buf.tobytes())
-        frames.append(cv2.imdecode(buf, cv2.IMREAD_COLOR))
-        poses.append(f.pose)
-        shown.append(f.meta["shown"])
-    np.save(path / "poses.npy", np.stack(poses))
-    np.save(path / "shown.npy", np.array(shown))
-    return frames, np.stack(poses), np.array(shown)
+        return (*read_stream(path, n), np.load(path / "shown.npy"))
+    gen = events.event_sequence(model, camera, n, seed, event, renderer)
+    frames, poses, metas = jpeg_stream(gen, n, path, f"render {name} {event} {renderer}")
+    shown = np.array([m["shown"] for m in metas])
+    np.save(path / "shown.npy", shown)
+    return frames, poses, shown
 
 
 def run_pass(tracker, frames, poses, reset):
