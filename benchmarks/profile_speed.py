@@ -50,8 +50,8 @@ CUBE = "ViSP cube (real)"
 OBJECTS = ("ape", "duck grey", "driller")
 # the stages of a tracked frame: (label, source file suffix, function) whose cumulative time is shown
 TRACK_STAGES = (("update (all)", "tracking/track.py", "update"),
-                ("point moves (Lucas-Kanade)", "tracking/step.py", "moves"),
-                ("joint fit (region + edges + points)", "tracking/step.py", "_joint"),
+                ("point moves (Lucas-Kanade)", "tracking/points.py", "moves"),
+                ("joint fit (region + edges + points)", "tracking/cue_fit.py", "fit"),
                 ("- region lines + posterior (prepare)", "cues/region.py", "prepare"),
                 ("- normal equations (all cues' residuals)", "fit/optimize.py", "normal_equations"),
                 ("-- edge residuals", "cues/edges.py", "residuals"),
@@ -60,10 +60,10 @@ TRACK_STAGES = (("update (all)", "tracking/track.py", "update"),
                 ("-- region residuals", "cues/region.py", "residuals"),
                 ("-- line cues' Jacobians (normal_jacobian)", "cues/base.py", "normal_jacobian"),
                 ("points-only fit + joint steps (fit)", "fit/optimize.py", "fit"),
-                ("health (edge + region scores)", "tracking/step.py", "_health_at"),
+                ("health (edge + region scores)", "tracking/cue_fit.py", "health_at"),
                 ("region statistics (learn)", "cues/region.py", "learn"),
                 ("registration every 15 frames (_correct)", "tracking/reacquire.py", "_correct"),
-                ("seeding new points (_seed)", "tracking/track.py", "_seed"))
+                ("seeding new points (seed)", "tracking/points.py", "seed"))
 REFINE_STAGES = (("refine (all)", "pose/base.py", "refine"),
                  ("joint start (crop, statistics, gradients)", "fit/joint.py", "start"),
                  ("joint fit runs", "fit/joint.py", "run"),
@@ -153,7 +153,10 @@ def stage_rows(prof: cProfile.Profile, stages, per: int) -> list[list]:
     st = pstats.Stats(prof).stats
     rows, total = [], None
     for label, suffix, name in stages:
-        ct = sum(v[3] for (f, _, fn), v in st.items() if fn == name and f.endswith(suffix))
+        hits = [v[3] for (f, _, fn), v in st.items() if fn == name and f.endswith(suffix)]
+        if not hits:  # a renamed or moved function must not read as 0 ms
+            raise SystemExit(f"profile_speed.py: stage '{label}': no {name}() in {suffix} was called")
+        ct = sum(hits)
         total = total or ct or 1.0
         rows.append([label, f"{ct * 1e3 / per:.2f}", f"{100 * ct / total:.0f}"])
     return rows
