@@ -10,9 +10,10 @@ d deg / d mm (the start poses of ``refine_real.py``).  ``JointRefiner`` defaults
    would carry the fit.
 2. **Score cues**: AUROC for success (ADD(-S) < 0.1 d) of the refined pose's q and of other
    agreement measures at the same pose: the region score (colour statistics learned at the start),
-   the interior edge score, and a continuous chamfer score (mean exp(-d^2 / 2 sigma^2) over the
-   rendered silhouette's contour pixels, d = distance to the nearest Canny edge of the photo,
-   sigma 2 px), which does not saturate as q does.
+   the interior edge score, and the ranking score's (gotrack_cv.pose.hypotheses.RankScore) chamfer
+   (mean exp(-d^2 / 2 sigma^2) over the rendered silhouette's contour pixels, d = distance to the
+   nearest Canny edge of the photo, sigma 2 px: it does not saturate as q does), its colour
+   separation with statistics learned away from the contour, and the ranking score itself.
 3. **Why ok is False**: the refiner's reasons (no improvement over the start pose / q below
    ``min_score``), split by whether the returned pose is a success.  The issue requires
    ``ok=False`` when no iteration beats the start, so where the start already is a success and
@@ -28,7 +29,6 @@ import sys
 import warnings
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -41,18 +41,6 @@ from gotrack_cv.core.geometry import perturb_pose  # noqa: E402
 from gotrack_cv.core.metrics import add, adds  # noqa: E402
 
 HEADING = "What limits the refiner on real photographs (benchmarks/refine_limits.py)"
-
-
-def chamfer_score(renderer, camera, gray_edges_dt: np.ndarray, pose, sigma: float = 2.0) -> float:
-    """Mean exp(-d^2 / 2 sigma^2) over the contour pixels of the silhouette rendered at ``pose``;
-    d from ``gray_edges_dt`` (distance transform of the photo's edges); 0 when nothing is visible."""
-    mask = renderer.render(pose, camera).mask.astype(np.uint8)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not contours:
-        return 0.0
-    xy = np.concatenate(contours).reshape(-1, 2)
-    d = gray_edges_dt[xy[:, 1], xy[:, 0]]
-    return float(np.exp(-0.5 * (d / sigma) ** 2).mean())
 
 
 def main():
@@ -69,16 +57,12 @@ def main():
     if args.untextured:
         models = {k: untextured(m) for k, m in models.items()}
     refiners = {k: gt.JointRefiner.create(m, camera) for k, m in models.items()}
-    renderers = {k: gt.RaycastRenderer(m) for k, m in models.items()}
     levels = [int(x) for x in args.levels.split(",")]
-    images, dts, rows = {}, {}, []
+    images, rows = {}, []
     for d in levels:
         for i, t in tqdm(targets, desc=f"{d} deg", file=sys.stderr):
             if t.im_id not in images:
-                img = real_data.lmo_image(t.im_id)
-                edges = cv2.Canny(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), 50, 150)
-                images[t.im_id] = img
-                dts[t.im_id] = cv2.distanceTransform(np.where(edges > 0, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
+                images[t.im_id] = real_data.lmo_image(t.im_id)
             img, m, ref = images[t.im_id], models[t.obj_id], refiners[t.obj_id]
             pts = m.sample_points(1000)
             metric = adds if t.obj_id in real_data.LMO_SYMMETRIC else add
@@ -86,9 +70,9 @@ def main():
             T0 = perturb_pose(t.pose_gt, np.random.default_rng([0, d, i]), d, float(d))  # refine_real.py's starts
             res = ref.refine(img, T0)
             j = ref.joint                                 # its statistics: learned at T0 by refine()
-            row = dict(deg=d, start=success(T0), final=success(res.pose), ok=res.ok, reason=res.reason, q=res.score,
-                       region=j.region.score(j.frame, res.pose), interior=j.edges.interior_score(j.frame, res.pose) or 0.0,
-                       chamfer=chamfer_score(renderers[t.obj_id], camera, dts[t.im_id], res.pose),
+            row = dict(deg=d, start=success(T0), final=success(res.pose), ok=res.ok, reason=res.reason,
+                       q=j.contour_agreement(res.pose), interior=j.edges.interior_score(j.frame, res.pose) or 0.0,
+                       **{k: res.features[k] for k in ("region", "chamfer", "separation")}, rank=res.score,
                        fit=success(j.run(T0)))
             frame = j.start(img, T0)
             j.region.start(frame, t.pose_gt)              # the oracle: only the colour statistics change
@@ -102,7 +86,8 @@ def main():
         y = [r["final"] for r in rs]
         t_basin.append([f"{d}", len(rs), pct([r["start"] for r in rs]), pct([r["fit"] for r in rs]),
                         pct([r["fit_oracle"] for r in rs]), pct(y)])
-        t_cues.append([f"{d}", pct(y)] + [fa(auroc([r[k] for r in rs], y)) for k in ("q", "region", "interior", "chamfer")])
+        t_cues.append([f"{d}", pct(y)] + [fa(auroc([r[k] for r in rs], y))
+                                          for k in ("q", "region", "interior", "chamfer", "separation", "rank")])
         c = collections.Counter(("ok" if r["ok"] else "no improvement" if "no improvement" in r["reason"]
                                  else "below min_score", r["final"]) for r in rs)
         agree = np.mean([r["ok"] == r["final"] for r in rs])
@@ -111,8 +96,9 @@ def main():
     tables = [
         markdown_table(["start deg / mm", "targets", "start ADD(-S)<0.1d %", "fit, statistics at the start %",
                         "fit, statistics at the ground truth (oracle) %", "JointRefiner defaults %"], t_basin),
-        markdown_table(["start deg / mm", "success %", "AUROC q (the refiner's score)", "AUROC region score",
-                        "AUROC interior edge score", "AUROC chamfer score"], t_cues),
+        markdown_table(["start deg / mm", "success %", "AUROC q (contour agreement)", "AUROC region score",
+                        "AUROC interior edge score", "AUROC chamfer score", "AUROC separation (away statistics)",
+                        "AUROC ranking score (the refiner's)"], t_cues),
         markdown_table(["start deg / mm", "ok, success %", "ok, failure %", "no improvement, success %",
                         "no improvement, failure %", "below min_score, success %", "below min_score, failure %",
                         "ok = success %"], t_ok)]

@@ -45,11 +45,12 @@ AUROC_TARGET, AGREE_TARGET, MS_TARGET = 0.90, 90.0, 150.0
 LEARNED_OK = 1.1  # --learned-score: ok also gated on score + agreement >= this (the removed Refiner.Params.learned_ok)
 
 
-def _refiner(joint=None, **params):
+def _refiner(joint=None, hypotheses=None, **params):
     def make(model, camera):
         p = gt.JointRefiner.Params(**params)
-        for k, v in (joint or {}).items():
-            setattr(p.joint, k, v)
+        for part, changes in ((p.joint, joint), (p.hypotheses, hypotheses)):
+            for k, v in (changes or {}).items():
+                setattr(part, k, v)
         return gt.JointRefiner.create(model, camera, p)
     return make
 
@@ -59,6 +60,7 @@ METHODS = {
     "none": lambda model, camera: NoRefinement(),
     "rapid": lambda model, camera: RapidRefiner(model, camera, RAPID_SCHEDULE_SMALL),
     "ours": _refiner(),                                            # JointRefiner defaults (the joint refiner)
+    "single": _refiner(hypotheses=dict(deg=0.0)),                  # the start's own fit only (no turned hypotheses)
     "pnp": lambda model, camera: gt.GoTrackRefiner.create(model, camera),  # the paper's render -> match -> PnP loop
     "region": _refiner(joint=dict(edge_weight=0.0)),               # joint fit, region cue only
     "edges": _refiner(joint=dict(region_weight=0.0)),              # joint fit, edge cue only

@@ -232,8 +232,10 @@ def test_pnp_recovers_known_pose(method, rng):
 
 
 def test_score_ranks_poses_by_their_error(box, grey_blob, camera):
-    """The joint score (contour orientation agreement) on a domain-gap image: close to 1 at the
-    true pose, lower the farther the pose is from it, and reported per term in ``res.terms``."""
+    """The joint score (contour orientation agreement) and the refiner's ranking score
+    (gotrack_cv.pose.hypotheses.RankScore) on a domain-gap image: the first close to 1 at the true
+    pose, both lower the farther the pose is from it; the refinement reports the ranking score's
+    features (``res.features``) and the joint score's terms (``res.terms``) at its pose."""
     from gotrack_cv.data.domain_gap import make_gap_samples
 
     ref = g.JointRefiner.create(box, camera)
@@ -243,8 +245,12 @@ def test_score_ranks_poses_by_their_error(box, grey_blob, camera):
         scores = [ref.joint.score(perturb_pose(s.pose, rng, deg, deg * 0.6) if deg else s.pose)
                   for deg in (0.0, 10.0, 25.0)]
         assert scores[0] >= 0.9 and scores[0] > scores[1] > scores[2]
+        rank = ref.start(s.bgr, s.pose)
+        ranked = [rank(perturb_pose(s.pose, rng, deg, deg * 0.6) if deg else s.pose) for deg in (0.0, 10.0, 25.0)]
+        assert ranked[0] > ranked[1] > ranked[2]
         res = ref.refine(s.bgr, perturb_pose(s.pose, rng, 8.0, 5.0))
-        assert res.terms is not None and res.terms.contour == res.score
+        assert res.terms is not None and res.terms.contour == res.features["contour"]
+        assert res.score == pytest.approx(ref.rank.combine(res.features))
 
 
 def test_each_refiner_takes_only_its_own_params(box, camera):
@@ -280,3 +286,21 @@ def test_tracker_registers_whatever_refiner_params_it_is_given(box, camera):
         assert type(t.refiner) is g.GoTrackRefiner and t.refiner.params.matcher == "shading"
     assert g.TrackerGoTrack.create(box, camera, g.TrackerGoTrack.Params(
         refiner=g.JointRefiner.Params())).refiner.params.hypotheses_deg == 0
+
+
+def test_demo_frame_ends_within_a_degree(box):
+    """The demo's frame 0 from its ``init_pose.json`` (textured box over a photo, 5 deg / 5 mm off;
+    built as ``gotrack_cv.app.demo.run_demo`` builds it): the default refiner ends within 1 deg and
+    1 mm of the true pose, as the registration refiner does.  The joint fit alone stops about 4-6 deg
+    off on this frame (the score saturates there); the refit from the registration's pose, with its
+    PnP inliers weighted enough, is what finishes it."""
+    from gotrack_cv.app.demo import DemoParams, _photo
+    from gotrack_cv.data import synthetic
+    p = DemoParams()
+    camera = synthetic.rbot_camera()
+    frame = next(iter(synthetic.make_sequence(box, camera, 1, p.seed, background_name=_photo(p))))
+    pose0 = perturb_pose(frame.pose, np.random.default_rng(p.seed), p.init_rot_deg, p.init_trans)
+    res = g.JointRefiner.create(box, camera).refine(frame.bgr, pose0)
+    assert res.ok
+    assert rotation_error_deg(res.pose, frame.pose) < 1.0
+    assert translation_error(res.pose, frame.pose) < 1.0

@@ -46,7 +46,7 @@ class JointParams:
     region_weight: float = 1.0            # weight of the region cue (0: off)
     edge_weight: float = 1.0              # weight of the edge cue (0: off)
     registrations: int = 2                # render -> match -> PnP registrations from the fitted pose (0: none)
-    point_weight: float = 1.0             # weight of their PnP inliers in a fine refit (0: no refit)
+    point_weight: float = 5.0             # weight of their PnP inliers in a fine refit (0: no refit)
     refit_scales: tuple = (2, 1)          # scales of that refit ...
     refit_iterations: int = 3             # ... and its Gauss-Newton steps per scale
     point_huber_px: float = 2.0           # Huber threshold of those correspondences (px)
@@ -115,20 +115,21 @@ class JointFit:
                                    for i in range(p.score_bins)])
         return self._bins
 
-    def contour_agreement(self, pose: np.ndarray) -> float:
+    def contour_agreement(self, pose: np.ndarray, mask: np.ndarray | None = None) -> float:
         """Share in [0, 1] of the boundary pixels of the silhouette rendered at ``pose`` that have a
         photo edge of the same orientation (the bin of the silhouette's normal or its nearest
         neighbour bin, either polarity) within ``score_spread_px`` (0 when the object is not in
         view).  Orientation, not colour, is compared, so a render-to-photo gap and a grey model
         matter little; the fit aligns the contour to edges only along the normals and with a
-        robust loss, so a pose that cuts across the photo's edges keeps a low agreement."""
+        robust loss, so a pose that cuts across the photo's edges keeps a low agreement.
+        ``mask``: the (H, W) silhouette at ``pose`` when already rendered."""
         p = self.params
-        r = self.edges.renderer.render(pose, self.camera, roi=True)
-        if r.mask.sum() < 20:
+        mask = self.edges.renderer.render(pose, self.camera, roi=True).mask if mask is None else mask
+        if mask.sum() < 20:
             return 0.0
-        ys, xs = np.nonzero(r.mask)
+        ys, xs = np.nonzero(mask)
         x0, y0 = max(xs.min() - 3, 0), max(ys.min() - 3, 0)
-        m = r.mask[y0:ys.max() + 4, x0:xs.max() + 4].astype(np.uint8)
+        m = mask[y0:ys.max() + 4, x0:xs.max() + 4].astype(np.uint8)
         border = (m - cv2.erode(m, np.ones((3, 3), np.uint8))) > 0
         blur = cv2.GaussianBlur(m.astype(np.float32), (0, 0), 1.0)
         yy, xx = np.nonzero(border)

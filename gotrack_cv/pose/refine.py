@@ -1,9 +1,13 @@
 """The joint refiner of one object in one image, the default (docs/METHOD.md, section Refinement
 on real photographs): one robust fit over region, edge (and optionally point) cues,
-:mod:`gotrack_cv.fit.joint`, then a few model-to-frame registrations
-(:class:`~gotrack_cv.pose.register.GoTrackRefiner`, GoTrack's render -> match -> PnP step) whose
-PnP inliers join a fine refit.  Do no harm: the score is measured at the start pose too, and a
-refinement that does not beat it returns the start pose with ``ok=False``.
+:mod:`gotrack_cv.fit.joint`, from the start pose and from hypotheses turned about the object's
+centre (:func:`gotrack_cv.pose.hypotheses.around`, a cheap schedule each, the best finished),
+ranked by :class:`gotrack_cv.pose.hypotheses.RankScore`; then a few model-to-frame registrations
+(:class:`~gotrack_cv.pose.register.GoTrackRefiner`, GoTrack's render -> match -> PnP step) from
+the winner, whose PnP inliers join a fine refit from the registration's pose.  Do no harm: the
+score is measured at the start pose too, a hypothesis replaces the start's own fit only when it
+scores clearly higher, and a refinement that does not beat the start returns the start pose with
+``ok=False``.
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ from ..core.render import RaycastRenderer
 from ..core.timing import Timings
 from ..fit.joint import JointFit, JointParams, ScoreTerms
 from .base import Refinement, RefinerBase
+from .hypotheses import RankScore, ScoreParams, around
 from .register import RegisterParams, GoTrackRefiner
 
 
@@ -23,15 +28,30 @@ from .register import RegisterParams, GoTrackRefiner
 class RefineResult(Refinement):
     """Outcome of :meth:`JointRefiner.refine` (fields: :class:`~gotrack_cv.pose.base.Refinement`).
 
-    ``score`` is the contour orientation agreement (:meth:`gotrack_cv.fit.joint.JointFit.score`) at
-    ``pose``, ``score_start`` at the input pose, ``terms`` its :class:`~gotrack_cv.fit.joint.ScoreTerms`
+    ``score`` is the ranking score (:class:`~gotrack_cv.pose.hypotheses.RankScore`: a probability
+    that the pose is right) at ``pose``, ``score_start`` at the input pose, ``terms`` the joint
+    fit's :class:`~gotrack_cv.fit.joint.ScoreTerms` and ``features`` the ranking score's features
     at ``pose``; ``iterations`` counts Gauss-Newton steps and registrations; ``registration`` the
-    best of the registrations from the fitted pose.  ``ok``: the best candidate beats
-    ``score_start`` and scores at least ``Params.min_score`` (``min_score_registered`` when it is
-    the refit of a registration with q >= ``joint.trust_q``).
+    best of the registrations from the winning fit; ``hypothesis`` which start won (0: the input
+    pose, k > 0: the k-th of :func:`~gotrack_cv.pose.hypotheses.around`).  ``ok``: the best
+    candidate beats ``score_start`` and scores at least ``Params.min_score``
+    (``min_score_registered`` when it is the refit of a registration with q >= ``joint.trust_q``).
     """
 
     terms: ScoreTerms | None = None
+    features: dict = field(default_factory=dict)
+    hypothesis: int = 0
+
+
+@dataclass
+class HypothesisParams:
+    """Settings of :class:`JointRefiner`'s multi-hypothesis refinement."""
+
+    deg: float = 20.0             # starts turned +-this about the camera axes through the centre (0: the start only)
+    scales: tuple = (8, 4)        # each hypothesis' cheap fit: these scales ...
+    iterations: int = 2           # ... with this many Gauss-Newton steps per scale
+    keep: int = 1                 # the best this many hypotheses are finished with the full schedule
+    margin: float = 0.05          # a hypothesis replaces the start's own fit only when it ranks this much higher
 
 
 def _finite(score: float) -> float:
@@ -60,9 +80,11 @@ class JointRefiner(RefinerBase):
     class Params(RegisterParams):
         """Settings of :class:`JointRefiner` (its registrations': :class:`~gotrack_cv.pose.register.RegisterParams`)."""
 
-        joint: JointParams = field(default_factory=JointParams)  # the joint fit's cues, scales, registrations, score
-        min_score: float = 0.65            # ok needs JointFit.score >= this (best ok=success on LM-O dev) ...
-        min_score_registered: float = 0.4  # ... or this for the refit of a registration with q >= joint.trust_q
+        joint: JointParams = field(default_factory=JointParams)  # the joint fit's cues, scales, registrations
+        hypotheses: HypothesisParams = field(default_factory=HypothesisParams)  # the turned starts and their schedule
+        rank: ScoreParams = field(default_factory=ScoreParams)  # the ranking score (score, ok, which candidate wins)
+        min_score: float = 0.5             # ok needs the ranking score >= this ...
+        min_score_registered: float = 0.3  # ... or this for the refit of a registration with q >= joint.trust_q
 
         def __post_init__(self):
             super().__post_init__()
@@ -74,6 +96,7 @@ class JointRefiner(RefinerBase):
         self.registrar = GoTrackRefiner(model, camera, GoTrackRefiner.Params(**p.registration_settings()),
                                              renderer)
         self._joint: JointFit | None = None
+        self.rank: RankScore | None = None  # the ranking score of the last refinement's image
 
     @property
     def joint(self) -> JointFit:
@@ -83,31 +106,63 @@ class JointRefiner(RefinerBase):
             self._joint = JointFit(self.model, self.camera, self.params.joint, renderer=RaycastRenderer(self.model))
         return self._joint
 
+    def start(self, img, T) -> RankScore:
+        """Bind ``img`` (validated BGR) to the joint fit with its statistics learned at ``T``, and
+        the ranking score of poses in it (kept in ``rank``)."""
+        self.joint.start(img, T)
+        self.rank = RankScore(self.joint, T, self.params.rank)
+        return self.rank
+
+    def hypotheses(self, T, iterations=None) -> list:
+        """The fitted candidates from ``T`` in the image of :meth:`start`: [(k, pose, ranking
+        score)], k = 0 the full fit from ``T`` itself, then the ``hypotheses.keep`` best-ranked
+        turned starts (:func:`~gotrack_cv.pose.hypotheses.around`, ``k`` their place there), each
+        fitted cheaply (``hypotheses.scales``) and then with the full schedule."""
+        hp, j = self.params.hypotheses, self.joint
+        fit = j.run(T, iterations=iterations)
+        out = [(0, fit, self.rank(fit))]
+        cheap = []
+        for k, H in enumerate(around(T, self.model.center, hp.deg)[1:], 1):
+            P = j.run(H, scales=hp.scales, iterations=hp.iterations)
+            if np.isfinite(P).all() and self._in_view(P):
+                cheap.append((self.rank(P), k, P))
+        for _, k, P in sorted(cheap, key=lambda x: -x[0])[:hp.keep]:
+            P = j.run(P, scales=tuple(s for s in j.params.scales if s < min(hp.scales)) or None, iterations=iterations)
+            if np.isfinite(P).all() and self._in_view(P):
+                out.append((k, P, self.rank(P)))
+        return out
+
     def _refine(self, img, T, iterations, mask) -> RefineResult:
-        """Joint fit from ``T``; then ``registrations`` model-to-frame registrations (render ->
-        match -> PnP) from the fitted pose and, when their q reaches ``refit_min_q`` (on real
-        photos of a model that does not look like them the matches are mostly wrong: no refit,
-        less time), a fine refit of the fitted pose with their PnP inliers as a low-weight robust
-        point cue.  The better-scoring of fit and refit is kept when it beats the start (ties: the
-        fit); after a registration with q of at least ``trust_q`` of a
+        """Joint fit from ``T`` and from the turned hypotheses (:meth:`hypotheses`); the best by the
+        ranking score wins, a hypothesis only when it ranks ``hypotheses.margin`` above the fit
+        from ``T``.  Then ``registrations`` model-to-frame registrations (render -> match -> PnP)
+        from the winner and, when their q reaches ``refit_min_q`` (on real photos of a model that
+        does not look like them the matches are mostly wrong: no refit, less time), a fine refit
+        from the registration's pose with its PnP inliers as a low-weight robust point cue.  The
+        better-scoring of fit and refit is kept when it beats the start (ties: the fit); after a
+        registration with q of at least ``trust_q`` of a
         :attr:`~gotrack_cv.ObjectModel.textured` model the refit wins when it scores within
-        ``refit_tolerance`` of the best (the score cannot rank sub-pixel
-        differences; such a registration can; for a grey model the matcher matches shading,
-        which pulls the refit off: the synthetic grey blob)."""
-        p, jp = self.params, self.params.joint
+        ``refit_tolerance`` of the best (the score cannot rank sub-pixel differences; such a
+        registration can: it is what takes the demo's frame from 4 deg to under 1; for a grey
+        model the matcher matches shading, which pulls the refit off: the synthetic grey blob)."""
+        p, jp, hp = self.params, self.params.joint, self.params.hypotheses
         out = RefineResult(T.copy())
         tm = Timings(out.timings)
         if self._joint is None:
             with tm.stage("viewpoints"):  # first use: the joint fit and its sparse viewpoint model (once per mesh)
                 self.joint  # noqa: B018
         with tm.stage("score"):
-            self.joint.start(img, T)
-            out.terms = self.joint.score_terms(T)
-            out.score = out.score_start = _finite(self.joint.score(T, out.terms))
+            rank = self.start(img, T)
+            out.score = out.score_start = _finite(rank(T))
         with tm.stage("fit"):
-            pose = self.joint.run(T, iterations=iterations)
+            fitted = self.hypotheses(T, iterations)
+        k0, pose, s0 = fitted[0]
+        for k, P, s in fitted[1:]:
+            if s > max(s0 + hp.margin, out.score_start):
+                k0, pose, s0 = k, P, s
+        out.hypothesis = k0
         out.iterations = len(jp.scales) * (iterations or jp.iterations_per_scale)
-        candidates, trusted = [pose], False
+        candidates, trusted = [(pose, s0)], False
         if jp.registrations > 0 and self._in_view(pose):
             reg = self.registrar.run(img, pose, jp.registrations, mask, out.timings)
             c = reg.correspondences
@@ -117,26 +172,25 @@ class JointRefiner(RefinerBase):
                 if jp.point_weight > 0:
                     with tm.stage("fit"):
                         pts = (c.points3d[c.inliers], c.points2d[c.inliers], c.weights[c.inliers])
-                        candidates.append(self.joint.run(pose, pts, scales=jp.refit_scales,
-                                                         iterations=jp.refit_iterations))
-                        trusted = reg.score >= jp.trust_q and self.model.textured
-        with tm.stage("score"):
-            scored = []
-            for i, P in enumerate(candidates):
-                if np.isfinite(P).all() and self._in_view(P):
-                    terms = self.joint.score_terms(P)
-                    scored.append((_finite(self.joint.score(P, terms)), i, P, terms))
-        score, _, best, terms = max(scored, key=lambda x: (x[0], -x[1]), default=(0.0, 0, None, None))
-        refit = [x for x in scored if x[1] == len(candidates) - 1 and trusted]
-        if refit and refit[0][0] >= score - jp.refit_tolerance:   # the score saturates within a px or two:
-            score, _, best, terms = refit[0]                         # a good registration's precision wins
-        min_score = p.min_score_registered if refit and best is refit[0][2] else p.min_score
-        if best is None or score <= out.score_start:
+                        refit = self.joint.run(reg.pose, pts, scales=jp.refit_scales, iterations=jp.refit_iterations)
+                    with tm.stage("score"):
+                        if np.isfinite(refit).all() and self._in_view(refit):
+                            candidates.append((refit, _finite(rank(refit))))
+                            trusted = reg.score >= jp.trust_q and self.model.textured
+        best, score = max(candidates, key=lambda x: x[1])
+        is_refit = len(candidates) > 1 and (best is candidates[1][0] or (trusted and candidates[1][1] >= score - jp.refit_tolerance))
+        if is_refit:   # the score saturates within a px or two: a good registration's precision wins
+            best, score = candidates[1]
+        min_score = p.min_score_registered if is_refit and trusted else p.min_score
+        if score <= out.score_start:
             out.reason = "no improvement over the start pose (returned unchanged)"
         elif score < min_score:
             out.reason = f"score {score:.2f} below min_score {min_score:g} (returned unchanged)"
         else:
-            out.pose, out.score, out.ok, out.terms = best, score, True, terms
+            out.pose, out.score, out.ok = best, score, True
+        with tm.stage("score"):
+            out.terms = self.joint.score_terms(out.pose)
+            out.features = rank.features(out.pose)
         return out
 
 

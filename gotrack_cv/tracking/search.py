@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 
 from ..core.camera import Camera
-from ..core.geometry import rotated_about_center
 from ..cues.region import RegionModality
+from ..pose.hypotheses import around
 
 
 @dataclass
@@ -91,19 +91,14 @@ class GlobalSearch:
         """Poses with the model's ``center`` on the ray through pixel ``at`` at its distance in
         ``last_good``: with the rotation ``turn`` (3x3, camera frame) applied to the last good one
         (the motion it had, kept up while lost) and without, then the first turned by
-        ``hypotheses_deg`` about each camera axis."""
+        ``hypotheses_deg`` about each camera axis (:func:`gotrack_cv.pose.hypotheses.around`, the
+        refiner's generator)."""
         c = last_good[:3, :3] @ center + last_good[:3, 3]
         ray = np.linalg.solve(camera.K, np.array([at[0], at[1], 1.0]))
         C = ray * (c[2] / ray[2])  # the centre's new place
         T = last_good.copy()
         T[:3, 3] += C - c
-        out = [T]
-        if turn is not None:
-            P = T.copy()
-            P[:3, :3] = turn @ T[:3, :3]
-            P[:3, 3] = turn @ (T[:3, 3] - C) + C
-            out.insert(0, P)
-        return out + rotated_about_center(out[0], center, self.params.hypotheses_deg)
+        return around(T, center, self.params.hypotheses_deg, turn)
 
     def locate(self, bgr, region: RegionModality, last_good, center, radius: float, camera: Camera) -> list:
         """:meth:`candidates` for an object of bounding ``radius`` (model units) at the distance of
