@@ -1,10 +1,10 @@
-"""The GoTrack network (issue 20) on real photographs: LM-O (BOP) test scene 000002, refine_real.py's
-protocol (the same targets, start poses, metrics and model variants).
+"""The GoTrack matcher (network proposals refined by DIS, issue 32) on real photographs: LM-O (BOP)
+test scene 000002, refine_real.py's protocol (the same targets, start poses, metrics and model variants).
 
-Rows: the network as the registration of gt.GoTrackRefiner (``reg-gotrack``: one registration,
+Rows: the matcher as the registration of gt.GoTrackRefiner (``reg-gotrack``: one registration,
 the paper's fast setting; ``reg-gotrack-x3``: three) against the classical matchers in the same
-loop (``reg-flow``, ``reg-xfeat+flow``), cv2.rapid, the start pose, and the joint refiner without
-and with the network as its registration (``joint``, ``joint+gotrack``).  Per level: ADD(-S) < 0.1 d,
+loop (``reg-flow``, ``reg-xfeat+flow``), cv2.rapid, the start pose, and the joint refiner with the
+classical flow matcher and with the GoTrack matcher as its registration (``joint``, ``joint+gotrack``).  Per level: ADD(-S) < 0.1 d,
 AR_MSPD, median rotation error, ms per refinement (encoder included) and as a ratio of cv2.rapid's,
 and the AUROC of the returned score (q for the registration rows) for success.  ``--pictures``
 draws the paper's figure (input crop, template, predicted visibility, flow, warped template,
@@ -34,9 +34,10 @@ from common import markdown_table, publish  # noqa: E402
 from gotrack_cv.core.geometry import perturb_pose  # noqa: E402
 
 HEADING = "GoTrack network on real photographs (benchmarks/refine_gotrack.py)"
-TARGETS = {5: 99.0, 15: 80.0, 30: 50.0}  # issue 20: the refiner with the network, ADD(-S) %
-AUROC_TARGET, MS_TARGET = 0.85, 300.0
-CLASSICAL = ("reg-flow", "reg-xfeat+flow")
+# issue 32, ADD(-S) points against the classical flow matcher in the same loop, per level (joint: 5 deg
+# within 1 point, 15 and 30 deg at least 5 above; registration loop: at least level)
+JOINT_MARGIN = {5: -1.0, 15: 5.0, 30: 5.0}
+AUROC_TARGET, MS_TARGET = 0.8, 500.0
 
 
 def _reg(matcher, iterations=1, **kwargs):
@@ -188,27 +189,27 @@ def main():
     by = {(r["variant"], r["level"], r["method"]): r for r in rows}
     trows = []
     for (variant, level, method), r in by.items():
-        if not method.startswith(("reg-gotrack", "joint+gotrack")):
+        base = "reg-flow" if method.startswith("reg-gotrack") else "joint" if method.startswith("joint+") else None
+        if base is None or (variant, level, base) not in by:
             continue
-        best_classical = max((by[(variant, level, c)]["add_recall"] for c in CLASSICAL if (variant, level, c) in by),
-                             default=None)
-        trows.append([variant, f"{level} deg", method,
-                      f"{r['add_recall']:.1f} vs {fmt(best_classical)}" if method.startswith("reg-") else "-",
-                      f"{r['add_recall']:.1f} / >= {TARGETS.get(level, 0):g}",
+        need = 0.0 if base == "reg-flow" else JOINT_MARGIN.get(level, 0.0)
+        gain = r["add_recall"] - by[(variant, level, base)]["add_recall"]
+        trows.append([variant, f"{level} deg", method, f"{gain:+.1f} / >= {need:+g}",
                       f"{fmt(r['auroc'], '.3f')} / >= {AUROC_TARGET:g}", f"{r['ms']:.0f} / <= {MS_TARGET:g}"])
-    target_table = markdown_table(["model", "error", "method", "registration: ADD(-S) % vs best classical",
-                                   "refiner ADD(-S) % / target", "score AUROC / target", "ms / target"], trows)
+    target_table = markdown_table(["model", "error", "method", "ADD(-S) points vs classical flow / target",
+                                   "score AUROC / target", "ms / target"], trows)
     n_frames = len({t.im_id for t in targets})
     notes = [f"Data: LM-O scene 000002, dev split (im_id < 600), {n_frames} photos, {len(targets)} targets "
              "(visible fraction >= 0.1); start poses as refine_real.py (exactly the stated rotation / translation, "
              f"seed {args.seed}).",
              "`reg-*`: gt.GoTrackRefiner with that matcher, 1 registration (`-x3`: 3), no hypotheses; "
-             "its score is the paper's q. `joint`: gt.JointRefiner defaults; `joint+gotrack`: the same with "
-             "matcher='gotrack' for its registrations. The network: models/gotrack_decoder.onnx "
-             "(model card: models/README.md) on DINOv2 ViT-S/14 block-8 tokens of 168 px crops"
+             "its score is the paper's q. `joint`: gt.JointRefiner defaults (classical flow matcher); `joint+gotrack`: "
+             "the same with matcher='gotrack' for its registrations. GoTrack matcher: models/gotrack_decoder.onnx "
+             "(models/README.md) on DINOv2 ViT-S/14 block-8 tokens of 168 px crops proposes, DIS refines "
+             "(gotrack_cv/matchers/gotrack.py)"
              + "".join(f"; `@{d.partition('=')[0]}`: the decoder {d.partition('=')[2]}" for d in args.decoder) + ".",
              f"ms: wall clock per refinement on this shared machine (load average above); wall {wall / 60:.1f} min."]
-    publish(args.doc, HEADING, notes, [table, "Targets of issue 20 (value / target):", target_table])
+    publish(args.doc, HEADING, notes, [table, "Targets of issue 32 (value / target; `reg-*` against `reg-flow`, `joint+*` against `joint`):", target_table])
     if args.json:
         Path(args.json).write_text(json.dumps(dict(args=vars(args), wall_s=wall, rows=rows), indent=1))
 

@@ -1,5 +1,6 @@
 """The GoTrack network (issue 20): training pairs with exact flow, the decoder's contract, the matcher
 and its use as the refiner's registration."""
+import cv2
 import numpy as np
 import pytest
 
@@ -16,7 +17,7 @@ from test_learned import node, save_model
 
 DINO = dinov2.model_path()  # resolved before conftest redirects the cache (see test_dinov2.py)
 DECODER = shipped_model(DECODER_FILE)
-MAX_MEDIAN_EPE = 11.0  # px on a 224 px crop: the shipped decoder gives 4-9 px on such pairs (models/README.md)
+MAX_MEDIAN_EPE = 2.0  # px on a 224 px crop: the DIS-refined matches (the decoder alone: 4-9 px on such pairs)
 needs_net = pytest.mark.skipif(not DINO.is_file(), reason=f"DINOv2 not fetched: run `{dinov2.FETCH_COMMAND}`")
 
 
@@ -98,9 +99,8 @@ def _template(pair):
 @needs_net
 def test_matcher_on_a_rendered_pair_with_known_flow(box, matcher):
     """On a held-out pair (a mesh and seed the decoder never saw, a hand over part of it) the
-    matches follow the known flow to within MAX_MEDIAN_EPE px (an untrained decoder: 40-70 px),
-    carry the dense maps, and the predicted visibility is higher where the template pixel is
-    visible than where the hand hides it."""
+    matches follow the known flow to within MAX_MEDIAN_EPE px, carry the dense maps, and lie on
+    the template pixels that are visible, not on those the hand hides."""
     gen = PairGenerator([box], easy_params(occlusion=1.0, hand=1.0), seed=11)
     pair = next(p for p in map(gen.pair, range(20)) if 0.25 < 1 - p.visible.sum() / p.template_mask.sum() < 0.7)
     got = matcher.match(_template(pair), pair.crop)
@@ -108,10 +108,72 @@ def test_matcher_on_a_rendered_pair_with_known_flow(box, matcher):
     vis = pair.visible[yi, xi]
     err = np.linalg.norm(got.crop_xy - (got.template_xy + pair.flow[yi, xi]), axis=1)[vis]
     m = pair.template_mask
-    assert len(got) > 0.3 * m.sum() and np.median(err) < MAX_MEDIAN_EPE
+    assert vis.sum() > 100 and np.median(err) < MAX_MEDIAN_EPE
+    assert vis.mean() > pair.visible[m].mean() + 0.2
     v = got.visibility
-    assert v[m & pair.visible].mean() > v[m & ~pair.visible].mean() + 0.1
-    assert got.flow.shape == (*m.shape, 2) and np.all(got.weights > 0.3) and not v[~m].any()
+    assert got.flow.shape == (*m.shape, 2) and np.all(got.weights > 0) and not v[~m].any()
+
+
+def test_fill_and_invert_flow():
+    """fill_flow keeps the flow on the mask and extends it smoothly off it; invert_flow of a
+    uniform shift is the opposite shift where the shifted mask lands (and near it)."""
+    from gotrack_cv.matchers.gotrack import fill_flow, invert_flow
+
+    mask = np.zeros((60, 80), bool)
+    mask[20:40, 20:40] = True
+    flow = np.zeros((60, 80, 2), np.float32)
+    flow[mask] = (12.0, -5.0)
+    flow[~mask] = np.nan
+    filled = fill_flow(flow, mask)
+    assert np.isfinite(filled).all() and np.allclose(filled[mask], (12.0, -5.0))
+    assert np.allclose(filled[5, 5], (12.0, -5.0), atol=1e-3)  # far off: the mask's flow, not 0
+    inv = invert_flow(np.nan_to_num(flow), mask)
+    assert np.allclose(inv[15:35, 32:52], (-12.0, 5.0), atol=1e-3)
+    assert not fill_flow(flow, np.zeros_like(mask)).any()
+
+
+@needs_net
+def test_gotrack_matcher_makes_a_coarse_proposal_precise(box, matcher, monkeypatch):
+    """A 52 px motion of a textured view, beyond DIS from zero: given the true flow off by 9 px (a
+    network's coarse proposal), the matcher's DIS stage lands on the true motion (median < 1 px),
+    and the classical matcher, started from zero, does not; a proposal that is off by far more
+    than ``max_correction`` yields no network-started matches, so only the classical ones remain."""
+    import gotrack_cv as gt
+    from gotrack_cv.learned.gotrack import Prediction
+    from gotrack_cv.matchers import Template, create_matcher
+    from gotrack_cv.data.synthetic import rbot_camera
+
+    cam = rbot_camera()
+    crop = gt.make_crop(box, np.eye(4) @ _front_pose(box), cam, 224)
+    r = gt.RaycastRenderer(box).render(crop.pose_to_crop(_front_pose(box)), crop.camera)
+    tmpl = Template(r.bgr, r.depth, r.mask, crop.camera, crop.pose_to_crop(_front_pose(box)))
+    shift = np.float32([50.0, 16.0])
+    moved = cv2.warpAffine(r.bgr, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (224, 224),
+                           borderMode=cv2.BORDER_REPLICATE)
+    H, W = r.mask.shape
+
+    def proposal(offset):
+        flow = np.broadcast_to(shift + np.float32(offset), (H, W, 2)).copy()
+        ones = np.ones((H, W), np.float32)
+        return lambda template, crop_bgr: (Prediction(flow, ones, ones, {}), template.mask)
+
+    def median_error(m):
+        return float(np.median(np.linalg.norm(m.crop_xy - m.template_xy - shift, axis=1)))
+
+    monkeypatch.setattr(matcher, "predict", proposal((9.0, -4.0)))
+    near = matcher.match(tmpl, moved)
+    classical = create_matcher("flow", shading=False).match(tmpl, moved)
+    assert len(near) > 200 and median_error(near) < 1.0
+    assert len(classical) < 0.5 * len(near) or median_error(classical) > 3.0
+    monkeypatch.setattr(matcher, "predict", proposal((60.0, 0.0)))
+    far = matcher.match(tmpl, moved)
+    assert len(far) < 0.5 * len(near)
+
+
+def _front_pose(box):
+    from gotrack_cv.core.geometry import pose_from_rt
+
+    return pose_from_rt(np.eye(3), np.array([0.0, 0.0, 4.0 * box.diameter]) - box.center)
 
 
 @needs_net

@@ -14,7 +14,8 @@ overrides them):
 ``xfeat``          :class:`XFeatMatcher`: learned sparse keypoints (shipped ONNX model)
 ``xfeat+flow``     :class:`CombinedMatcher` of xfeat and flow
 ``onnx``           :class:`OnnxFlowVisibilityMatcher`: the paper's network from your ONNX file
-``gotrack``        :class:`GoTrackMatcher`: the project's GoTrack network (DINOv2 + shipped decoder)
+``gotrack``        :class:`GoTrackMatcher`: the GoTrack network (DINOv2 + shipped decoder) proposes,
+                   DIS from its flow and from zero refines, fb + NCC + network visibility weigh
 =================  ===========================================================================
 
 Plug-ins: subclass :class:`Matcher` and :func:`register_matcher` a factory.

@@ -86,27 +86,41 @@ class FlowMatcher(Matcher):
     def match(self, template: Template, crop_bgr: np.ndarray) -> Matches:
         return self.match_detailed(template, crop_bgr).matches
 
-    def match_detailed(self, template: Template, crop_bgr: np.ndarray) -> FlowResult:
-        """:meth:`match` with the flow part alone and the shading part's result."""
-        p = self.params
-        a = preprocess(template.bgr, p.preprocess)
-        b = preprocess(crop_bgr, p.preprocess)
+    def dense_flow(self, template: Template, crop_bgr: np.ndarray, a: np.ndarray, b: np.ndarray):
+        """(forward flow template -> crop, its dense weight) of the preprocessed pair ``a``, ``b``:
+        here the backend's flow both ways, weighed by :meth:`consistency`; a subclass may start
+        the flow elsewhere and weigh pixels by its own evidence
+        (:class:`~gotrack_cv.matchers.gotrack.GoTrackMatcher`)."""
         fwd = self.flow.calc(a, b)
-        bwd = self.flow.calc(b, a)
+        return fwd, self.consistency(template, crop_bgr, fwd, self.flow.calc(b, a))
+
+    def consistency(self, template: Template, crop_bgr: np.ndarray, fwd: np.ndarray, bwd: np.ndarray) -> np.ndarray:
+        """(H, W) weight of the forward flow ``fwd`` given the backward flow ``bwd``: forward-backward
+        consistency x NCC of the grey template and the crop pulled back along ``fwd`` (class docstring)."""
+        p = self.params
         H, W = template.mask.shape
         gy, gx = np.mgrid[0:H, 0:W].astype(np.float32)
         map_x, map_y = gx + fwd[..., 0], gy + fwd[..., 1]
-        # forward-backward error, dense
         bw = cv2.remap(bwd, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         fb = np.linalg.norm(fwd + bw, axis=2)
-        # NCC between the grey template and the crop pulled back along the flow
-        ta = grey(template.bgr).astype(np.float32)
         cb = cv2.remap(grey(crop_bgr).astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
                        borderMode=cv2.BORDER_REPLICATE)
-        ncc, std_a = local_ncc(ta, cb, p.ncc_window)
-        weight = np.exp(-(fb / p.fb_sigma) ** 2) * np.clip(ncc, 0.0, 1.0)
+        ncc, _ = local_ncc(grey(template.bgr).astype(np.float32), cb, p.ncc_window)
+        return np.exp(-(fb / p.fb_sigma) ** 2) * np.clip(ncc, 0.0, 1.0)
+
+    def match_detailed(self, template: Template, crop_bgr: np.ndarray) -> FlowResult:
+        """:meth:`match` with the flow part alone and the shading part's result."""
+        p = self.params
+        fwd, weight = self.dense_flow(template, crop_bgr, preprocess(template.bgr, p.preprocess),
+                                      preprocess(crop_bgr, p.preprocess))
+        H, W = template.mask.shape
+        gy, gx = np.mgrid[0:H, 0:W].astype(np.float32)
+        map_x, map_y = gx + fwd[..., 0], gy + fwd[..., 1]
+        ta = grey(template.bgr).astype(np.float32)
         if p.texture_sigma > 0:  # texture = high-pass detail inside the mask (not shading, not the rim)
             std_a = texture_map(ta, template.mask, p.texture_sigma, p.ncc_window)
+        else:
+            std_a = local_ncc(ta, ta, p.ncc_window)[1]
 
         mask = template.mask
         if p.erode:
