@@ -8,6 +8,10 @@ first frame's depth.  Reports median / 90th-percentile end-point error (px) on o
 and median ms.  Matchers: one template -> crop call at 224 px from a 5 deg perturbation, median
 ms and the median error of their matches against the true crop positions of the template's
 surface points (for silhouette matches, which slide along the surface, this is not their error).
+Held-out renders (issue 32): ``--pairs`` training-like pairs (gotrack_cv.data.pairs: generated
+meshes and a seed the decoder never saw, the full photo gap, 0-35 deg start errors) at 224 px: the
+median over pairs of each matcher's median match error on visible template pixels, and of the
+GoTrack decoder's own dense flow error (rows that need the DINOv2 model are left out without it).
 """
 from __future__ import annotations
 
@@ -20,6 +24,8 @@ import gotrack_cv as g
 from gotrack_cv.data.meshes import textured_box
 from gotrack_cv.data.synthetic import make_sequence, rbot_camera
 from gotrack_cv.core.geometry import invert, perturb_pose, transform_points
+from gotrack_cv.data.pairs import PairGenerator, training_objects
+from gotrack_cv.learned import dinov2
 from gotrack_cv.pose.register import lift
 
 from common import markdown_table, publish
@@ -30,7 +36,33 @@ FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}),
          ("dis_ultrafast (preset)", "dis_ultrafast", {}), ("dis_fast (preset)", "dis_fast", {}),
          ("dis_medium (preset)", "dis_medium", {}), ("farneback", "farneback", {}), ("rlof", "rlof", {}),
          ("deepflow", "deepflow", {}), ("tvl1", "tvl1", {})]
-MATCHERS = ["flow", "contour", "shading", "xfeat", "xfeat+flow"]
+MATCHERS = ["flow", "contour", "shading", "xfeat", "xfeat+flow"] + (["gotrack"] if dinov2.model_path().is_file() else [])
+HELD_OUT_SEED = 1000  # meshes and pairs of this seed: the decoder was trained on seed 0
+EPE_TARGET = 4.0  # px, issue 32: flow error on held-out renders
+
+
+def held_out(n_pairs: int) -> list:
+    """Rows (what, pairs, median of per-pair median errors px, same for starts > 15 deg) on held-out pairs."""
+    gen = PairGenerator(training_objects(8, seed=HELD_OUT_SEED), seed=HELD_OUT_SEED)
+    names = [m for m in ("flow", "gotrack") if m in MATCHERS]
+    matchers = {m: g.create_matcher(m) for m in names}
+    errs = {m: [] for m in names + ["gotrack decoder alone (dense)"] * ("gotrack" in names)}
+    rot = []
+    for i in range(n_pairs):
+        p = gen.pair(i)
+        tmpl = g.Template(p.template, p.template_depth, p.template_mask, g.Camera(p.K, *p.crop.shape[1::-1]), p.pose0)
+        rot.append(p.rot_deg)
+        for m, matcher in matchers.items():
+            got = matcher.match(tmpl, p.crop)
+            xi, yi = np.round(got.template_xy).astype(int).T
+            vis = p.visible[yi, xi]
+            e = np.linalg.norm(got.crop_xy - got.template_xy - p.flow[yi, xi], axis=1)[vis]
+            errs[m].append(np.median(e) if len(e) else np.nan)
+            if m == "gotrack":
+                pred, _ = matcher.predict(tmpl, p.crop)
+                errs["gotrack decoder alone (dense)"].append(np.median(np.linalg.norm(pred.flow - p.flow, axis=2)[p.visible]))
+    big = np.array(rot) > 15
+    return [[k, len(v), f"{np.nanmedian(v):.2f}", f"{np.nanmedian(np.array(v)[big]):.2f}"] for k, v in errs.items()]
 
 
 def timed(fn, repeats):
@@ -46,6 +78,7 @@ def timed(fn, repeats):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--pairs", type=int, default=30, help="held-out render pairs (0: skip that table)")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
     args = ap.parse_args()
     model, cam = textured_box(), rbot_camera()
@@ -84,9 +117,14 @@ def main():
             err = f"{np.median(np.linalg.norm(true - m.crop_xy[ok], axis=1)):.2f}"
         rows.append([name, len(m), err, f"{ms:.1f}"])
     match_table = markdown_table(["matcher (224 px, 5 deg / 3 mm off)", "matches", "median error px", "median ms"], rows)
+    tables = [flow_table, match_table]
+    if args.pairs:
+        tables.append(markdown_table([f"held-out render pairs (seed {HELD_OUT_SEED})", "pairs",
+                                      f"median match error px (target <= {EPE_TARGET:g})", "same, starts > 15 deg"],
+                                     held_out(args.pairs)))
     publish(args.doc, HEADING, [f"Median true motion of the object pixels in the flow pair: {motion:.2f} px.",
                                 "Target (issue 5): XFeat on a 224 px crop pair <= 25 ms on 2 cores."],
-            [flow_table, match_table])
+            tables)
 
 
 if __name__ == "__main__":
