@@ -21,6 +21,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -63,6 +64,17 @@ METHODS = {
     "joint": lambda model, camera: gt.JointRefiner.create(model, camera),
     "joint+gotrack": _joint(),
 }
+
+
+def registrations(res, pose0) -> list:
+    """The best registration of each ``reg-*`` refinement as it came out of PnP, before do no harm
+    (its pose, or the start pose when PnP failed; score = its q): does q rank *its* success?"""
+    out = []
+    for r, p0 in zip(res, pose0):
+        reg = r.registration
+        found = reg is not None and reg.pose is not None
+        out.append(SimpleNamespace(pose=reg.pose if found else p0, score=reg.q if found else 0.0, ok=found))
+    return out
 
 
 def flow_picture(flow, mask) -> np.ndarray:
@@ -174,18 +186,23 @@ def main():
                     bar.update()
                 rows.append(dict(variant=variant, level=level, method=method,
                                  **rr.evaluate(res, ms, targets, models, camera, points, [{}] * len(res))))
+                if method.startswith("reg-"):
+                    raw = rr.evaluate(registrations(res, pose0[level]), ms, targets, models, camera, points,
+                                      [{}] * len(res))
+                    rows[-1].update(raw_add=raw["add_recall"], raw_auroc=raw["auroc"])
     bar.close()
     wall = time.perf_counter() - t_start
     rapid = {(r["variant"], r["level"]): r["ms"] for r in rows if r["method"] == "rapid"}
     fmt = rr.fmt
     table = markdown_table(
         ["model", "error", "method", "n", "ADD(-S)<0.1d %", "AR_MSPD", "med rot deg", "ms/refine", "x cv2.rapid time",
-         "ok %", "score AUROC"],
+         "ok %", "score AUROC", "PnP pose ADD(-S) %", "its q AUROC"],
         [[r["variant"], f"{r['level']} deg / {r['level']} mm", r["method"], r["n"], fmt(r["add_recall"]),
           fmt(r["ar_mspd"], ".3f"), fmt(r["rot_med"], ".2f"), fmt(r["ms"], ".0f"),
           fmt(r["ms"] / rapid[(r["variant"], r["level"])], ".1f") if (r["variant"], r["level"]) in rapid else "-",
           fmt(r["ok"], ".0f") if r["method"] not in ("none", "rapid") else "-",
-          fmt(r["auroc"], ".3f") if r["method"] not in ("none", "rapid") else "-"] for r in rows])
+          fmt(r["auroc"], ".3f") if r["method"] not in ("none", "rapid") else "-",
+          fmt(r.get("raw_add")), fmt(r.get("raw_auroc"), ".3f")] for r in rows])
     by = {(r["variant"], r["level"], r["method"]): r for r in rows}
     trows = []
     for (variant, level, method), r in by.items():
@@ -195,15 +212,17 @@ def main():
         need = 0.0 if base == "reg-flow" else JOINT_MARGIN.get(level, 0.0)
         gain = r["add_recall"] - by[(variant, level, base)]["add_recall"]
         trows.append([variant, f"{level} deg", method, f"{gain:+.1f} / >= {need:+g}",
-                      f"{fmt(r['auroc'], '.3f')} / >= {AUROC_TARGET:g}", f"{r['ms']:.0f} / <= {MS_TARGET:g}"])
+                      f"{fmt(r['auroc'], '.3f')} ({fmt(r.get('raw_auroc'), '.3f')}) / >= {AUROC_TARGET:g}",
+                      f"{r['ms']:.0f} / <= {MS_TARGET:g}"])
     target_table = markdown_table(["model", "error", "method", "ADD(-S) points vs classical flow / target",
-                                   "score AUROC / target", "ms / target"], trows)
+                                   "score AUROC (PnP pose's q) / target", "ms / target"], trows)
     n_frames = len({t.im_id for t in targets})
     notes = [f"Data: LM-O scene 000002, dev split (im_id < 600), {n_frames} photos, {len(targets)} targets "
              "(visible fraction >= 0.1); start poses as refine_real.py (exactly the stated rotation / translation, "
              f"seed {args.seed}).",
              "`reg-*`: gt.GoTrackRefiner with that matcher, 1 registration (`-x3`: 3), no hypotheses; "
-             "its score is the paper's q. `joint`: gt.JointRefiner defaults (classical flow matcher); `joint+gotrack`: "
+             "its score is the paper's q; `PnP pose`: its best registration's own pose and q, before do no harm "
+             "returns the start pose (does q rank that pose's success?). `joint`: gt.JointRefiner defaults (classical flow matcher); `joint+gotrack`: "
              "the same with matcher='gotrack' for its registrations. GoTrack matcher: models/gotrack_decoder.onnx "
              "(models/README.md) on DINOv2 ViT-S/14 block-8 tokens of 168 px crops proposes, DIS refines "
              "(gotrack_cv/matchers/gotrack.py)"
