@@ -192,43 +192,56 @@ def main():
                     rows[-1].update(raw_add=raw["add_recall"], raw_auroc=raw["auroc"])
     bar.close()
     wall = time.perf_counter() - t_start
-    rapid = {(r["variant"], r["level"]): r["ms"] for r in rows if r["method"] == "rapid"}
     fmt = rr.fmt
-    table = markdown_table(
-        ["model", "error", "method", "n", "ADD(-S)<0.1d %", "AR_MSPD", "med rot deg", "ms/refine", "x cv2.rapid time",
-         "ok %", "score AUROC", "PnP pose ADD(-S) %", "its q AUROC"],
-        [[r["variant"], f"{r['level']} deg / {r['level']} mm", r["method"], r["n"], fmt(r["add_recall"]),
-          fmt(r["ar_mspd"], ".3f"), fmt(r["rot_med"], ".2f"), fmt(r["ms"], ".0f"),
-          fmt(r["ms"] / rapid[(r["variant"], r["level"])], ".1f") if (r["variant"], r["level"]) in rapid else "-",
-          fmt(r["ok"], ".0f") if r["method"] not in ("none", "rapid") else "-",
-          fmt(r["auroc"], ".3f") if r["method"] not in ("none", "rapid") else "-",
-          fmt(r.get("raw_add")), fmt(r.get("raw_auroc"), ".3f")] for r in rows])
     by = {(r["variant"], r["level"], r["method"]): r for r in rows}
-    trows = []
-    for (variant, level, method), r in by.items():
-        base = "reg-flow" if method.startswith("reg-gotrack") else "joint" if method.startswith("joint+") else None
-        if base is None or (variant, level, base) not in by:
-            continue
-        need = 0.0 if base == "reg-flow" else JOINT_MARGIN.get(level, 0.0)
-        gain = r["add_recall"] - by[(variant, level, base)]["add_recall"]
-        trows.append([variant, f"{level} deg", method, f"{gain:+.1f} / >= {need:+g}",
-                      f"{fmt(r['auroc'], '.3f')} ({fmt(r.get('raw_auroc'), '.3f')}) / >= {AUROC_TARGET:g}",
-                      f"{r['ms']:.0f} / <= {MS_TARGET:g}"])
-    target_table = markdown_table(["model", "error", "method", "ADD(-S) points vs classical flow / target",
-                                   "score AUROC (PnP pose's q) / target", "ms / target"], trows)
+
+    def per_level(variant, method, key, spec=".1f"):
+        return " / ".join(fmt(by[(variant, lv, method)].get(key), spec) for lv in levels)
+
+    def gain(variant, method, base):
+        return " / ".join(f"{by[(variant, lv, method)]['add_recall'] - by[(variant, lv, base)]['add_recall']:+.1f}"
+                          for lv in levels)
+
+    lv_txt = " / ".join(map(str, levels))
+    table_rows, trows = [], []
+    for variant in variants:
+        for method in methods:
+            fitted = method not in ("none", "rapid")
+            ms_mean = np.mean([by[(variant, lv, method)]["ms"] for lv in levels])
+            table_rows.append([variant, method, per_level(variant, method, "add_recall"),
+                               per_level(variant, method, "ok", ".0f") if fitted else "-",
+                               per_level(variant, method, "auroc", ".2f") if fitted else "-",
+                               per_level(variant, method, "raw_add"), per_level(variant, method, "raw_auroc", ".2f"),
+                               f"{ms_mean:.0f}"])
+            base = "reg-flow" if method.startswith("reg-gotrack") else "joint" if method.startswith("joint+") else None
+            if base in methods:
+                need = " / ".join(f"{0.0 if base == 'reg-flow' else JOINT_MARGIN.get(lv, 0.0):+g}" for lv in levels)
+                trows.append([variant, method, f"{gain(variant, method, base)} (>= {need})",
+                              per_level(variant, method, "raw_auroc" if base == "reg-flow" else "auroc", ".2f"),
+                              f"{ms_mean:.0f}"])
+    table = markdown_table(["model", "method", f"ADD(-S) % from {lv_txt} deg", "ok %", "score AUROC",
+                            "PnP pose ADD(-S) %", "its q AUROC", "ms/refine"], table_rows)
+    target_table = markdown_table(["model", "method", f"ADD(-S) points vs classical flow, {lv_txt} deg (target)",
+                                   f"q AUROC (target >= {AUROC_TARGET:g}; reg: PnP pose's)",
+                                   f"ms (target <= {MS_TARGET:g})"], trows)
     n_frames = len({t.im_id for t in targets})
     notes = [f"Data: LM-O scene 000002, dev split (im_id < 600), {n_frames} photos, {len(targets)} targets "
              "(visible fraction >= 0.1); start poses as refine_real.py (exactly the stated rotation / translation, "
              f"seed {args.seed}).",
              "`reg-*`: gt.GoTrackRefiner with that matcher, 1 registration (`-x3`: 3), no hypotheses; "
              "its score is the paper's q; `PnP pose`: its best registration's own pose and q, before do no harm "
-             "returns the start pose (does q rank that pose's success?). `joint`: gt.JointRefiner defaults (classical flow matcher); `joint+gotrack`: "
+             "returns the start pose (does q rank that pose's success?). `joint`: gt.JointRefiner defaults "
+             "(classical flow matcher); `joint+gotrack`: "
              "the same with matcher='gotrack' for its registrations. GoTrack matcher: models/gotrack_decoder.onnx "
              "(models/README.md) on DINOv2 ViT-S/14 block-8 tokens of 168 px crops proposes, DIS refines "
              "(gotrack_cv/matchers/gotrack.py)"
              + "".join(f"; `@{d.partition('=')[0]}`: the decoder {d.partition('=')[2]}" for d in args.decoder) + ".",
+             "Before issue 32 the matcher was the decoder alone (weight = its visibility): as the registration "
+             "it ruined good starts (75.0 / 40.6 / 18.8 % vs 100 / 43.8 / 18.8 % for reg-flow; q AUROC 0.00-0.69): "
+             "this section at commit c427f8e.",
              f"ms: wall clock per refinement on this shared machine (load average above); wall {wall / 60:.1f} min."]
-    publish(args.doc, HEADING, notes, [table, "Targets of issue 32 (value / target; `reg-*` against `reg-flow`, `joint+*` against `joint`):", target_table])
+    publish(args.doc, HEADING, notes, [table, "Targets of issue 32 (`reg-*` against `reg-flow`, `joint+*` against "
+                                       "`joint`; ms per refinement, mean over the levels):", target_table])
     if args.json:
         Path(args.json).write_text(json.dumps(dict(args=vars(args), wall_s=wall, rows=rows), indent=1))
 
