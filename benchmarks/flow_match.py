@@ -31,9 +31,7 @@ from gotrack_cv.pose.register import lift
 from common import markdown_table, publish
 
 HEADING = "Flow backends and matchers (benchmarks/flow_match.py)"
-FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}),
-         ("dis_ultrafast, finest scale 1", "dis_ultrafast", dict(finest_scale=1)),
-         ("dis_ultrafast (preset)", "dis_ultrafast", {}), ("dis_fast (preset)", "dis_fast", {}),
+FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}), ("dis_ultrafast (preset)", "dis_ultrafast", {}), ("dis_fast (preset)", "dis_fast", {}),
          ("dis_medium (preset)", "dis_medium", {}), ("farneback", "farneback", {}), ("rlof", "rlof", {}),
          ("deepflow", "deepflow", {}), ("tvl1", "tvl1", {})]
 MATCHERS = ["flow", "contour", "shading", "xfeat", "xfeat+flow"] + (["gotrack"] if dinov2.model_path().is_file() else [])
