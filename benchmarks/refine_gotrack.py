@@ -123,7 +123,7 @@ def pictures(path, targets, pose0, images, models, camera, n=6):
                     (0, 255, 255), 1, cv2.LINE_AA)
         rows.append(row)
     head = np.full((22, rows[0].shape[1], 3), 255, np.uint8)
-    for i, name in enumerate(("input crop", "template", "predicted visibility", "predicted flow", "warped template",
+    for i, name in enumerate(("input crop", "template", "match weight", "matcher flow", "warped template",
                               "pose: start blue, estimated red")):
         cv2.putText(head, name, (4 + i * rows[0].shape[1] // 6, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1,
                     cv2.LINE_AA)
