@@ -105,3 +105,31 @@ def test_event_sequences_hide_and_show_the_object(camera):
             assert shown.min() < 0.7 and (shown < 0.1).sum() <= 3
     with pytest.raises(ValueError, match="event"):
         next(events.event_sequence(model, camera, 5, event="vanish"))
+
+
+def test_points_reacquisition_needs_the_loss_detectors_ok_and_keeps_the_colours(carton, camera, moved):
+    """Points that Lucas-Kanade finds again may sit on whatever covers the object: a restart from
+    them (PnP) must be called ok by the loss detector, against the separation seen while tracking,
+    and leaves the colour statistics learned while tracking as they were.  Here the object's pixels
+    come back where they were, but inside and outside no longer differ (its surroundings are drawn
+    from its own colours): the points agree, the contour does not."""
+    A, _ = moved
+    at_a = _scene(carton, camera, A)
+    mask = g.RaycastRenderer(carton).render(A, camera).mask
+    rng = np.random.default_rng(0)
+    blend = at_a.copy()
+    obj = at_a[mask]
+    blend[~mask] = obj[rng.integers(0, len(obj), int((~mask).sum()))]
+    tr = g.TrackerGoTrack.create(carton, camera)
+    assert tr.init(at_a, A)
+    for _ in range(3):
+        assert tr.update(at_a)[0]
+    hist_f = tr.region.hist_f.copy()
+    assert not tr.update(np.zeros_like(at_a))[0] and tr.state == "lost"
+    events_seen = []
+    for _ in range(3):
+        ok, _ = tr.update(blend)
+        events_seen.append((ok, tr.state))
+        assert not ok  # the contour separates nothing: never ok ...
+    assert all(state != "tracking" for _, state in events_seen), events_seen  # ... nor a restart
+    np.testing.assert_array_equal(tr.region.hist_f, hist_f)

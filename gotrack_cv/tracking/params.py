@@ -104,13 +104,15 @@ class RecoveryParams:
     consistency_px: float = 8.0  # ... and the tracked points' median reprojection (px) at its pose
     reacquire_scales: tuple = (6, 4, 2, 1)  # region-cue fit (2 steps per scale) that re-acquires from the last poses ...
     reacquire_min_region: float = 0.05  # ... where the region separation at its start reaches this
+    reacquire_points: float = 0.5  # share of tracked inliers the loss detector is given at such a fit (it has no points yet)
     budget_ms: float = 30.0      # time budget of an update while lost (re-acquisition is spread over frames)
     hypotheses_deg: float = 20.0  # re-acquisition also tries the last pose rotated by this about each axis
     search: SearchParams = field(default_factory=SearchParams)  # whole-image search for a lost object (with the region cue)
 
     def __post_init__(self):
         check_params(self, at_least={"init_iterations": 0, "register_every": 0, "register_size": 32,
-                                     "trust_score": 0, "consistency_px": 0, "hypotheses_deg": 0},
+                                     "trust_score": 0, "consistency_px": 0, "hypotheses_deg": 0,
+                                     "reacquire_points": 0},
                      positive=("budget_ms",), where="TrackerGoTrack.Params.recovery")
 
 

@@ -94,15 +94,21 @@ class Recovery:
             T = fit([self.region], T, self.model.center, self.model.diameter, fp).pose
         if not self.model.in_view(T, self.camera):
             return None
-        h = self.cues.health_at(frame, T, 1.0)
-        h.drop = 0.0 if self.loss.level is None else max(self.loss.level - h.region, 0.0)
-        return T, self.loss.score(h), h
+        return (T, *self._verdict(frame, T, p.recovery.reacquire_points))
 
-    def _accept(self, frame: Frame, T, score: float, h) -> None:
-        """Restart tracking at a re-acquired ``T`` (colour statistics and the separation level kept)."""
+    def _verdict(self, frame: Frame, T, points: float):
+        """(loss-detector score, :class:`Health`) at a re-acquisition's ``T``, against the separation
+        level kept from tracking (a fall below it counts)."""
+        h = self.cues.health_at(frame, T, points)
+        h.drop = 0.0 if self.loss.level is None else max(self.loss.level - h.region, 0.0)
+        return self.loss.score(h), h
+
+    def _accept(self, frame: Frame, T, score: float, h, tracks=None) -> None:
+        """Restart tracking at a re-acquired ``T`` (``tracks``: the points found there, else new
+        ones; colour statistics and the separation level kept)."""
         level = self.loss.level
         self.stats.reacquisitions += 1
-        self._restart(frame, T, learn=False)
+        self._restart(frame, T, tracks, learn=False)
         if level is not None:  # the restart's own level would forget the separation seen while tracking
             self.loss.level = level
         self.score, self.health = score, h
@@ -178,11 +184,24 @@ class Recovery:
                                  PnPParams(threshold=p.points.threshold), self.rng)
                 if fit_.ok and fit_.inliers.sum() >= need and self.model.in_view(fit_.pose, self.camera):
                     keep = np.flatnonzero(good)[fit_.inliers]
-                    self.stats.reacquisitions += 1
-                    self._restart(frame, fit_.pose, tr.moved(keep, moved))
+                    if self.region is None:
+                        self.stats.reacquisitions += 1
+                        self._restart(frame, fit_.pose, tr.moved(keep, moved))
+                        self.score = float(fit_.inliers.mean())
+                    else:
+                        # points that moved together may lie on whatever covered the object: the
+                        # loss detector must call the pose ok, and the colour statistics stay
+                        score, h = self._verdict(frame, fit_.pose, float(fit_.inliers.mean()))
+                        if score < p.loss.threshold:
+                            return self._register_queue(frame, t0)
+                        self._accept(frame, fit_.pose, score, h, tr.moved(keep, moved))
                     self.points.tracks = self._seed(frame, self.pose, self.points.tracks, ())
-                    self._judge_restart(float(fit_.inliers.mean()))
                     return
+        self._register_queue(frame, t0)
+
+    def _register_queue(self, frame: Frame, t0: float):
+        """Registration steps on the hypothesis queue while the update stays within ``budget_ms``."""
+        p = self.params
         # a step runs only when 1.25 x its estimated time still fits (step times vary with the load)
         if (time.perf_counter() - t0) * 1e3 + 1.25 * self._step_ms > p.recovery.budget_ms:
             # no room this time: the estimate decays, so a step is tried again once the machine is
