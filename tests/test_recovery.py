@@ -112,7 +112,8 @@ def test_points_reacquisition_needs_the_loss_detectors_ok_and_keeps_the_colours(
     them (PnP) must be called ok by the loss detector, against the separation seen while tracking,
     and leaves the colour statistics learned while tracking as they were.  Here the object's pixels
     come back where they were, but inside and outside no longer differ (its surroundings are drawn
-    from its own colours): the points agree, the contour does not."""
+    from its own colours): the points agree, the contour does not.  No time for registration steps
+    (``budget_ms``): a trusted registration may restart anywhere, the points alone may not."""
     A, _ = moved
     at_a = _scene(carton, camera, A)
     mask = g.RaycastRenderer(carton).render(A, camera).mask
@@ -120,7 +121,8 @@ def test_points_reacquisition_needs_the_loss_detectors_ok_and_keeps_the_colours(
     blend = at_a.copy()
     obj = at_a[mask]
     blend[~mask] = obj[rng.integers(0, len(obj), int((~mask).sum()))]
-    tr = g.TrackerGoTrack.create(carton, camera)
+    tr = g.TrackerGoTrack.create(carton, camera, g.TrackerGoTrack.Params(
+        recovery=g.TrackerGoTrack.RecoveryParams(budget_ms=1e-3)))
     assert tr.init(at_a, A)
     for _ in range(3):
         assert tr.update(at_a)[0]
