@@ -48,7 +48,7 @@ from gotrack_cv.data.synthetic import random_pose, rbot_camera  # noqa: E402
 from gotrack_cv.core.geometry import rotation_error_deg, translation_error  # noqa: E402
 from gotrack_cv.core.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
 from gotrack_cv.learned.dinov2 import Encoder  # noqa: E402
-from gotrack_cv.pose.estimate import RefinementParams  # noqa: E402
+from gotrack_cv.pose.estimate import RefinementParams, RetrievalParams  # noqa: E402
 from gotrack_cv.pose.foundpose import box_crop  # noqa: E402
 from gotrack_cv.pose.learned_score import FeatureAgreement  # noqa: E402
 
@@ -57,7 +57,10 @@ RETRIEVAL_DEG = 15.0  # a retrieved template this close to the ground truth's ro
 SYN_METRIC = lambda name: "ADD-S" if name == "untextured box" else "ADD"  # noqa: E731  (see the docstring)
 TARGETS = dict(gt_ar=0.75, gt_add=50.0, jit_ar=0.70, ms=1000.0, onboard_s=60.0, cache_s=2.0,
                syn_textured=90.0, syn_untextured=70.0)
-TARGETS_19 = dict(gt_ar=0.60, jit_ar=0.52, gt_add=35.0, ms=1500.0, onboard_s=180.0, cache_s=2.0)  # issue 19
+TARGETS_28 = dict(gt_ar=0.55, jit_ar=0.48, gt_add=30.0, ms=1500.0, false_ok=0)  # issue 28
+BEFORE = "before"  # a --methods entry: the classical stage with issue 28's starting settings (the A/B baseline)
+OK_DEG = 30.0  # an estimate further off than this (deg, least over the symmetries) must not be ok=True
+CAND_SCORES = ("q", "contour", "region", "interior", "colour", "retrieval")  # per refined hypothesis, AUROC
 SCORE_TOP, SCORE_WEIGHTS = 3, (0.5, 1.0, 2.0)  # learned score: re-ranks the best 3 by q + w x agreement
 
 
@@ -101,11 +104,33 @@ def summary(rows, camera, diam) -> dict:
                 ret_any=100 * np.mean([min(r["retrieved_rot"]) < RETRIEVAL_DEG for r in rows]),
                 stage_ms={k: float(np.mean([r["timings"].get(k, 0.0) for r in rows]))
                           for k in ("crop_ms", "encoder_ms", "retrieval_ms", "pnp_ms", "screen_ms", "refine_ms")},
+                ok=100 * np.mean([r["ok"] for r in rows]),
+                false_ok=int(sum(r["ok"] and r["rot"] > OK_DEG for r in rows)),
+                right_ok=100 * np.mean([r["ok"] for r in rows if r["rot"] <= OK_DEG] or [np.nan]),
+                cand_auroc={k: auroc([c[k] for r in rows for c in r["cands"]], [c["success"] for r in rows for c in r["cands"]])
+                            for k in CAND_SCORES},
                 pnp_first=100 * np.mean([r.get("pnp_first", np.nan) for r in rows]),
                 pnp_any=100 * np.mean([r.get("pnp_any", np.nan) for r in rows]),
                 learned={w: (mspd_recall(np.array([r["learned"][w]["mspd"] for r in rows]), camera.width),
                              100 * np.mean([r["learned"][w]["add"] < 0.1 for r in rows]))
                          for w in (rows[0].get("learned") or {})})
+
+
+def candidates(est, img, box, res, t, m, camera, pts) -> list[dict]:
+    """Per refined hypothesis: its candidate scores (q and its terms, the colour agreement, the
+    retrieval score) and whether it succeeds (ADD(-S) < 0.1 d)."""
+    if not res.refined:
+        return []
+    crop = est.box_crop(box)
+    crop_img = crop.warp(img)
+    out = []
+    for c, r in zip(res.retrieved, res.refined):
+        tr = r.terms
+        out.append(dict(q=r.score, contour=getattr(tr, "contour", None) or 0.0, region=getattr(tr, "region", None) or 0.0,
+                        interior=getattr(tr, "interior", None) or 0.0, retrieval=c.score,
+                        colour=est.colour_agreement(crop, crop_img, r.pose),
+                        success=errors(r.pose, t, m, camera, pts)["add"] < 0.1))
+    return out
 
 
 def learned_rerank(scorer, img, box, res, t, m, camera, pts) -> dict:
@@ -130,6 +155,17 @@ def feature_stage(est, res, t, m) -> dict:
     return dict(retrieved_rot=ret, pnp_first=pnp[0] < RETRIEVAL_DEG, pnp_any=min(pnp) < RETRIEVAL_DEG)
 
 
+def estimator_params(name: str, folder: str, params: dict) -> gt.PoseEstimator.Params:
+    """The estimator of a --methods entry: a coarse stage (its defaults, with the run's top_k /
+    n_full), or ``before``: one box placement, top_k 10, q + colour ranking and ok = the refiner's
+    (the settings before issue 28)."""
+    if name != BEFORE:
+        return gt.PoseEstimator.Params(cache_dir=folder, method=name, **params)
+    return gt.PoseEstimator.Params(cache_dir=folder, progress=False, top_k=10,
+                                   retrieval=RetrievalParams(box_scales=(1.0,), box_shift=0.0),
+                                   refinement=RefinementParams(n_full=1, ok_margin=0.0))
+
+
 def run_real(args):
     targets = real_data.lmo_targets(min_visib=0.3, max_frames=args.frames, split="dev")
     if args.objects:
@@ -147,7 +183,7 @@ def run_real(args):
         for meth in methods:
             folder = args.feature_cache if meth != "classical" and args.feature_cache else tmp
             for oid in sorted({t.obj_id for t in targets}):
-                mp = gt.PoseEstimator.Params(cache_dir=folder, method=meth, **params)
+                mp = estimator_params(meth, folder, params)
                 t0 = time.perf_counter()
                 first = gt.PoseEstimator.create(models[oid], camera, mp)
                 t1 = time.perf_counter()
@@ -186,8 +222,10 @@ def run_real(args):
                            retrieval=errors(res.retrieved[0].pose, t, m, camera, pts),
                            oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9,
                            retrieved_rot=[rotation_error_sym(c.pose, t, symmetries(t.obj_id, m))
-                                          for c in res.retrieved])
-                if meth != "classical":
+                                          for c in res.retrieved],
+                           ok=res.ok, rot=rotation_error_sym(res.pose, t, symmetries(t.obj_id, m)),
+                           cands=candidates(est, images[t.im_id], box, res, t, m, camera, pts))
+                if est.features is not None:
                     row.update(feature_stage(est, res, t, m))
                 if scorer:
                     row["learned"] = learned_rerank(scorer[t.obj_id], images[t.im_id], box, res, t, m, camera, pts)
@@ -253,36 +291,40 @@ def main():
     methods = args.methods.split(",")
     label = (lambda k: f"{k[0]}, {k[1]}") if len(methods) > 1 else (lambda k: k[1])
     t1 = markdown_table(
-        ["box", "n", "ADD(-S)<0.1d %", "AR_MSPD", "AR_MSSD", "median rot deg", "median trans mm", "ms/estimate",
-         "score AUROC", "AR_MSPD retrieval only", "AR_MSPD screening only", "AR_MSPD best hypothesis (oracle)",
-         "q picks the best hypothesis %", f"retrieval within {RETRIEVAL_DEG:g} deg: first / any of top_k %",
-         f"PnP hypothesis within {RETRIEVAL_DEG:g} deg: first / any %"],
-        [[label(k), r["n"], f(r["add"], ".1f"), f(r["ar_mspd"]), f(r["ar_mssd"]), f(r["rot"], ".1f"), f(r["tr"], ".1f"),
-          f(r["ms"], ".0f"), f(r["auroc"]), f(r["ret_ar"]), f(r["screen_ar"]), f(r["oracle_ar"]), f(r["q_best"], ".0f"),
-          f"{r['ret_first']:.0f} / {r['ret_any']:.0f}", f"{f(r['pnp_first'], '.0f')} / {f(r['pnp_any'], '.0f')}"]
+        ["box", "n", "ADD(-S)<0.1d %", "AR_MSPD", "median rot deg", "ms/estimate", "AR_MSPD retrieval only",
+         "AR_MSPD best hypothesis (oracle)", "ranking picks the best hypothesis %",
+         f"retrieval within {RETRIEVAL_DEG:g} deg: first / any of top_k %", "ok %",
+         f"ok=True but > {OK_DEG:g} deg off (count)", f"ok among those within {OK_DEG:g} deg %"]
+        + ([f"PnP hypothesis within {RETRIEVAL_DEG:g} deg: first / any %"] if set(methods) & {"dinov2", "combined"} else []),
+        [[label(k), r["n"], f(r["add"], ".1f"), f(r["ar_mspd"]), f(r["rot"], ".1f"), f(r["ms"], ".0f"), f(r["ret_ar"]),
+          f(r["oracle_ar"]), f(r["q_best"], ".0f"), f"{r['ret_first']:.0f} / {r['ret_any']:.0f}", f(r["ok"], ".0f"),
+          r["false_ok"], f(r["right_ok"], ".0f")]
+         + ([f"{f(r['pnp_first'], '.0f')} / {f(r['pnp_any'], '.0f')}"] if set(methods) & {"dinov2", "combined"} else [])
          for k, r in real.items()])
     rows2 = []
     for meth in methods:
         g, j = real[meth, "GT box"], real[meth, "jittered box"]
-        ob = np.array([v for (mm, _), v in onboard.items() if mm == meth])
-        rows2 += [[meth, "GT boxes AR_MSPD >= 0.60", f(g["ar_mspd"]), g["ar_mspd"] >= TARGETS_19["gt_ar"]],
-                  [meth, "jittered boxes AR_MSPD >= 0.52", f(j["ar_mspd"]), j["ar_mspd"] >= TARGETS_19["jit_ar"]],
-                  [meth, "GT boxes ADD(-S)<0.1d >= 35 %", f(g["add"], ".1f"), g["add"] >= TARGETS_19["gt_add"]],
-                  [meth, "<= 1500 ms per estimate (2 cores, incl. encoder and refinement)", f(g["ms"], ".0f"),
-                   g["ms"] <= TARGETS_19["ms"]],
-                  [meth, "onboarding <= 180 s per object (max)", f(ob[:, 0].max(), ".1f"),
-                   ob[:, 0].max() <= TARGETS_19["onboard_s"]],
-                  [meth, "<= 2 s from the cache (max)", f(ob[:, 1].max(), ".2f"), ob[:, 1].max() <= TARGETS_19["cache_s"]]]
-    t2 = markdown_table(["method", "target (issue 19)", "measured", "met"], rows2
+        rows2 += [[meth, "GT boxes AR_MSPD >= 0.55", f(g["ar_mspd"]), g["ar_mspd"] >= TARGETS_28["gt_ar"]],
+                  [meth, "jittered boxes AR_MSPD >= 0.48", f(j["ar_mspd"]), j["ar_mspd"] >= TARGETS_28["jit_ar"]],
+                  [meth, "GT boxes ADD(-S)<0.1d >= 30 %", f(g["add"], ".1f"), g["add"] >= TARGETS_28["gt_add"]],
+                  [meth, "<= 1500 ms per estimate (2 cores, incl. refinement)", f(max(g["ms"], j["ms"]), ".0f"),
+                   max(g["ms"], j["ms"]) <= TARGETS_28["ms"]],
+                  [meth, f"no ok=True more than {OK_DEG:g} deg off (both boxes)", g["false_ok"] + j["false_ok"],
+                   g["false_ok"] + j["false_ok"] <= TARGETS_28["false_ok"]]]
+    t2 = markdown_table(["method", "target (issue 28)", "measured", "met"], rows2
                         + [["-", f"synthetic {name} {SYN_METRIC(name)}<0.1d >= {syn_target(name):g} %", f(v, ".0f"),
                             v >= syn_target(name)]
                            for name, a, a_s, _, _ in syn for v in [a_s if SYN_METRIC(name) == "ADD-S" else a]])
+    t_cand = markdown_table(["box: AUROC of each refined hypothesis's score against its success"] + list(CAND_SCORES)
+                            + ["result's score"],
+                            [[label(k)] + [f(r["cand_auroc"][c]) for c in CAND_SCORES] + [f(r["auroc"])]
+                             for k, r in real.items()])
     stages = ("crop_ms", "encoder_ms", "retrieval_ms", "pnp_ms", "screen_ms", "refine_ms")
     tables = [t1, markdown_table(["box: mean ms per stage", "crop + response maps", "DINOv2 encoder (224 px crop)",
                                   "retrieval", "PnP", f"screening {args.top_k}",
                                   f"screening + full refinement of {args.n_full}"],
                                  [[label(k)] + [f(r["stage_ms"][s], ".0f") for s in stages] for k, r in real.items()]),
-              t2]
+              t_cand, t2]
     learned = [(k, r) for k, r in real.items() if r["learned"]]
     if learned:
         ws = list(learned[0][1]["learned"])

@@ -189,3 +189,33 @@ def test_cli_estimate_dinov2_without_the_model_names_the_fetch_command(box, came
     err = capsys.readouterr().err
     assert rc == 2 and FETCH_COMMAND in err and "dinov2_vits14.onnx" in err and "Traceback" not in err
     assert not (tmp_path / "empty_cache" / "dinov2_templates").exists()
+
+
+@pytest.fixture(scope="module")
+def demo_frames(box):
+    """The demo's clip (examples/_demo_inputs.py: the textured box over a photo, RBOT camera at half
+    size): frames 10 and 20 with their true poses."""
+    from itertools import islice
+
+    from gotrack_cv.data.synthetic import make_sequence, rbot_camera
+    cam = rbot_camera().scaled(0.5)
+    frames = list(islice(make_sequence(box, cam, 30, seed=0), 21))
+    return cam, [frames[10], frames[20]]
+
+
+def test_grey_frames_are_never_ok_far_off(box, demo_frames, cache):
+    """A grey frame (single-channel, or grey converted to BGR) of the demo's clip: q ranks
+    contours, and in grey the box's colours cannot break its near-symmetries; estimate returned a
+    pose 82 deg off with ok=True on frame 20 (before issue 28).  Now: ok=True only within 30 deg
+    of the truth; the colour frame stays right and ok."""
+    cam, frames = demo_frames
+    est = PoseEstimator.create(box, cam, PoseEstimator.Params(cache_dir=str(cache), progress=False))
+    f = frames[1]
+    box_px = cv2.boundingRect(f.mask.astype(np.uint8))
+    grey = cv2.cvtColor(f.bgr, cv2.COLOR_BGR2GRAY)
+    for img in (grey, cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)):
+        res = est.estimate(img, box_px)
+        assert np.isfinite(res.pose).all()
+        assert not res.ok or rotation_error_deg(res.pose, f.pose) < 30.0, (rotation_error_deg(res.pose, f.pose), res.score)
+    res = est.estimate(f.bgr, box_px)
+    assert res.ok and rotation_error_deg(res.pose, f.pose) < 5.0

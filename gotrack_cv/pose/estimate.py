@@ -79,6 +79,23 @@ class EstimateResult:
 
 
 METHODS = ("classical", "dinov2", "combined")  # PoseEstimator.Params.method
+PRESELECT = 6  # retrieval: templates scored at every placement = this x retrieval.n_rerank
+GREY_WEIGHTS = np.array([0.114, 0.587, 0.299], np.float32)  # B, G, R weights of cv2's BGR -> grey
+
+
+def is_grey(bgr: np.ndarray, tol: float = 2.0) -> bool:
+    """A grey image: single-channel, or BGR whose channels agree within ``tol`` grey levels on 99 % of
+    its pixels (a grey frame converted to BGR, a mono camera): colour cues then compare grey with grey."""
+    if bgr.ndim == 2 or bgr.shape[2] == 1:
+        return True
+    b = bgr.astype(np.int16)
+    d = np.maximum(np.abs(b[..., 0] - b[..., 1]), np.abs(b[..., 1] - b[..., 2]))
+    return float(np.mean(d <= tol)) >= 0.99
+
+
+def grey_bgr(bgr: np.ndarray) -> np.ndarray:
+    """``bgr``'s grey version, as three equal channels."""
+    return cv2.cvtColor(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
 def _axis_rotation(z: np.ndarray) -> np.ndarray:
     """Rotation whose rows are the axes of a camera looking along ``z`` (as :func:`make_crop`)."""
     z = z / np.linalg.norm(z)
@@ -133,11 +150,13 @@ class RetrievalParams:
     n_rerank: int = 60                # templates re-searched over scale and shift
     scales: tuple = (0.85, 0.92, 1.0, 1.08, 1.16)  # scale factors tried in re-ranking
     shift: float = 0.06               # shift step in re-ranking, fraction of box_px (-1, 0, +1 steps)
+    box_scales: tuple = (0.87, 1.0, 1.15)  # retrieval places every template in the given box scaled by these ...
+    box_shift: float = 0.08           # ... each also shifted by +-this share of the box's width and height (0: not)
 
     def __post_init__(self):
         check_params(self, at_least={"box_px": 16, "n_rerank": 1, "radius_coarse": 0, "radius_fine": 0, "grid": 4,
                                      "min_gradient": 0, "separation_weight": 0, "colour_weight": 0, "aspect_weight": 0,
-                                     "shift": 0},
+                                     "shift": 0, "box_shift": 0},
                      positive=("crop_scale", "sharpness"), ratio=("grid_fill",))
         if not 0 <= self.interior_weight <= 1:
             raise InvalidInputError(f"RetrievalParams.interior_weight: expected a number in [0, 1], got "
@@ -155,10 +174,13 @@ class RefinementParams:
     screen: JointRefiner.Params | None = None   # of the screening (None: `refiner`'s without registrations)
     colour_weight: float = 0.5        # ranking: q + this x (colour agreement - colour_floor, if > 0)
     colour_floor: float = 0.5         # ... colour NCC of render and photo that starts to count (LM-O dev: neutral)
-    min_score: float | None = None    # ok needs the winner's q >= this (None: JointRefiner.Params().min_score)
+    min_score: float | None = None    # ok needs the winner's q >= this (None: JointRefiner.Params().min_score) ...
+    ok_margin: float = 0.05           # ... and every hypothesis more than ok_gap_deg from it to rank this much lower
+    ok_gap_deg: float = 30.0          # ... (a rival that far off that ranks close: the pose is ambiguous, not ok)
 
     def __post_init__(self):
-        check_params(self, at_least={"n_full": 0, "refine_iterations": 1, "colour_weight": 0},
+        check_params(self, at_least={"n_full": 0, "refine_iterations": 1, "colour_weight": 0, "ok_margin": 0,
+                                     "ok_gap_deg": 0},
                      kinds={"refiner": JointRefiner.Params, "screen": JointRefiner.Params})
 
 
@@ -239,43 +261,58 @@ class PoseEstimator:
 
     def _colour_descriptors(self):
         """Per template and channel: mask-weighted, zero-mean, unit-variance colour in the box grid
-        (so that masked NCC with a query is one matrix product), and the masks."""
+        (so that masked NCC with a query is one matrix product), of the colour templates and of their
+        grey versions (for a grey query: :func:`is_grey`), and the masks."""
         G = self.params.retrieval.grid
         imgs, masks = self.templates.box_images(G, self.params.retrieval.grid_fill)
         T = imgs.shape[0] * imgs.shape[1]
         w = masks.reshape(T, G * G)
-        x = imgs.reshape(T, G * G, 3)
         sw = np.maximum(w.sum(1, keepdims=True), 1e-6)
-        mu = (w[..., None] * x).sum(1, keepdims=True) / sw[..., None]
-        d = w[..., None] * (x - mu)
-        var = (d * (x - mu)).sum(1, keepdims=True)
-        self._desc = np.ascontiguousarray((d / np.sqrt(np.maximum(var, 25.0 * sw[..., None]))).transpose(2, 0, 1))
+
+        def normalised(x):
+            mu = (w[..., None] * x).sum(1, keepdims=True) / sw[..., None]
+            d = w[..., None] * (x - mu)
+            var = (d * (x - mu)).sum(1, keepdims=True)
+            return np.ascontiguousarray((d / np.sqrt(np.maximum(var, 25.0 * sw[..., None]))).transpose(2, 0, 1))
+        x = imgs.reshape(T, G * G, 3)
+        self._desc, self._desc_grey = normalised(x), normalised(np.repeat(x @ GREY_WEIGHTS[:, None], 3, 2))
         self._desc_w, self._desc_sw = w, sw[:, 0]
 
-    def _box_cues(self, crop_img: np.ndarray) -> dict:
-        """Cues of every template (V*P,) from the query's box grid (docs/METHOD.md, section "Pose from
-        a box"): ``ncc`` masked colour NCC (mean over channels), ``separation`` how well the
-        template's mask splits the grid's pixels into two colour populations (1 - within-class /
-        total variance, mean over the HSV and Lab channels; needs no appearance model)."""
+    def _box_cues(self, crop_img: np.ndarray, boxes: np.ndarray) -> dict:
+        """Cues of every template (J, V*P) from the query's box grid (docs/METHOD.md, section "Pose
+        from a box") of each square box (J, 3) = (centre x, centre y, side) px in the crop: ``ncc``
+        masked colour NCC (mean over channels; grey templates for a grey query, :func:`is_grey`),
+        ``separation`` how well the template's mask splits the grid's pixels into two colour
+        populations (1 - within-class / total variance, mean over the HSV and Lab channels; needs no
+        appearance model).  All boxes in one matrix product per cue."""
         p = self.params.retrieval
-        G = p.grid
-        S = crop_img.shape[0]
-        k = G * p.grid_fill / p.box_px
-        A = np.array([[k, 0, (G - 1) / 2.0 - k * (S - 1) / 2.0], [0, k, (G - 1) / 2.0 - k * (S - 1) / 2.0]])
-        small = cv2.warpAffine(crop_img, A, (G, G), flags=cv2.INTER_AREA)
-        W, sw, D = self._desc_w, self._desc_sw[:, None], G * G
-        q = small.reshape(D, 3).astype(np.float32)
-        s1, s2 = W @ q, W @ (q * q)
-        qvar = np.maximum(s2 - s1 * s1 / sw, 1e-3)
-        ncc = (np.stack([self._desc[c] @ q[:, c] for c in range(3)], 1) / np.sqrt(qvar)).mean(1)
+        G, J = p.grid, len(boxes)
+        D = G * G
+        grids = []
+        for cx, cy, side in boxes:
+            k = G * p.grid_fill / side
+            A = np.array([[k, 0, (G - 1) / 2.0 - k * cx], [0, k, (G - 1) / 2.0 - k * cy]])
+            grids.append(cv2.warpAffine(crop_img, A, (G, G), flags=cv2.INTER_AREA))
+        grids = np.stack(grids)                                            # (J, G, G, 3)
+        spaces = [grids.reshape(J, D, 3).astype(np.float32)]
+        spaces += [np.stack([cv2.cvtColor(g, code) for g in grids]).reshape(J, D, 3).astype(np.float32)
+                   for code in (cv2.COLOR_BGR2HSV, cv2.COLOR_BGR2Lab)]
+        cols = np.concatenate([np.concatenate([q, q * q], 2) for q in spaces], 2)  # (J, D, 18)
+        W, sw = self._desc_w, self._desc_sw[:, None, None]
+        m = (W @ cols.transpose(1, 0, 2).reshape(D, J * 18)).reshape(-1, J, 18)  # (T, J, 18)
+        desc = self._desc_grey if is_grey(crop_img) else self._desc
+        q = spaces[0]
+        num = np.stack([desc[c] @ q[:, :, c].T for c in range(3)], 2)          # (T, J, 3)
+        qvar = np.maximum(m[..., 3:6] - m[..., 0:3] ** 2 / sw, 1e-3)
+        ncc = (num / np.sqrt(qvar)).mean(2)
         sep = []
-        for code in (cv2.COLOR_BGR2HSV, cv2.COLOR_BGR2Lab):
-            q = cv2.cvtColor(small, code).reshape(D, 3).astype(np.float32)
-            s1, s2, t1, t2 = W @ q, W @ (q * q), q.sum(0)[None], (q * q).sum(0)[None]
+        for i, q in enumerate(spaces[1:], 1):
+            s1, s2 = m[..., 6 * i:6 * i + 3], m[..., 6 * i + 3:6 * i + 6]
+            t1, t2 = q.sum(1)[None], (q * q).sum(1)[None]                      # (1, J, 3)
             m_in, m_out = s1 / sw, (t1 - s1) / np.maximum(D - sw, 1e-6)
             within = (s2 - sw * m_in ** 2) + (t2 - s2) - (D - sw) * m_out ** 2
             sep.append(1.0 - within / np.maximum(t2 - t1 * t1 / D, 1e-6))
-        return dict(ncc=ncc, separation=np.concatenate(sep, 1).mean(1))
+        return dict(ncc=ncc.T, separation=np.concatenate(sep, 2).mean(2).T)
 
     # -- retrieval ---------------------------------------------------------------------------------
     def box_crop(self, box) -> VirtualCrop:
@@ -323,7 +360,21 @@ class PoseEstimator:
         c = (p.learned.crop_px - 1) / 2.0
         return [Candidate(k, 0, q, 1.0, (c, c), T) for k, q, T in self.features.poses(stage, n, p.min_view_gap_deg)]
 
+    def placements(self, bw: float, bh: float) -> np.ndarray:
+        """(J, 3) boxes tried around the given one in the retrieval crop, the given one first: scale
+        factor and centre offset (px) from ``retrieval.box_scales`` x (no shift, +-``box_shift`` of the
+        box's width / height): a detector's box is off by some per cent in place and size, and an
+        occluded object's visible box is smaller than its own."""
+        p = self.params.retrieval
+        shifts = [(0.0, 0.0)] + ([(dx * p.box_shift * bw, dy * p.box_shift * bh)
+                                  for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1))] if p.box_shift > 0 else [])
+        out = [(f, dx, dy) for f in p.box_scales for dx, dy in shifts]
+        return np.array([(1.0, 0.0, 0.0)] + [x for x in out if x != (1.0, 0.0, 0.0)])
+
     def _retrieve_classical(self, img, box, n, tm) -> list[Candidate]:
+        """Every template at every box of :meth:`placements` (coarse spread), each scored by its best
+        placement; the best ``n_rerank`` searched again over scales and shifts around that placement
+        (fine spread); the best ``n`` at least ``min_view_gap_deg`` apart, with poses."""
         p, gap = self.params.retrieval, self.params.min_view_gap_deg
         t0 = time.perf_counter()
         crop = self.box_crop(box)
@@ -338,42 +389,65 @@ class PoseEstimator:
         V, P = self._bins.shape[:2]
         views, inpl = np.divmod(np.arange(V * P), P)
         wt, ht = self._box_wh[views, inpl, 0], self._box_wh[views, inpl, 1]
-        scale = np.sqrt(bw * bh / np.maximum(wt * ht, 1e-6))
-        center = np.array([c, c]) - self._box_c[views, inpl] * scale[:, None]
-        # every cue z-scored over the templates, then weighted: orientation (placed at the box fit),
-        # and the box-level cues shared by all placements of a template
-        line = self._scores(Rc, views, inpl, scale, center)
-        cues = self._box_cues(crop_img)
-        cues["aspect"] = -np.abs(np.log(np.maximum(wt, 1e-6) / np.maximum(ht, 1e-6)) - np.log(bw / bh))
-        z = {k: (v - v.mean()) / (v.std() + 1e-9) for k, v in cues.items()}
+        scale0 = np.sqrt(bw * bh / np.maximum(wt * ht, 1e-6))
+        aspect = -np.abs(np.log(np.maximum(wt, 1e-6) / np.maximum(ht, 1e-6)) - np.log(bw / bh))
+        # every cue z-scored over the templates at the given box (the same shift and scale for every
+        # placement, so that placements compare), then weighted: orientation (templates placed at the
+        # box fit) and the box-level cues.  Orientation at every placement only for the best
+        # n_rerank x PRESELECT by the orientation at the given box and the box cues at any placement.
+        place = self.placements(bw, bh)
+        cues = self._box_cues(crop_img, np.c_[c + place[:, 1:], p.box_px * place[:, 0]])
+        cues["aspect"] = np.broadcast_to(aspect, (len(place), V * P))
+        line0 = self._scores(Rc, views, inpl, scale0, c - self._box_c[views, inpl] * scale0[:, None])
+        norm = {k: (v[0].mean(), v[0].std() + 1e-9) for k, v in cues.items()}
+        norm["line"] = (line0.mean(), line0.std() + 1e-9)
+        z = {k: (v - norm[k][0]) / norm[k][1] for k, v in cues.items()}
         prior = p.separation_weight * z["separation"] + p.colour_weight * z["ncc"] + p.aspect_weight * z["aspect"]
-        line_sd = line.std() + 1e-9
-        s1 = (line - line.mean()) / line_sd + prior
-        top = np.argsort(-s1)[:p.n_rerank]
-        # re-rank: a few scales and shifts around the box fit, tight spread
+        line_z = (line0 - norm["line"][0]) / norm["line"][1]
+        pre = np.argsort(-(line_z + prior.max(0)))[:p.n_rerank * PRESELECT] if len(place) > 1 else np.arange(V * P)
+        total = np.empty((len(place), len(pre)))
+        total[0] = line_z[pre]
+        for j, (fac, dx, dy) in enumerate(place[1:], 1):
+            sc = scale0[pre] * fac
+            ce = np.array([c + dx, c + dy]) - self._box_c[views[pre], inpl[pre]] * sc[:, None]
+            total[j] = (self._scores(Rc, views[pre], inpl[pre], sc, ce) - norm["line"][0]) / norm["line"][1]
+        total += prior[:, pre]
+        where = total.argmax(0)
+        keep = np.argsort(-total[where, np.arange(len(pre))])[:p.n_rerank]
+        given = np.argsort(-(line_z + prior[0]))[:p.n_rerank]  # the given box alone (as one placement)
+        lists = [(given, np.zeros(len(given), np.int64))] + ([(pre[keep], where[keep])] if len(place) > 1 else [])
+        # re-rank each list: a few scales and shifts around each one's placement, tight spread; then
+        # the candidates of the lists taken in turn (the given box's first), each at least `gap` apart
+        ranked = [self._rerank(crop, Rf, views[top], inpl[top], scale0[top], place[w], prior[w, top], norm["line"])
+                  for top, w in lists]
+        out: list[Candidate] = []
+        for k in range(max(len(r) for r in ranked)):
+            for r in ranked:
+                if k < len(r) and len(out) < n and all(_rot_deg(r[k].pose, o.pose) >= gap for o in out):
+                    out.append(r[k])
+        tm["crop_ms"] = (t1 - t0) * 1e3
+        tm["retrieval_ms"] = (time.perf_counter() - t1) * 1e3
+        return out
+
+    def _rerank(self, crop, Rf, views, inpl, scale0, place, prior, norm) -> list[Candidate]:
+        """Templates (views[i], inpl[i]) at their placement (scale factor, shift) searched over
+        ``retrieval.scales`` x 3 x 3 shifts with the fine responses ``Rf``; each at its best, best first."""
+        p = self.params.retrieval
+        c = (crop.camera.width - 1) / 2.0
         step = p.shift * p.box_px
         offs = np.array([(a, b) for a in (-step, 0.0, step) for b in (-step, 0.0, step)])
         fac = np.asarray(p.scales, np.float64)
-        M, F, O = len(top), len(fac), len(offs)
-        vv, ii = np.repeat(views[top], F * O), np.repeat(inpl[top], F * O)
-        sc = (scale[top][:, None] * fac[None]).repeat(O, 1).ravel()
-        bc = self._box_c[vv, ii]
-        ce = np.array([c, c]) + np.tile(offs, (M * F, 1)) - bc * sc[:, None]
-        s2 = self._scores(Rf, vv, ii, sc, ce).reshape(M, F * O)
-        s2 = s2 / line_sd + prior[top][:, None]
+        M, F, O = len(views), len(fac), len(offs)
+        vv, ii = np.repeat(views, F * O), np.repeat(inpl, F * O)
+        sc = ((scale0 * place[:, 0])[:, None] * fac[None]).repeat(O, 1).ravel()
+        ce = np.repeat(c + place[:, 1:], F * O, 0) + np.tile(offs, (M * F, 1)) - self._box_c[vv, ii] * sc[:, None]
+        s2 = (self._scores(Rf, vv, ii, sc, ce).reshape(M, F * O) - norm[0]) / norm[1] + prior[:, None]
         best = s2.argmax(1)
-        order = np.argsort(-s2[np.arange(M), best])
-        out: list[Candidate] = []
-        for m in order:
+        out = []
+        for m in np.argsort(-s2[np.arange(M), best]):
             k = m * F * O + best[m]
-            T = self._pose(crop, int(vv[k]), int(ii[k]), float(sc[k]), ce[k])
-            if any(_rot_deg(T, o.pose) < gap for o in out):
-                continue
-            out.append(Candidate(int(vv[k]), int(ii[k]), float(s2[m, best[m]]), float(sc[k]), tuple(ce[k]), T))
-            if len(out) == n:
-                break
-        tm["crop_ms"] = (t1 - t0) * 1e3
-        tm["retrieval_ms"] = (time.perf_counter() - t1) * 1e3
+            out.append(Candidate(int(vv[k]), int(ii[k]), float(s2[m, best[m]]), float(sc[k]), tuple(ce[k]),
+                                 self._pose(crop, int(vv[k]), int(ii[k]), float(sc[k]), ce[k])))
         return out
 
     def _pose(self, crop: VirtualCrop, view: int, inplane: int, scale: float, center) -> np.ndarray:
@@ -395,26 +469,32 @@ class PoseEstimator:
         r = self.renderer.render(crop.pose_to_crop(pose), crop.camera)
         if r.mask.sum() < 10:
             return -1.0
-        a, b = r.bgr[r.mask].astype(np.float64), crop_img[r.mask].astype(np.float64)
+        render = grey_bgr(r.bgr) if is_grey(crop_img) else r.bgr
+        a, b = render[r.mask].astype(np.float64), crop_img[r.mask].astype(np.float64)
         a, b = a - a.mean(0), b - b.mean(0)
         return float(np.mean((a * b).sum(0) / np.sqrt((a * a).sum(0) * (b * b).sum(0) + 1e-6)))
 
-    def order(self, crop: VirtualCrop, crop_img: np.ndarray, results: list, memo: dict | None = None) -> list[int]:
-        """Indices of refined hypotheses, best first, by q + ``refinement.colour_weight`` x (colour agreement
+    def ranking(self, crop: VirtualCrop, crop_img: np.ndarray, results: list, memo: dict | None = None) -> np.ndarray:
+        """Ranking value of each refined hypothesis: q + ``refinement.colour_weight`` x (colour agreement
         - ``colour_floor``, where positive): q compares contours, so it cannot tell apart the poses
         of a symmetric silhouette; a render whose colours match the photo can (a model that does
         not look like the photo stays below the floor, and q alone ranks).  ``memo``: colour
         agreements by result id, reused across calls."""
         p = self.params.refinement
-        s = [r.score for r in results]
-        reach = max(s) - p.colour_weight * (1.0 - p.colour_floor)  # below it, no bonus can win
+        s = np.array([r.score for r in results], np.float64)
+        reach = s.max() - p.colour_weight * (1.0 - p.colour_floor)  # below it, no bonus can win
         memo = {} if memo is None else memo
         if p.colour_weight > 0:
-            for r in results:
-                if r.score > reach and id(r) not in memo:
-                    memo[id(r)] = self.colour_agreement(crop, crop_img, r.pose)
-            s = [q + p.colour_weight * max(memo[id(r)] - p.colour_floor, 0.0) if q > reach else q
-                 for q, r in zip(s, results)]
+            for i, r in enumerate(results):
+                if s[i] > reach:
+                    if id(r) not in memo:
+                        memo[id(r)] = self.colour_agreement(crop, crop_img, r.pose)
+                    s[i] += p.colour_weight * max(memo[id(r)] - p.colour_floor, 0.0)
+        return s
+
+    def order(self, crop: VirtualCrop, crop_img: np.ndarray, results: list, memo: dict | None = None) -> list[int]:
+        """Indices of refined hypotheses, best first, by :meth:`ranking`."""
+        s = self.ranking(crop, crop_img, results, memo)
         return sorted(range(len(results)), key=lambda i: s[i], reverse=True)
 
     def _refine(self, img, box, cands: list[Candidate], tm: dict) -> EstimateResult:
@@ -436,12 +516,16 @@ class PoseEstimator:
         refined = list(screened)
         for i, r in zip(full, done):
             refined[i] = max(r, screened[i], key=lambda x: x.score)
-        ranked = [refined[i] for i in self.order(crop, crop_img, refined, memo)]
+        value = self.ranking(crop, crop_img, refined, memo)
+        ranked = [refined[i] for i in sorted(range(len(refined)), key=lambda i: value[i], reverse=True)]
         best = ranked[0]
         min_score = JointRefiner.Params().min_score if p.min_score is None else p.min_score
+        # ok: the refiner vouches for the winner, and no hypothesis far from it ranks close to it
+        rival = max((v for r, v in zip(refined, value) if _rot_deg(r.pose, best.pose) > p.ok_gap_deg), default=-np.inf)
+        ok = best.ok and best.score >= min_score and rival < value.max() - p.ok_margin
         tm["screen_ms"] = (t2 - t1) * 1e3
         tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
-        return EstimateResult(best.pose, float(best.score), bool(best.ok and best.score >= min_score),
+        return EstimateResult(best.pose, float(best.score), bool(ok),
                               [(r.pose, float(r.score)) for r in ranked], cands, refined, list(screened), full, tm)
 
     # -- public API --------------------------------------------------------------------------------
