@@ -28,11 +28,13 @@ agreement of render and photo, pose/learned_score.py) re-ranking the three best 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
 import time
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
@@ -48,7 +50,8 @@ from gotrack_cv.data.synthetic import random_pose, rbot_camera  # noqa: E402
 from gotrack_cv.core.geometry import rotation_error_deg, translation_error  # noqa: E402
 from gotrack_cv.core.metrics import add, adds, mspd, mspd_recall, mssd, mssd_recall  # noqa: E402
 from gotrack_cv.learned.dinov2 import Encoder  # noqa: E402
-from gotrack_cv.pose.estimate import RefinementParams, RetrievalParams  # noqa: E402
+from gotrack_cv.pose.estimate import RefinementParams, RetrievalParams, far_start_params  # noqa: E402
+from gotrack_cv.pose.refine import HypothesisParams  # noqa: E402
 from gotrack_cv.pose.foundpose import box_crop  # noqa: E402
 from gotrack_cv.pose.learned_score import FeatureAgreement  # noqa: E402
 
@@ -60,7 +63,7 @@ TARGETS = dict(gt_ar=0.75, gt_add=50.0, jit_ar=0.70, ms=1000.0, onboard_s=60.0, 
 TARGETS_28 = dict(gt_ar=0.55, jit_ar=0.48, gt_add=30.0, ms=1500.0, false_ok=0)  # issue 28
 BEFORE = "before"  # a --methods entry: the classical stage with issue 28's starting settings (the A/B baseline)
 OK_DEG = 30.0  # an estimate further off than this (deg, least over the symmetries) must not be ok=True
-CAND_SCORES = ("q", "contour", "region", "interior", "colour", "retrieval")  # per refined hypothesis, AUROC
+CAND_SCORES = ("q", "contour", "chamfer", "separation", "region", "colour", "retrieval")  # per refined hypothesis, AUROC
 SCORE_TOP, SCORE_WEIGHTS = 3, (0.5, 1.0, 2.0)  # learned score: re-ranks the best 3 by q + w x agreement
 
 
@@ -124,12 +127,11 @@ def candidates(est, img, box, res, t, m, camera, pts) -> list[dict]:
     crop = est.box_crop(box)
     crop_img = crop.warp(img)
     out = []
-    for c, r in zip(res.retrieved, res.refined):
-        tr = r.terms
-        out.append(dict(q=r.score, contour=getattr(tr, "contour", None) or 0.0, region=getattr(tr, "region", None) or 0.0,
-                        interior=getattr(tr, "interior", None) or 0.0, retrieval=c.score,
-                        colour=est.colour_agreement(crop, crop_img, r.pose),
-                        success=errors(r.pose, t, m, camera, pts)["add"] < 0.1))
+    for i, (c, r) in enumerate(zip(res.retrieved, res.refined)):
+        e = errors(r.pose, t, m, camera, pts)
+        out.append(dict({k: r.features.get(k, 0.0) for k in CAND_SCORES[1:5]}, q=r.score, retrieval=c.score,
+                        colour=est.colour_agreement(crop, crop_img, r.pose), success=e["add"] < 0.1, mspd=e["mspd"],
+                        full=i in res.full))
     return out
 
 
@@ -163,7 +165,15 @@ def estimator_params(name: str, folder: str, params: dict) -> gt.PoseEstimator.P
         return gt.PoseEstimator.Params(cache_dir=folder, method=name, **params)
     return gt.PoseEstimator.Params(cache_dir=folder, progress=False, top_k=10,
                                    retrieval=RetrievalParams(box_scales=(1.0,), box_shift=0.0),
-                                   refinement=RefinementParams(n_full=1, ok_margin=0.0))
+                                   refinement=RefinementParams(n_full=1, n_flip=0, ok_margin=0.0, min_score=None,
+                                                                 screen=before_screen()))
+
+
+def before_screen() -> gt.JointRefiner.Params:
+    """The screening before issue 28: the estimator's full refiner without registrations (and, since
+    the refiner has them, without turned starts)."""
+    p = far_start_params()
+    return replace(p, joint=replace(p.joint, registrations=0), hypotheses=HypothesisParams(deg=0.0))
 
 
 def run_real(args):
@@ -222,8 +232,9 @@ def run_real(args):
                            retrieval=errors(res.retrieved[0].pose, t, m, camera, pts),
                            oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9,
                            retrieved_rot=[rotation_error_sym(c.pose, t, symmetries(t.obj_id, m))
-                                          for c in res.retrieved],
-                           ok=res.ok, rot=rotation_error_sym(res.pose, t, symmetries(t.obj_id, m)),
+                                          for c in res.retrieved if c.flip_of < 0],
+                           ok=res.ok, rot=rotation_error_sym(res.pose, t, symmetries(t.obj_id, m)), margin=res.margin,
+                           colour=res.colour, obj=t.obj_id, im=t.im_id,
                            cands=candidates(est, images[t.im_id], box, res, t, m, camera, pts))
                 if est.features is not None:
                     row.update(feature_stage(est, res, t, m))
@@ -231,6 +242,11 @@ def run_real(args):
                     row["learned"] = learned_rerank(scorer[t.obj_id], images[t.im_id], box, res, t, m, camera, pts)
                 out[meth, name].append(row)
         print(f"[estimate_real] {k + 1}/{len(targets)}", file=sys.stderr, flush=True)
+    if args.rows:
+        with open(args.rows, "w") as fh:
+            json.dump({f"{k[0]}, {k[1]}": [{c: r[c] for c in ("ok", "rot", "margin", "colour", "score", "obj", "im", "cands")}
+                                           | dict(add=r["final"]["add"]) for r in v] for k, v in out.items()}, fh,
+                      default=float)
     diam = np.array([models[t.obj_id].diameter for t in targets])
     return {key: summary(rows, camera, diam) for key, rows in out.items()}, onboard, len(targets)
 
@@ -282,6 +298,8 @@ def main():
     ap.add_argument("--no-learned-score", action="store_true", help="skip the DINOv2 re-ranking table (no encoder runs)")
     ap.add_argument("--synthetic", type=int, default=20, help="synthetic scenes per mesh (0: skip)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rows", default=None, help="write each target's result (ok, rotation error, margin, colour, "
+                                                 "score, ADD) to this JSON file")
     ap.add_argument("--doc", default=None, help="write the results section into this markdown file")
     args = ap.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)

@@ -51,6 +51,23 @@ def test_right_template_is_retrieved_for_a_template_pose(estimator, box, camera)
     assert hits >= 3
 
 
+def test_retrieval_survives_a_jittered_box(estimator, box, camera):
+    """A detector's box: moved by up to 10 % of its size and scaled by 0.85-1.15.  Templates are also
+    placed at boxes around the given one (retrieval.box_scales, box_shift): of 24 random scenes, a
+    template within 15 deg of the truth is among the top 10 in at least 20 (21 measured; 18 with
+    the given box alone)."""
+    rng, jit = np.random.default_rng(0), np.random.default_rng(1)
+    found = 0
+    for k in range(24):
+        T = random_pose(box, camera, rng)
+        img, (x, y, w, h) = scene(box, camera, T, seed=k)
+        s = jit.uniform(0.85, 1.15)
+        cx, cy = x + w / 2 + jit.uniform(-0.1, 0.1) * w, y + h / 2 + jit.uniform(-0.1, 0.1) * h
+        cands = estimator.retrieve(img, (cx - s * w / 2, cy - s * h / 2, s * w, s * h), 10)
+        found += min(rotation_error_deg(c.pose, T) for c in cands) < 15.0
+    assert found >= 20, found
+
+
 def test_estimate_and_refine_recover_a_known_pose(estimator, box, camera):
     rng = np.random.default_rng(11)
     ok = 0
@@ -204,18 +221,18 @@ def demo_frames(box):
 
 
 def test_grey_frames_are_never_ok_far_off(box, demo_frames, cache):
-    """A grey frame (single-channel, or grey converted to BGR) of the demo's clip: q ranks
-    contours, and in grey the box's colours cannot break its near-symmetries; estimate returned a
-    pose 82 deg off with ok=True on frame 20 (before issue 28).  Now: ok=True only within 30 deg
-    of the truth; the colour frame stays right and ok."""
+    """Grey frames (single-channel, or grey converted to BGR) of the demo's clip: in grey the box's
+    colours cannot break its near-symmetries, and the contour score ranks wrong poses first; before
+    issue 28 estimate returned poses 81 and 156 deg off with ok=True on frames 10 and 20.  Now: an
+    ambiguous pose is not ok (ok=True only within 30 deg of the truth); the colour frame stays right and ok."""
     cam, frames = demo_frames
     est = PoseEstimator.create(box, cam, PoseEstimator.Params(cache_dir=str(cache), progress=False))
-    f = frames[1]
-    box_px = cv2.boundingRect(f.mask.astype(np.uint8))
-    grey = cv2.cvtColor(f.bgr, cv2.COLOR_BGR2GRAY)
-    for img in (grey, cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)):
-        res = est.estimate(img, box_px)
-        assert np.isfinite(res.pose).all()
-        assert not res.ok or rotation_error_deg(res.pose, f.pose) < 30.0, (rotation_error_deg(res.pose, f.pose), res.score)
+    for f in frames:
+        box_px = cv2.boundingRect(f.mask.astype(np.uint8))
+        grey = cv2.cvtColor(f.bgr, cv2.COLOR_BGR2GRAY)
+        for img in (grey, cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)) if f is frames[1] else (grey,):
+            res = est.estimate(img, box_px)
+            err = rotation_error_deg(res.pose, f.pose)
+            assert np.isfinite(res.pose).all() and (not res.ok or err < 30.0), (err, res.score, res.margin)
     res = est.estimate(f.bgr, box_px)
     assert res.ok and rotation_error_deg(res.pose, f.pose) < 5.0

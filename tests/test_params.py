@@ -89,8 +89,8 @@ def test_check_params_names_the_field_and_what_it_expects(change, error, message
 @pytest.mark.parametrize("make, message", [
     (lambda: gt.PoseEstimator.Params(top_k=-1), r"PoseEstimator\.Params\.top_k: expected a number >= 0, got -1"),
     (lambda: gt.PoseEstimator.Params(method="dino"), r"PoseEstimator\.Params\.method: expected one of 'classical'"),
-    (lambda: gt.PoseEstimator.Params(method="combined", n_learned=10),
-     r"PoseEstimator\.Params\.n_learned: expected 1 \.\. top_k - 1 for method 'combined', got 10"),
+    (lambda: gt.PoseEstimator.Params(method="combined", n_learned=12),
+     r"PoseEstimator\.Params\.n_learned: expected 1 \.\. top_k - 1 for method 'combined', got 12"),
     (lambda: gt.PoseEstimator.Params(retrieval=RetrievalParams(box_px=8)), r"RetrievalParams\.box_px: expected a number >= 16"),
     (lambda: RetrievalParams(interior_weight=1.5), r"RetrievalParams\.interior_weight: expected a number in \[0, 1\]"),
     (lambda: RetrievalParams(grid_fill=0), r"RetrievalParams\.grid_fill: expected a ratio"),

@@ -6,15 +6,21 @@
 2. LINE-2D-style response maps of the crop: gradient orientation quantised to 8 bins over 180
    degrees, spread over a neighbourhood, cosine similarity to each bin.
 3. Every onboarded template (view x in-plane rotation, :mod:`gotrack_cv.pose.onboarding`) is placed in
-   the crop so that its 2D box matches the given box; its feature points are looked up in the
-   response maps.  The best ``retrieval.n_rerank`` are searched again over a few scales and shifts with a
-   tighter spread.
+   the crop so that its 2D box matches the given box, and matches boxes around it
+   (:meth:`PoseEstimator.placements`: a detector's box is off by some per cent, an occluded object's
+   visible box is smaller than its own); its feature points are looked up in the response maps, its
+   mask splits the box's colours.  The best ``retrieval.n_rerank`` at the given box, and the best at
+   their best placement, are searched again over a few scales and shifts with a tighter spread; the
+   two lists are taken in turn.
 4. Each retained template gives a pose: rotation = template rotation, turned by the ray through the
    object centre (the virtual-camera correction); distance = template distance x focal ratio / scale.
 5. The top ``top_k`` poses are screened by a cheap refinement (:class:`~gotrack_cv.pose.refine.JointRefiner`,
-   the joint fit without registrations); optionally the best ``refinement.n_full`` of them are refined fully
-   from their retrieved pose; the best by :meth:`PoseEstimator.order` (q, and colour agreement
-   where the model looks like the photo) wins.
+   the joint fit without registrations or turned starts); the best ``refinement.n_full`` of them are
+   refined fully from their retrieved pose; the best by :meth:`PoseEstimator.ranking` (the refiner's
+   ranking score, :class:`~gotrack_cv.pose.hypotheses.RankScore`, and colour agreement where the model
+   looks like the photo) wins.  ``ok`` needs the refiner to vouch for it *and* no hypothesis more than
+   ``refinement.ok_gap_deg`` away to rank within ``refinement.ok_margin`` of it: an ambiguous pose
+   (a grey frame of a box, a symmetric silhouette) is not ok.
 """
 from __future__ import annotations
 
@@ -32,16 +38,19 @@ from ..core.errors import InvalidInputError, InvalidTypeError
 from ..core.model import ObjectModel
 from ..core.params import check_params
 from ..core.render import Light, RaycastRenderer
+from .box_cues import BoxCues, grey_bgr, is_grey, response_maps
 from .foundpose import FeatureEstimator, FeatureParams
-from .onboarding import N_BINS, OnboardingParams, Templates, gradients, onboard
-from .refine import JointRefiner
+from .onboarding import OnboardingParams, Templates, onboard
+from .hypotheses import turned
+from .refine import HypothesisParams, JointRefiner
 
 
 @dataclass
 class Candidate:
     """One retrieved template: ``view`` / ``inplane`` indices, retrieval ``score`` (higher is better),
     ``scale`` (crop px per template px), object-centre pixel ``center`` in the crop, ``pose``
-    (4x4 model->camera) before refinement."""
+    (4x4 model->camera) before refinement; ``flip_of`` >= 0: not retrieved but that hypothesis's
+    screened pose turned by 180 deg (``refinement.n_flip``; the other fields are its)."""
 
     view: int
     inplane: int
@@ -49,6 +58,7 @@ class Candidate:
     scale: float
     center: tuple
     pose: np.ndarray
+    flip_of: int = -1
 
 
 @dataclass
@@ -63,7 +73,10 @@ class EstimateResult:
     order; for the ``n_full`` refined fully the better-scoring of that and the screening; both
     empty with ``top_k=0``), ``full`` the indices (into ``retrieved``) refined fully,
     ``timings`` ms per stage; ``features`` (methods "dinov2", "combined") the learned coarse stage's
-    :class:`~gotrack_cv.pose.foundpose.FeatureStage` (retrieval scores, PnP hypotheses, query crop).
+    :class:`~gotrack_cv.pose.foundpose.FeatureStage` (retrieval scores, PnP hypotheses, query crop);
+    ``margin`` how much the winner out-ranks the best hypothesis more than ``refinement.ok_gap_deg``
+    from it (inf: none that far; small: the pose is ambiguous), ``colour`` the winner's
+    :meth:`PoseEstimator.colour_agreement` with the photo.
     """
 
     pose: np.ndarray
@@ -76,46 +89,22 @@ class EstimateResult:
     full: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     features: object = None
+    margin: float = float("inf")
+    colour: float = -1.0
 
 
 METHODS = ("classical", "dinov2", "combined")  # PoseEstimator.Params.method
+SCREEN_SCALES = (8, 4)  # the screening's joint-fit scales (px; the full schedule is (8, 4, 2, 1))
+FLIPS = [np.diag(d) for d in ((1.0, -1.0, -1.0), (-1.0, 1.0, -1.0), (-1.0, -1.0, 1.0))]  # 180 deg about camera x, y, z
 PRESELECT = 6  # retrieval: templates scored at every placement = this x retrieval.n_rerank
-GREY_WEIGHTS = np.array([0.114, 0.587, 0.299], np.float32)  # B, G, R weights of cv2's BGR -> grey
 
 
-def is_grey(bgr: np.ndarray, tol: float = 2.0) -> bool:
-    """A grey image: single-channel, or BGR whose channels agree within ``tol`` grey levels on 99 % of
-    its pixels (a grey frame converted to BGR, a mono camera): colour cues then compare grey with grey."""
-    if bgr.ndim == 2 or bgr.shape[2] == 1:
-        return True
-    b = bgr.astype(np.int16)
-    d = np.maximum(np.abs(b[..., 0] - b[..., 1]), np.abs(b[..., 1] - b[..., 2]))
-    return float(np.mean(d <= tol)) >= 0.99
-
-
-def grey_bgr(bgr: np.ndarray) -> np.ndarray:
-    """``bgr``'s grey version, as three equal channels."""
-    return cv2.cvtColor(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
 def _axis_rotation(z: np.ndarray) -> np.ndarray:
     """Rotation whose rows are the axes of a camera looking along ``z`` (as :func:`make_crop`)."""
     z = z / np.linalg.norm(z)
     x = np.cross([0.0, 1.0, 0.0], z)
     x /= np.linalg.norm(x)
     return np.stack([x, np.cross(z, x), z])
-
-
-def response_maps(bgr: np.ndarray, radius: int, min_gradient: float, sharpness: float = 4.0) -> np.ndarray:
-    """(8, H, W) float32 LINE-2D responses: for orientation bin i, the best |cos|^``sharpness`` similarity of a
-    gradient (magnitude >= ``min_gradient``) within ``radius`` px."""
-    mag, ang = gradients(bgr)
-    b = np.floor(ang / np.pi * N_BINS + 0.5).astype(np.int64) % N_BINS
-    ok = mag >= min_gradient
-    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
-    spread = np.stack([cv2.dilate(((b == i) & ok).astype(np.uint8), k) for i in range(N_BINS)]).astype(np.float32)
-    d = np.arange(N_BINS)
-    lut = np.abs(np.cos((d[:, None] - d[None]) * np.pi / N_BINS)) ** sharpness  # (i, j)
-    lut[lut < 0.3] = 0.0
-    return np.max(lut[:, :, None, None] * spread[None], axis=1).astype(np.float32)
 
 
 def far_start_params() -> JointRefiner.Params:
@@ -166,20 +155,21 @@ class RetrievalParams:
 @dataclass
 class RefinementParams:
     """Step 5 of the module docstring: the cheap screening of every hypothesis, the full refinement
-    of the best, and the ranking (q and colour agreement, :meth:`PoseEstimator.order`)."""
+    of the best, the ranking (the refiner's score and colour agreement, :meth:`PoseEstimator.ranking`) and ``ok``."""
 
-    n_full: int = 1                   # of the screened hypotheses, the best are refined fully (0: screening only)
+    n_full: int = 2                   # of the screened hypotheses, the best are refined fully (0: screening only)
+    n_flip: int = 2                   # the best screened are also screened turned 180 deg about the camera x, y, z axes (0: not)
     refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
     refiner: JointRefiner.Params | None = None  # of the full refinement (None: far_start_params(): defaults, min_score 0, far-start statistics)
-    screen: JointRefiner.Params | None = None   # of the screening (None: `refiner`'s without registrations)
-    colour_weight: float = 0.5        # ranking: q + this x (colour agreement - colour_floor, if > 0)
+    screen: JointRefiner.Params | None = None   # of the screening (None: `refiner`'s, coarse scales only, no registrations or turned starts)
+    colour_weight: float = 0.5        # ranking: the refiner's score + this x (colour agreement - colour_floor, if > 0)
     colour_floor: float = 0.5         # ... colour NCC of render and photo that starts to count (LM-O dev: neutral)
-    min_score: float | None = None    # ok needs the winner's q >= this (None: JointRefiner.Params().min_score) ...
-    ok_margin: float = 0.05           # ... and every hypothesis more than ok_gap_deg from it to rank this much lower
+    min_score: float | None = 0.85    # ok needs the winner's q >= this (None: JointRefiner.Params().min_score) ...
+    ok_margin: float = 0.08           # ... and every hypothesis more than ok_gap_deg from it to rank this much lower
     ok_gap_deg: float = 30.0          # ... (a rival that far off that ranks close: the pose is ambiguous, not ok)
 
     def __post_init__(self):
-        check_params(self, at_least={"n_full": 0, "refine_iterations": 1, "colour_weight": 0, "ok_margin": 0,
+        check_params(self, at_least={"n_full": 0, "n_flip": 0, "refine_iterations": 1, "colour_weight": 0, "ok_margin": 0,
                                      "ok_gap_deg": 0},
                      kinds={"refiner": JointRefiner.Params, "screen": JointRefiner.Params})
 
@@ -196,7 +186,7 @@ class PoseEstimator:
         """Settings of :class:`PoseEstimator`: the coarse stage, and the refinement and ranking of its hypotheses."""
 
         method: str = "classical"         # coarse stage: "classical" (LINE-2D + colour cues), "dinov2" (FoundPose-style, gotrack_cv.pose.foundpose) or "combined" (both)
-        top_k: int = 10                   # hypotheses retrieved and screened (0: retrieval only)
+        top_k: int = 12                   # hypotheses retrieved and screened (0: retrieval only)
         min_view_gap_deg: float = 15.0    # hypotheses kept are at least this far apart in rotation
         n_learned: int = 3                # "combined": of the top_k hypotheses, this many are DINOv2 PnP poses, the rest classical
         retrieval: RetrievalParams = field(default_factory=RetrievalParams)  # the "classical" coarse stage
@@ -238,7 +228,9 @@ class PoseEstimator:
         self.renderer = RaycastRenderer(model, light=p.light)
         self.screener = None
         if self.refiner is not None:
-            sp = p.refinement.screen or replace(self.refiner.params, joint=replace(self.refiner.params.joint, registrations=0))
+            rp = self.refiner.params
+            sp = p.refinement.screen or replace(rp, joint=replace(rp.joint, registrations=0, scales=SCREEN_SCALES),
+                                                hypotheses=HypothesisParams(deg=0.0))
             self.screener = JointRefiner.create(model, camera, sp)
 
     @classmethod
@@ -257,62 +249,7 @@ class PoseEstimator:
         # each kind's weights sum to its share (a view without interior points relies on its contour)
         w = np.where(kinds == 0, w / np.maximum(n_c, 1), np.where(kinds == 1, w / np.maximum(n_i, 1), 0.0))
         self._w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)  # (V, N)
-        self._colour_descriptors()
-
-    def _colour_descriptors(self):
-        """Per template and channel: mask-weighted, zero-mean, unit-variance colour in the box grid
-        (so that masked NCC with a query is one matrix product), of the colour templates and of their
-        grey versions (for a grey query: :func:`is_grey`), and the masks."""
-        G = self.params.retrieval.grid
-        imgs, masks = self.templates.box_images(G, self.params.retrieval.grid_fill)
-        T = imgs.shape[0] * imgs.shape[1]
-        w = masks.reshape(T, G * G)
-        sw = np.maximum(w.sum(1, keepdims=True), 1e-6)
-
-        def normalised(x):
-            mu = (w[..., None] * x).sum(1, keepdims=True) / sw[..., None]
-            d = w[..., None] * (x - mu)
-            var = (d * (x - mu)).sum(1, keepdims=True)
-            return np.ascontiguousarray((d / np.sqrt(np.maximum(var, 25.0 * sw[..., None]))).transpose(2, 0, 1))
-        x = imgs.reshape(T, G * G, 3)
-        self._desc, self._desc_grey = normalised(x), normalised(np.repeat(x @ GREY_WEIGHTS[:, None], 3, 2))
-        self._desc_w, self._desc_sw = w, sw[:, 0]
-
-    def _box_cues(self, crop_img: np.ndarray, boxes: np.ndarray) -> dict:
-        """Cues of every template (J, V*P) from the query's box grid (docs/METHOD.md, section "Pose
-        from a box") of each square box (J, 3) = (centre x, centre y, side) px in the crop: ``ncc``
-        masked colour NCC (mean over channels; grey templates for a grey query, :func:`is_grey`),
-        ``separation`` how well the template's mask splits the grid's pixels into two colour
-        populations (1 - within-class / total variance, mean over the HSV and Lab channels; needs no
-        appearance model).  All boxes in one matrix product per cue."""
-        p = self.params.retrieval
-        G, J = p.grid, len(boxes)
-        D = G * G
-        grids = []
-        for cx, cy, side in boxes:
-            k = G * p.grid_fill / side
-            A = np.array([[k, 0, (G - 1) / 2.0 - k * cx], [0, k, (G - 1) / 2.0 - k * cy]])
-            grids.append(cv2.warpAffine(crop_img, A, (G, G), flags=cv2.INTER_AREA))
-        grids = np.stack(grids)                                            # (J, G, G, 3)
-        spaces = [grids.reshape(J, D, 3).astype(np.float32)]
-        spaces += [np.stack([cv2.cvtColor(g, code) for g in grids]).reshape(J, D, 3).astype(np.float32)
-                   for code in (cv2.COLOR_BGR2HSV, cv2.COLOR_BGR2Lab)]
-        cols = np.concatenate([np.concatenate([q, q * q], 2) for q in spaces], 2)  # (J, D, 18)
-        W, sw = self._desc_w, self._desc_sw[:, None, None]
-        m = (W @ cols.transpose(1, 0, 2).reshape(D, J * 18)).reshape(-1, J, 18)  # (T, J, 18)
-        desc = self._desc_grey if is_grey(crop_img) else self._desc
-        q = spaces[0]
-        num = np.stack([desc[c] @ q[:, :, c].T for c in range(3)], 2)          # (T, J, 3)
-        qvar = np.maximum(m[..., 3:6] - m[..., 0:3] ** 2 / sw, 1e-3)
-        ncc = (num / np.sqrt(qvar)).mean(2)
-        sep = []
-        for i, q in enumerate(spaces[1:], 1):
-            s1, s2 = m[..., 6 * i:6 * i + 3], m[..., 6 * i + 3:6 * i + 6]
-            t1, t2 = q.sum(1)[None], (q * q).sum(1)[None]                      # (1, J, 3)
-            m_in, m_out = s1 / sw, (t1 - s1) / np.maximum(D - sw, 1e-6)
-            within = (s2 - sw * m_in ** 2) + (t2 - s2) - (D - sw) * m_out ** 2
-            sep.append(1.0 - within / np.maximum(t2 - t1 * t1 / D, 1e-6))
-        return dict(ncc=ncc.T, separation=np.concatenate(sep, 2).mean(2).T)
+        self._box_cues = BoxCues(self.templates, p.retrieval.grid, p.retrieval.grid_fill)
 
     # -- retrieval ---------------------------------------------------------------------------------
     def box_crop(self, box) -> VirtualCrop:
@@ -372,9 +309,10 @@ class PoseEstimator:
         return np.array([(1.0, 0.0, 0.0)] + [x for x in out if x != (1.0, 0.0, 0.0)])
 
     def _retrieve_classical(self, img, box, n, tm) -> list[Candidate]:
-        """Every template at every box of :meth:`placements` (coarse spread), each scored by its best
-        placement; the best ``n_rerank`` searched again over scales and shifts around that placement
-        (fine spread); the best ``n`` at least ``min_view_gap_deg`` apart, with poses."""
+        """Step 3 of the module docstring: every template at the given box and (the most promising)
+        at every box of :meth:`placements` (coarse spread); the best ``n_rerank`` at the given box and
+        the best at their best placement searched again (:meth:`_rerank`, fine spread); the best ``n``,
+        from the two lists in turn, at least ``min_view_gap_deg`` apart, with poses."""
         p, gap = self.params.retrieval, self.params.min_view_gap_deg
         t0 = time.perf_counter()
         crop = self.box_crop(box)
@@ -475,7 +413,8 @@ class PoseEstimator:
         return float(np.mean((a * b).sum(0) / np.sqrt((a * a).sum(0) * (b * b).sum(0) + 1e-6)))
 
     def ranking(self, crop: VirtualCrop, crop_img: np.ndarray, results: list, memo: dict | None = None) -> np.ndarray:
-        """Ranking value of each refined hypothesis: q + ``refinement.colour_weight`` x (colour agreement
+        """Ranking value of each refined hypothesis: its score q (the refiner's ranking score,
+        :class:`~gotrack_cv.pose.hypotheses.RankScore`) + ``refinement.colour_weight`` x (colour agreement
         - ``colour_floor``, where positive): q compares contours, so it cannot tell apart the poses
         of a symmetric silhouette; a render whose colours match the photo can (a model that does
         not look like the photo stays below the floor, and q alone ranks).  ``memo``: colour
@@ -498,9 +437,11 @@ class PoseEstimator:
         return sorted(range(len(results)), key=lambda i: s[i], reverse=True)
 
     def _refine(self, img, box, cands: list[Candidate], tm: dict) -> EstimateResult:
-        """Screen every candidate cheaply, refine the best ``n_full`` by :meth:`order` fully from
-        their retrieved poses; per candidate the better-scoring of the two results counts, the
-        best by :meth:`order` wins (docs/METHOD.md, section "Pose from a box")."""
+        """Screen every candidate cheaply, and the best ``n_flip`` screened turned by 180 deg about
+        the camera's axes through the centre (an object's near-symmetric silhouettes: with them
+        in the race, ``ok`` sees the ambiguity); refine the best ``n_full`` by :meth:`order` fully
+        from their start poses; per candidate the better-scoring of the two results counts, the
+        best by :meth:`ranking` wins (docs/METHOD.md, section "Pose from a box")."""
         p = self.params.refinement
         t1 = time.perf_counter()
         crop = self.box_crop(box)
@@ -509,6 +450,11 @@ class PoseEstimator:
             warnings.simplefilter("ignore", RuntimeWarning)
             screened = self.screener.refine_hypotheses(img, [c.pose for c in cands], p.refine_iterations).candidates
             memo: dict = {}
+            if p.n_flip > 0:
+                flips = [replace(cands[i], pose=turned(screened[i].pose, self.model.center, F), flip_of=i)
+                         for i in self.order(crop, crop_img, screened, memo)[:p.n_flip] for F in FLIPS]
+                cands = cands + flips
+                screened += self.screener.refine_hypotheses(img, [c.pose for c in flips], p.refine_iterations).candidates
             full = self.order(crop, crop_img, screened, memo)[:p.n_full]
             t2 = time.perf_counter()
             done = self.refiner.refine_hypotheses(img, [cands[i].pose for i in full], p.refine_iterations).candidates \
@@ -522,11 +468,14 @@ class PoseEstimator:
         min_score = JointRefiner.Params().min_score if p.min_score is None else p.min_score
         # ok: the refiner vouches for the winner, and no hypothesis far from it ranks close to it
         rival = max((v for r, v in zip(refined, value) if _rot_deg(r.pose, best.pose) > p.ok_gap_deg), default=-np.inf)
-        ok = best.ok and best.score >= min_score and rival < value.max() - p.ok_margin
+        margin = float(value.max() - rival)
+        colour = memo[id(best)] if id(best) in memo else self.colour_agreement(crop, crop_img, best.pose)
+        ok = best.ok and best.score >= min_score and margin > p.ok_margin
         tm["screen_ms"] = (t2 - t1) * 1e3
         tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
         return EstimateResult(best.pose, float(best.score), bool(ok),
-                              [(r.pose, float(r.score)) for r in ranked], cands, refined, list(screened), full, tm)
+                              [(r.pose, float(r.score)) for r in ranked], cands, refined, list(screened), full, tm,
+                              margin=margin, colour=float(colour))
 
     # -- public API --------------------------------------------------------------------------------
     def estimate(self, image, box) -> EstimateResult:
