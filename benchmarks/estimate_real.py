@@ -1,21 +1,23 @@
-"""Pose from a 2D box (issue 11) on real LM-O photos and on synthetic scenes.
+"""Pose from a 2D box (issues 11, 28) on real LM-O photos and on synthetic scenes.
 
 Real part: LM-O test scene 000002, development split (im_id < 600), every object with visible
 fraction >= 0.3, given (a) its visible box from the ground truth and (b) that box jittered by up to
 10 % of its size in position and 0.85-1.15 in scale (fixed seed).  ``PoseEstimator`` defaults
-(retrieval over the onboarded templates, top-k screened by a cheap refinement, the best
-``n_full`` of them refined fully, best q wins).  Reported:
-ADD(-S) < 0.1 d (ADD-S for eggbox 10 and glue 11), AR_MSPD, AR_MSSD, median errors, ms per
-estimate, score AUROC (success = ADD(-S) < 0.1 d), the retrieval alone (before refinement), the
-best by q after screening alone, and the best of the refined hypotheses (an oracle, to show
-how well q ranks them); onboarding seconds per
-object (built, and loaded from the cache).
+(retrieval over the onboarded templates at boxes around the given one, top-k screened by a cheap
+refinement (the best one also turned by 180 deg: rivals for ok), the best ``n_full`` refined fully, ranked by the
+refiner's score and colour agreement).  Reported: ADD(-S) < 0.1 d (ADD-S for eggbox 10 and glue
+11), AR_MSPD, median rotation error, ms per estimate, the retrieval alone (before refinement), the
+best of the refined hypotheses (an oracle, to show how well the ranking picks), ``ok`` (how often,
+how often more than 30 deg off: issue 28's target is none), each refined hypothesis's candidate
+scores' AUROC against its success; onboarding seconds per object (built, and loaded from the cache).
+``--methods before,classical`` adds the A/B baseline in the same run: the classical stage with issue
+28's starting settings (one box placement, top_k 10, no flips, n_full 1, ok = the refiner's).
 
 Synthetic part: textured and untextured meshes of ``gotrack_cv.data.meshes`` rendered at random
 poses over real photos, GT boxes, ADD < 0.1 d (and ADD-S: the grey box looks the same at its
 180-degree turns, so its target is counted in ADD-S, as LM-O's symmetric objects).
 
-    python benchmarks/estimate_real.py --max-targets 200 --synthetic 20 --doc docs/BENCHMARKS.md
+    python benchmarks/estimate_real.py --methods before,classical --max-targets 40 --seed 2 --synthetic 0 --no-learned-score --doc docs/BENCHMARKS.md
     python benchmarks/estimate_real.py --untextured --max-targets 100 --synthetic 0 --doc docs/BENCHMARKS.md
 
 Both coarse stages in one run (issue 19): ``--methods classical,dinov2`` gives a row per method and
@@ -232,7 +234,7 @@ def run_real(args):
                            retrieval=errors(res.retrieved[0].pose, t, m, camera, pts),
                            oracle=hyp[best], q_picked_best=hyp[best]["mspd"] >= hyp[0]["mspd"] - 1e-9,
                            retrieved_rot=[rotation_error_sym(c.pose, t, symmetries(t.obj_id, m))
-                                          for c in res.retrieved if c.flip_of < 0],
+                                          for c in res.retrieved],
                            ok=res.ok, rot=rotation_error_sym(res.pose, t, symmetries(t.obj_id, m)), margin=res.margin,
                            colour=res.colour, obj=t.obj_id, im=t.im_id,
                            cands=candidates(est, images[t.im_id], box, res, t, m, camera, pts))

@@ -49,8 +49,7 @@ from .refine import HypothesisParams, JointRefiner
 class Candidate:
     """One retrieved template: ``view`` / ``inplane`` indices, retrieval ``score`` (higher is better),
     ``scale`` (crop px per template px), object-centre pixel ``center`` in the crop, ``pose``
-    (4x4 model->camera) before refinement; ``flip_of`` >= 0: not retrieved but that hypothesis's
-    screened pose turned by 180 deg (``refinement.n_flip``; the other fields are its)."""
+    (4x4 model->camera) before refinement."""
 
     view: int
     inplane: int
@@ -58,7 +57,6 @@ class Candidate:
     scale: float
     center: tuple
     pose: np.ndarray
-    flip_of: int = -1
 
 
 @dataclass
@@ -76,7 +74,9 @@ class EstimateResult:
     :class:`~gotrack_cv.pose.foundpose.FeatureStage` (retrieval scores, PnP hypotheses, query crop);
     ``margin`` how much the winner out-ranks the best hypothesis more than ``refinement.ok_gap_deg``
     from it (inf: none that far; small: the pose is ambiguous), ``colour`` the winner's
-    :meth:`PoseEstimator.colour_agreement` with the photo.
+    :meth:`PoseEstimator.colour_agreement` with the photo, ``flips`` the screening results of the
+    best hypotheses turned by 180 deg (``refinement.n_flip``; witnesses of an ambiguity for ``ok``,
+    never the winner).
     """
 
     pose: np.ndarray
@@ -91,6 +91,7 @@ class EstimateResult:
     features: object = None
     margin: float = float("inf")
     colour: float = -1.0
+    flips: list = field(default_factory=list)
 
 
 METHODS = ("classical", "dinov2", "combined")  # PoseEstimator.Params.method
@@ -112,8 +113,8 @@ def far_start_params() -> JointRefiner.Params:
     every improvement kept (``min_score`` 0: the ranking judges) and the region statistics of a far
     start (:class:`~gotrack_cv.cues.region.RegionParams` ``fg_core`` 0.4, ``bg_gap_px`` 12): a template
     tens of degrees off puts the contour's neighbourhood on the wrong side of the true contour.
-    LM-O dev, 200 targets: AR_MSPD 0.397 -> 0.405 from GT boxes (ADD(-S) 15.0 -> 13.5 %), 0.316 ->
-    0.330 from jittered ones (docs/BENCHMARKS.md, section Pose from a box)."""
+    LM-O dev, 200 targets (commit 46d39a5, the refiner's q then): AR_MSPD 0.397 -> 0.405 from GT boxes
+    (ADD(-S) 15.0 -> 13.5 %), 0.316 -> 0.330 from jittered ones (docs/METHOD.md, section Pose from a box)."""
     p = JointRefiner.Params(min_score=0.0)
     p.joint.region.fg_core, p.joint.region.bg_gap_px = 0.4, 12
     return p
@@ -158,7 +159,7 @@ class RefinementParams:
     of the best, the ranking (the refiner's score and colour agreement, :meth:`PoseEstimator.ranking`) and ``ok``."""
 
     n_full: int = 2                   # of the screened hypotheses, the best are refined fully (0: screening only)
-    n_flip: int = 2                   # the best screened are also screened turned 180 deg about the camera x, y, z axes (0: not)
+    n_flip: int = 1                   # the best screened are also screened turned 180 deg about the camera x, y, z axes: ok's rivals
     refine_iterations: int | None = None  # refiner iterations per hypothesis (None: its default)
     refiner: JointRefiner.Params | None = None  # of the full refinement (None: far_start_params(): defaults, min_score 0, far-start statistics)
     screen: JointRefiner.Params | None = None   # of the screening (None: `refiner`'s, coarse scales only, no registrations or turned starts)
@@ -438,10 +439,11 @@ class PoseEstimator:
 
     def _refine(self, img, box, cands: list[Candidate], tm: dict) -> EstimateResult:
         """Screen every candidate cheaply, and the best ``n_flip`` screened turned by 180 deg about
-        the camera's axes through the centre (an object's near-symmetric silhouettes: with them
-        in the race, ``ok`` sees the ambiguity); refine the best ``n_full`` by :meth:`order` fully
-        from their start poses; per candidate the better-scoring of the two results counts, the
-        best by :meth:`ranking` wins (docs/METHOD.md, section "Pose from a box")."""
+        the camera's axes through the centre (an object's near-symmetric silhouettes: ``ok`` sees
+        the ambiguity; as winners they lost more often than they won, LM-O dev); refine the best
+        ``n_full`` by :meth:`order` fully from their retrieved poses; per candidate the
+        better-scoring of the two results counts, the best by :meth:`ranking` wins (docs/METHOD.md,
+        section "Pose from a box")."""
         p = self.params.refinement
         t1 = time.perf_counter()
         crop = self.box_crop(box)
@@ -450,11 +452,9 @@ class PoseEstimator:
             warnings.simplefilter("ignore", RuntimeWarning)
             screened = self.screener.refine_hypotheses(img, [c.pose for c in cands], p.refine_iterations).candidates
             memo: dict = {}
-            if p.n_flip > 0:
-                flips = [replace(cands[i], pose=turned(screened[i].pose, self.model.center, F), flip_of=i)
-                         for i in self.order(crop, crop_img, screened, memo)[:p.n_flip] for F in FLIPS]
-                cands = cands + flips
-                screened += self.screener.refine_hypotheses(img, [c.pose for c in flips], p.refine_iterations).candidates
+            flips = [turned(screened[i].pose, self.model.center, F)
+                     for i in self.order(crop, crop_img, screened, memo)[:p.n_flip] for F in FLIPS]
+            flips = self.screener.refine_hypotheses(img, flips, p.refine_iterations).candidates if flips else []
             full = self.order(crop, crop_img, screened, memo)[:p.n_full]
             t2 = time.perf_counter()
             done = self.refiner.refine_hypotheses(img, [cands[i].pose for i in full], p.refine_iterations).candidates \
@@ -462,20 +462,21 @@ class PoseEstimator:
         refined = list(screened)
         for i, r in zip(full, done):
             refined[i] = max(r, screened[i], key=lambda x: x.score)
-        value = self.ranking(crop, crop_img, refined, memo)
+        value = self.ranking(crop, crop_img, refined + flips, memo)
         ranked = [refined[i] for i in sorted(range(len(refined)), key=lambda i: value[i], reverse=True)]
         best = ranked[0]
         min_score = JointRefiner.Params().min_score if p.min_score is None else p.min_score
-        # ok: the refiner vouches for the winner, and no hypothesis far from it ranks close to it
-        rival = max((v for r, v in zip(refined, value) if _rot_deg(r.pose, best.pose) > p.ok_gap_deg), default=-np.inf)
-        margin = float(value.max() - rival)
+        # ok: the refiner vouches for the winner, and no hypothesis (or flip) far from it ranks close to it
+        rival = max((v for r, v in zip(refined + flips, value) if _rot_deg(r.pose, best.pose) > p.ok_gap_deg),
+                    default=-np.inf)
+        margin = float(value[:len(refined)].max() - rival)
         colour = memo[id(best)] if id(best) in memo else self.colour_agreement(crop, crop_img, best.pose)
         ok = best.ok and best.score >= min_score and margin > p.ok_margin
         tm["screen_ms"] = (t2 - t1) * 1e3
         tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
         return EstimateResult(best.pose, float(best.score), bool(ok),
                               [(r.pose, float(r.score)) for r in ranked], cands, refined, list(screened), full, tm,
-                              margin=margin, colour=float(colour))
+                              margin=margin, colour=float(colour), flips=flips)
 
     # -- public API --------------------------------------------------------------------------------
     def estimate(self, image, box) -> EstimateResult:
