@@ -167,7 +167,7 @@ def estimator_params(name: str, folder: str, params: dict) -> gt.PoseEstimator.P
         return gt.PoseEstimator.Params(cache_dir=folder, method=name, **params)
     return gt.PoseEstimator.Params(cache_dir=folder, progress=False, top_k=10,
                                    retrieval=RetrievalParams(box_scales=(1.0,), box_shift=0.0),
-                                   refinement=RefinementParams(n_full=1, n_flip=0, ok_margin=0.0, min_score=None,
+                                   refinement=RefinementParams(n_full=1, n_flip=0, ok_margin=0.0, ok_box=0.0, min_score=None,
                                                                  screen=before_screen()))
 
 

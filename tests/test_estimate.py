@@ -103,6 +103,18 @@ def test_ranking_tells_a_textured_box_from_its_half_turn(estimator, box, camera)
     assert q_only.order(crop, crop.warp(img), results) == [0, 1, 2]
 
 
+def test_box_agreement_tells_the_box_s_object_from_a_far_pose():
+    """ok's box check (refinement.ok_box): a pose whose object box is 3 x too large or half a box
+    off does not stand for the given box (LM-O dev: a glue pose 12 diameters off with q 0.91 was ok)."""
+    from gotrack_cv.core.boxes import box_agreement
+    b = (100, 100, 40, 20)
+    assert box_agreement(b, b) == pytest.approx(1.0)
+    assert box_agreement((95, 98, 44, 22), b) > 0.7                       # a detector's box
+    assert box_agreement((80, 90, 80, 40), b) == pytest.approx(0.25)       # twice the size, same centre
+    assert box_agreement((120, 100, 40, 20), b) == pytest.approx(0.5)      # half a box off
+    assert box_agreement(None, b) == 0.0
+
+
 def test_template_cache_is_reused(estimator, box, camera, cache):
     path = cache_path(box, estimator.params.onboarding, estimator.params.light, str(cache))
     assert path.exists() and not estimator.templates.from_cache

@@ -54,6 +54,20 @@ def inside_fraction(box, width: int, height: int) -> float:
     return iw * ih / max(w * h, 1e-12)
 
 
+def box_agreement(a, b) -> float:
+    """How well box ``a`` (x, y, w, h) stands for box ``b``: the smaller of their areas' ratio (<= 1)
+    and 1 - their centres' distance over ``b``'s larger side (0 when ``a`` is None or they are far apart).
+    A pose whose object box is 3 times too large or lies half a box off is not the box's object
+    (a jittered or occluded box still agrees at 0.5-0.9)."""
+    if a is None:
+        return 0.0
+    ax, ay, aw, ah = (float(v) for v in a)
+    bx, by, bw, bh = (float(v) for v in b)
+    ratio = min(aw * ah, bw * bh) / max(aw * ah, bw * bh, 1e-12)
+    d = np.hypot(ax + aw / 2 - bx - bw / 2, ay + ah / 2 - by - bh / 2) / max(bw, bh, 1e-12)
+    return float(max(0.0, min(ratio, 1.0 - d)))
+
+
 MAX_BOX_FACTOR = 4.0  # a box side larger than this many image sides is refused
 MIN_BOX_PX = 4.0  # a box side smaller than this (px) is refused: no pose can be read from it
 MIN_BOX_INSIDE = 0.5  # a box with less than this share of its area inside the image is refused

@@ -19,8 +19,9 @@
    refined fully from their retrieved pose; the best by :meth:`PoseEstimator.ranking` (the refiner's
    ranking score, :class:`~gotrack_cv.pose.hypotheses.RankScore`, and colour agreement where the model
    looks like the photo) wins.  ``ok`` needs the refiner to vouch for it *and* no hypothesis more than
-   ``refinement.ok_gap_deg`` away to rank within ``refinement.ok_margin`` of it: an ambiguous pose
-   (a grey frame of a box, a symmetric silhouette) is not ok.
+   ``refinement.ok_gap_deg`` away to rank within ``refinement.ok_margin`` of it (an ambiguous pose,
+   a grey frame of a box, a symmetric silhouette, is not ok) and its object box to agree with the
+   given one (``refinement.ok_box``).
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from ..core.boxes import validate_box
+from ..core.boxes import box_agreement, box_from_pose, validate_box
 from ..core.camera import Camera, as_bgr
 from ..core.crop import VirtualCrop
 from ..core.errors import InvalidInputError, InvalidTypeError
@@ -167,11 +168,12 @@ class RefinementParams:
     colour_floor: float = 0.5         # ... colour NCC of render and photo that starts to count (LM-O dev: neutral)
     min_score: float | None = 0.85    # ok needs the winner's q >= this (None: JointRefiner.Params().min_score) ...
     ok_margin: float = 0.08           # ... and every hypothesis more than ok_gap_deg from it to rank this much lower
-    ok_gap_deg: float = 30.0          # ... (a rival that far off that ranks close: the pose is ambiguous, not ok)
+    ok_gap_deg: float = 30.0          # ... (a rival that far off that ranks close: the pose is ambiguous, not ok) ...
+    ok_box: float = 0.3               # ... and the winner's object box to agree with the given box this well (core.boxes.box_agreement)
 
     def __post_init__(self):
-        check_params(self, at_least={"n_full": 0, "n_flip": 0, "refine_iterations": 1, "colour_weight": 0, "ok_margin": 0,
-                                     "ok_gap_deg": 0},
+        check_params(self, at_least={"n_full": 0, "n_flip": 0, "refine_iterations": 1, "colour_weight": 0,
+                                     "ok_margin": 0, "ok_box": 0, "ok_gap_deg": 0},
                      kinds={"refiner": JointRefiner.Params, "screen": JointRefiner.Params})
 
 
@@ -471,7 +473,8 @@ class PoseEstimator:
                     default=-np.inf)
         margin = float(value[:len(refined)].max() - rival)
         colour = memo[id(best)] if id(best) in memo else self.colour_agreement(crop, crop_img, best.pose)
-        ok = best.ok and best.score >= min_score and margin > p.ok_margin
+        agree = box_agreement(box_from_pose(self.model, self.camera, best.pose), box)
+        ok = best.ok and best.score >= min_score and margin > p.ok_margin and agree >= p.ok_box
         tm["screen_ms"] = (t2 - t1) * 1e3
         tm["refine_ms"] = (time.perf_counter() - t1) * 1e3
         return EstimateResult(best.pose, float(best.score), bool(ok),
