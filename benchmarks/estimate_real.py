@@ -378,7 +378,7 @@ def main():
              f"learned score: mean cosine of DINOv2 block-8 tokens of the render at the pose and of the photo "
              f"inside the silhouette (224 px box crop), re-ranking the best {SCORE_TOP} refined hypotheses by q",
              f"synthetic: {args.synthetic} random poses per mesh over real photos, rbot camera"]
-    head = HEADING + (", classical and DINOv2 (issue 19)" if set(methods) - {"classical"} else "")
+    head = HEADING + (", classical and DINOv2 (issue 19)" if set(methods) & {"dinov2", "combined"} else "")
     publish(args.doc, head + (", untextured LM-O models" if args.untextured else ""), notes, tables)
 
 
