@@ -4,8 +4,8 @@ photos and reports each feature's AUROC for success and the model's on held-out 
 LM-O test scene 000002, development split only (im_id < 600): the visible objects (visible fraction
 >= 0.1) of the first ``--frames`` photos, every ``--step``-th, start poses as benchmarks/refine_real.py
 makes them (the ground truth turned by exactly d deg and moved by d mm, seed 0).  For each start the
-candidates the refiner ranks: the start, the full joint fit from it and the cheap fits of the turned
-starts (gotrack_cv.pose.hypotheses.around), each labelled success (ADD(-S) < 0.1 d) or not.  The
+candidates the refiner ranks: the start and ``JointRefiner.candidates`` (the start's own fit, its
+statistics re-learned, and the cheap fits of the turned starts), each labelled success (ADD(-S) < 0.1 d) or not.  The
 logistic model (L2 penalty ``--l2``, deterministic L-BFGS, no randomness beyond the seeded starts) is
 fitted on the candidates of the first ``--fit-frames`` photos; the AUROCs and the share of starts whose
 best-ranked candidate is a success (where any is) are reported on the later photos (held out).
@@ -27,16 +27,18 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gotrack_cv as gt  # noqa: E402
 import real_data  # noqa: E402
+from common import markdown_table, publish  # noqa: E402
 from refine_real import auroc, untextured  # noqa: E402
 from gotrack_cv.core.geometry import perturb_pose  # noqa: E402
 from gotrack_cv.core.metrics import add, adds  # noqa: E402
-from gotrack_cv.pose.hypotheses import FEATURES, around  # noqa: E402
+from gotrack_cv.pose.hypotheses import FEATURES  # noqa: E402
+
+HEADING = "The ranking score's features on real photographs (benchmarks/fit_score.py)"
 
 
 def collect(targets, models, camera, levels, seed=0) -> list[dict]:
     """One row per candidate: target index, level, im_id, features, success."""
     refiners = {k: gt.JointRefiner.create(m, camera) for k, m in models.items()}
-    hp = gt.JointRefiner.Params().hypotheses
     rows, images = [], {}
     for d in levels:
         for i, t in tqdm(targets, desc=f"{d} deg", file=sys.stderr):
@@ -46,13 +48,14 @@ def collect(targets, models, camera, levels, seed=0) -> list[dict]:
             pts = m.sample_points(500)
             metric = adds if t.obj_id in real_data.LMO_SYMMETRIC else add
             T0 = perturb_pose(t.pose_gt, np.random.default_rng([seed, d, i]), d, float(d))
-            rank = ref.start(images[t.im_id], T0)
-            cands = [T0, ref.joint.run(T0)] + [ref.joint.run(H, scales=hp.scales, iterations=hp.iterations)
-                                                for H in around(T0, m.center, hp.deg)[1:]]
-            for k, P in enumerate(cands):
+            ref.start(images[t.im_id], T0)
+            cands = ref.candidates(T0)
+            ref.rank.among([P for _, P in cands])
+            cands = [(-1, T0)] + cands
+            for k, P in cands:
                 if not np.isfinite(P).all():
                     continue
-                f = rank.features(P)
+                f = ref.rank.features(P)
                 rows.append(dict(target=(d, i), level=d, im_id=t.im_id, kind=k, x=[f[n] for n in FEATURES],
                                  y=bool(metric(P, t.pose_gt, pts) < 0.1 * m.diameter)))
     return rows
@@ -71,24 +74,24 @@ def fit_logistic(X, y, l2: float) -> np.ndarray:
     return minimize(loss, np.zeros(X1.shape[1]), jac=True, method="L-BFGS-B").x
 
 
-def report(rows, w, title):
-    print(f"\n{title}: {len(rows)} candidates")
+def report(rows, w, title) -> list:
+    """Table rows of one set of photos: per level the success shares (start, its own fit, the
+    best-ranked fit, any fit) and the AUROCs for success over all candidates (the model's, each feature's)."""
+    out = []
     for d in sorted({r["level"] for r in rows}):
         rs = [r for r in rows if r["level"] == d]
         X, y = np.array([r["x"] for r in rs]), np.array([r["y"] for r in rs])
         z = np.c_[X, np.ones(len(X))] @ w
-        per = " ".join(f"{n} {auroc(X[:, j], y) or float('nan'):.3f}" for j, n in enumerate(FEATURES))
         groups = {}
         for r, zi in zip(rs, z):
             groups.setdefault((r["variant"], r["target"]), []).append((zi, r["y"], r["kind"]))
         g = list(groups.values())
-        top = [max(c for c in cs if c[2] > 0)[1] for cs in g]
-        fit_only = [next(c[1] for c in cs if c[2] == 1) for cs in g]
-        fitted = [(zi, yi) for cs in g for zi, yi, k in cs if k > 0]
-        print(f"  {d:>2} deg, {len(g)} starts: success % start {100 * np.mean([cs[0][1] for cs in g]):.1f}, its fit "
-              f"{100 * np.mean(fit_only):.1f}, best-ranked fit {100 * np.mean(top):.1f}, any fit "
-              f"{100 * np.mean([any(c[1] for c in cs if c[2] > 0) for cs in g]):.1f} | AUROC over fits: combined "
-              f"{auroc(*zip(*fitted)) or float('nan'):.3f} | all candidates: combined {auroc(z, y) or float('nan'):.3f} {per}")
+        pct = lambda v: f"{100 * np.mean(v):.1f}"  # noqa: E731
+        out.append([title, f"{d}", len(g), pct([cs[0][1] for cs in g]), pct([next(c[1] for c in cs if c[2] == 0) for cs in g]),
+                    pct([max(c for c in cs if c[2] >= 0)[1] for cs in g]),
+                    pct([any(c[1] for c in cs if c[2] >= 0) for cs in g]), f"{auroc(z, y):.3f}"]
+                   + [f"{auroc(X[:, j], y):.3f}" for j in range(len(FEATURES))])
+    return out
 
 
 def main():
@@ -99,6 +102,7 @@ def main():
     ap.add_argument("--levels", default="5,15,30")
     ap.add_argument("--variants", default="textured,untextured")
     ap.add_argument("--l2", type=float, default=1e-3)
+    ap.add_argument("--doc", help="write the results section into this markdown file")
     ap.add_argument("--cache", help="keep the candidates in this JSON file (read back when it exists)")
     ap.add_argument("--features", default=",".join(FEATURES), help="the features the model uses (the others weigh 0)")
     ap.add_argument("--fits-only", action="store_true", help="fit on the fitted candidates only (not the starts)")
@@ -118,16 +122,26 @@ def main():
             Path(args.cache).write_text(json.dumps(rows))
     photos = sorted({r["im_id"] for r in rows})
     fit_ids = set(photos[:args.fit_frames])
-    fit_rows = [r for r in rows if r["im_id"] in fit_ids and (r["kind"] > 0 or not args.fits_only)]
+    fit_rows = [r for r in rows if r["im_id"] in fit_ids and (r["kind"] >= 0 or not args.fits_only)]
     held = [r for r in rows if r["im_id"] not in fit_ids]
     use = [FEATURES.index(f) for f in args.features.split(",")]
     w_used = fit_logistic(np.array([r["x"] for r in fit_rows])[:, use], np.array([r["y"] for r in fit_rows], float),
                           args.l2)
     w = np.zeros(len(FEATURES) + 1)
     w[use], w[-1] = w_used[:-1], w_used[-1]
-    print("weights (" + ", ".join(FEATURES) + f"): ({', '.join(f'{v:.2f}' for v in w[:-1])}), bias {w[-1]:.2f}")
-    report(fit_rows, w, f"fit photos ({len(fit_ids)}, im_id {min(fit_ids)}-{max(fit_ids)})")
-    report(held, w, f"held-out dev photos ({len(photos) - len(fit_ids)})")
+    coef = f"weights ({', '.join(FEATURES)}) = ({', '.join(f'{v:.2f}' for v in w[:-1])}), bias {w[-1]:.2f}"
+    table = markdown_table(["photos", "start deg / mm", "starts", "success % start", "its own fit",
+                            "best-ranked fit", "any fit", "AUROC model"] + [f"AUROC {f}" for f in FEATURES],
+                           report(fit_rows, w, f"fit ({len(fit_ids)}, im_id {min(fit_ids)}-{max(fit_ids)})")
+                           + report(held, w, f"held out ({len(photos) - len(fit_ids)}, im_id {min(set(photos) - fit_ids)}"
+                                             f"-{max(photos)})"))
+    notes = [f"LM-O scene 000002 dev split (im_id < 600), every {args.step}th target (visible fraction >= 0.1) of the "
+             f"first {args.frames} photos, {args.variants} models; candidates: the start, `JointRefiner.candidates` "
+             "(its own fits: the first, then with statistics re-learned; the cheap fits of the 6 turned starts); "
+             "success: ADD(-S) < 0.1 d", f"logistic model on `{args.features}` (L2 {args.l2:g}): {coef}",
+             "AUROCs over all candidates of a level (the start too); `best-ranked fit`: the share of starts whose "
+             "best-ranked fitted candidate is a success"]
+    publish(args.doc, HEADING, notes, [table])
 
 
 if __name__ == "__main__":

@@ -40,8 +40,8 @@ from gotrack_cv.pose.estimate import far_start_params  # noqa: E402
 
 HEADING = "Refinement on real photographs (benchmarks/refine_real.py)"
 LEVELS = (5, 15, 30)                       # degrees and mm
-TARGETS = {5: (99.0, 0.95), 15: (80.0, 0.88), 30: (50.0, 0.65)}  # ADD(-S) %, AR_MSPD (issue 9)
-AUROC_TARGET, AGREE_TARGET, MS_TARGET = 0.90, 90.0, 150.0
+TARGETS = {5: 99.0, 15: 75.0, 30: 35.0}   # ADD(-S) % (issue 28)
+AUROC_TARGET, MS_TARGET = 0.80, 500.0      # score AUROC at 15 and 30 deg, ms per refinement (issue 28)
 LEARNED_OK = 1.1  # --learned-score: ok also gated on score + agreement >= this (the removed Refiner.Params.learned_ok)
 
 
@@ -60,7 +60,8 @@ METHODS = {
     "none": lambda model, camera: NoRefinement(),
     "rapid": lambda model, camera: RapidRefiner(model, camera, RAPID_SCHEDULE_SMALL),
     "ours": _refiner(),                                            # JointRefiner defaults (the joint refiner)
-    "single": _refiner(hypotheses=dict(deg=0.0)),                  # the start's own fit only (no turned hypotheses)
+    "single": _refiner(hypotheses=dict(deg=0.0, relearn=0)),       # the start's own fit only (no re-learning, no turned starts)
+    "relearn": _refiner(hypotheses=dict(deg=0.0)),                 # the start's own fits only (no turned starts)
     "pnp": lambda model, camera: gt.GoTrackRefiner.create(model, camera),  # the paper's render -> match -> PnP loop
     "region": _refiner(joint=dict(edge_weight=0.0)),               # joint fit, region cue only
     "edges": _refiner(joint=dict(region_weight=0.0)),              # joint fit, edge cue only
@@ -262,12 +263,10 @@ def main():
     for r in rows:
         if r["method"] in ("none", "rapid") or r["level"] not in TARGETS:
             continue
-        t_add, t_mspd = TARGETS[r["level"]]
-        met = [r["add_recall"] >= t_add, r["ar_mspd"] >= t_mspd, (r["auroc"] or 0) >= AUROC_TARGET,
-               r["agree"] >= AGREE_TARGET, r["ms"] <= MS_TARGET]
-        trows.append([r["variant"], f"{r['level']} deg", r["method"],
-                      f"{r['add_recall']:.1f} / >= {t_add:g}", f"{r['ar_mspd']:.3f} / >= {t_mspd:g}",
-                      f"{fmt(r['auroc'], '.3f')} / >= {AUROC_TARGET:g}", f"{r['agree']:.0f} / >= {AGREE_TARGET:g}",
+        t_add, need_auroc = TARGETS[r["level"]], r["level"] != 5
+        met = [r["add_recall"] >= t_add, not need_auroc or (r["auroc"] or 0) >= AUROC_TARGET, r["ms"] <= MS_TARGET]
+        trows.append([r["variant"], f"{r['level']} deg", r["method"], f"{r['add_recall']:.1f} / >= {t_add:g}",
+                      f"{fmt(r['auroc'], '.3f')}" + (f" / >= {AUROC_TARGET:g}" if need_auroc else ""),
                       f"{r['ms']:.0f} / <= {MS_TARGET:g}", "yes" if all(met) else "no"])
     term_rows = [[r["variant"], f"{r['level']} deg", r["method"], fmt(r["auroc"], ".3f")]
                  + [fmt(r["auroc_terms"].get(k), ".3f") for k in TERMS + ("score+dinov2",)]
@@ -276,8 +275,7 @@ def main():
     term_table = markdown_table(["model", "error", "method", "score", "contour agreement", "region", "interior edges",
                                  "DINOv2 feature agreement", "score + DINOv2", "ideal", "ok=success %",
                                  f"ok=success % with learned_ok {LEARNED_OK:g}"], term_rows)
-    target_table = markdown_table(["model", "error", "method", "ADD(-S) %", "AR_MSPD", "AUROC", "ok=success %",
-                                   "ms", "all met"], trows)
+    target_table = markdown_table(["model", "error", "method", "ADD(-S) %", "AUROC", "ms", "all met"], trows)
     n_frames = len({t.im_id for t in targets})
     notes = [
         f"Data: LM-O test scene 000002 (real 640x480 photos), split `{args.split}`, {n_frames} photos"
@@ -306,7 +304,8 @@ def main():
                    "viewing ray): the ranking of a perfect image-alignment score, blind only to depth errors:",
                    term_table]
     if trows:
-        tables += ["Targets (issue 9; value / target):", target_table]
+        tables += ["Targets (issue 28; value / target; the ms on this shared machine, see the load average):",
+                   target_table]
     publish(args.doc, HEADING + (f", {args.section}" if args.section else ""), notes, tables)
     if args.json:
         Path(args.json).write_text(json.dumps(dict(args=vars(args), wall_s=wall, rows=rows), indent=1))

@@ -36,10 +36,12 @@ def frames(box, camera):
 
 
 def test_joint_refiner_returns_an_outscoring_start_unchanged(box, camera, scene, monkeypatch):
+    from gotrack_cv.pose.hypotheses import RankScore
     ref = g.JointRefiner.create(box, camera)
     worse = perturb_pose(scene.pose, np.random.default_rng(0), 2.0, 2.0)
     ref.joint.start(scene.bgr, scene.pose)
-    s_true, s_worse = ref.joint.score(scene.pose), ref.joint.score(worse)
+    rank = RankScore(ref.joint, scene.pose)  # the refiner's ranking score (res.score)
+    s_true, s_worse = rank(scene.pose), rank(worse)
     # the test means something: the worse pose would pass every other check (it scores above
     # min_score), only the comparison with the start's score can refuse it
     assert ref.params.min_score <= s_worse < s_true

@@ -54,7 +54,7 @@ class JointParams:
     step_trans: float = 2e4               # ... and of translation (1 / diameter^2), as ICG's
     refit_min_q: float = 0.1              # refit only when the registrations' q reaches this (else: matches are noise)
     trust_q: float = 0.3                  # from this q on (textured models), the refit is kept unless it scores ...
-    refit_tolerance: float = 0.05         # ... this much below the best candidate
+    refit_tolerance: float = 0.15         # ... this much below the best candidate (the ranking score)
     score_weights: tuple = (1.0, 0.0, 0.0)  # score = weighted mean of (contour agreement, region, interior edge) scores
     score_spread_px: int = 2              # contour agreement: a photo edge within this many px counts
     score_bins: int = 8                   # ... orientation bins over 180 deg (the edge's bin or its nearest neighbour)

@@ -16,11 +16,21 @@ search (:class:`gotrack_cv.tracking.search.GlobalSearch`) and the pose-from-a-bo
     learned *away from any hypothesis's contour*: the foreground from the core of the start's
     silhouette, the background from a ring of the image around the object's projected bounding
     sphere (statistics learned at a wrong start pose are what limits the fit from far: issue 28),
-  - ``region``: the region cue's own score (statistics learned at the start pose).
+  - ``region``: the region cue's own score (statistics learned at the start pose),
+  - ``consensus``: the share of the other candidates (:meth:`RankScore.among`) that ended within
+    ``agree_deg`` and ``agree_d`` object diameters of the pose: fits from different starts that
+    meet are more likely at the truth than one that stays alone (no image term: it does not depend
+    on how distinct the object looks, which the other terms do).
 
   The coefficients (:class:`ScoreParams` defaults) were fitted on LM-O development photos only by
-  ``python benchmarks/fit_score.py --frames 24 --fit-frames 12 --features contour,chamfer,region``
-  (the separation's weight came out negative, a confound of object identity: left out until understood).
+  ``python benchmarks/fit_score.py --frames 24 --fit-frames 12 --step 2 --features contour``
+  (docs/BENCHMARKS.md, section Refinement on real photographs, has every feature's held-out AUROC).
+  Only the contour agreement weighs: no other feature, nor a logistic model over several, ranked
+  better on held-out photos, and each cost the do-no-harm comparison with the start: the region
+  score and the consensus favour the start and the poses near it (statistics learned there, fits
+  that did not move), the chamfer tips saturated ties towards fits that are wrong in depth (5 deg
+  starts: 100 -> 91 % ADD(-S) on 10 dev photos), the separation alone ranks below chance (a fit the
+  region cue pulled onto some other colour boundary separates well too).  All five stay measured.
 """
 from __future__ import annotations
 
@@ -32,7 +42,7 @@ import numpy as np
 from ..core.geometry import rotated_about_center
 from ..cues.region import BINS_BITS, RegionModality
 
-FEATURES = ("contour", "chamfer", "separation", "region")
+FEATURES = ("contour", "chamfer", "separation", "region", "consensus")
 
 
 def turned(T: np.ndarray, center_model, R: np.ndarray) -> np.ndarray:
@@ -59,12 +69,14 @@ def around(T: np.ndarray, center_model, deg: float, turn: np.ndarray | None = No
 class ScoreParams:
     """Settings of :class:`RankScore` (the logistic model's coefficients: ``benchmarks/fit_score.py``)."""
 
-    weights: tuple = (2.69, 2.13, 0.0, 3.62)  # logistic weights of FEATURES (contour, chamfer, separation, region)
-    bias: float = -3.75                    # logistic bias
+    weights: tuple = (4.32, 0.0, 0.0, 0.0, 0.0)  # logistic weights of FEATURES (contour, chamfer, separation, region, consensus)
+    bias: float = -2.69                    # logistic bias
     chamfer_sigma_px: float = 2.0          # chamfer: the edge distance's Gaussian sigma (px)
     band_px: int = 6                       # separation: px inside / outside the silhouette compared
     core: float = 0.5                      # separation: foreground from where the start's silhouette is this deep (share of its max depth)
     ring: tuple = (1.3, 1.8)               # separation: background from this ring (projected bounding radii about the centre)
+    agree_deg: float = 5.0                 # consensus: candidates within this rotation ...
+    agree_d: float = 0.05                  # ... and this centre distance (object diameters) agree
 
 
 class RankScore:
@@ -94,6 +106,26 @@ class RankScore:
         self.bins = RegionModality._bins(bgr) if bgr.size else np.zeros((1, 1), np.int32)
         self.pf = self._foreground(pose0, uv - (self.x0, self.y0), r)
         self._memo: dict = {}  # pose bytes -> features (a pose is often asked twice: ranked, then reported)
+        self._others: list = []  # the candidates the consensus counts (among())
+
+    def among(self, poses) -> None:
+        """The candidates the ``consensus`` feature counts agreement with (from now on)."""
+        self._others = [np.asarray(P, np.float64) for P in poses if np.isfinite(P).all()]
+        self._memo = {}
+
+    def _consensus(self, pose) -> float:
+        """Share of the other candidates within ``agree_deg`` and ``agree_d`` of ``pose``."""
+        p, m = self.params, self.joint.model
+        others = [Q for Q in self._others if not np.array_equal(Q, pose)]
+        if not others:
+            return 0.0
+        c = pose[:3, :3] @ m.center + pose[:3, 3]
+        n = 0
+        for Q in others:
+            cos = (np.trace(Q[:3, :3].T @ pose[:3, :3]) - 1.0) / 2.0
+            near = np.linalg.norm(Q[:3, :3] @ m.center + Q[:3, 3] - c) < p.agree_d * m.diameter
+            n += bool(near and cos >= np.cos(np.radians(p.agree_deg)))
+        return n / len(others)
 
     def _mask(self, pose):
         """(the silhouette at ``pose`` in this score's window (bool), the full-image mask)."""
@@ -145,7 +177,7 @@ class RankScore:
                 sep = float(self.pf[self.bins[inner]].mean() - self.pf[self.bins[outer]].mean())
         j = self.joint
         f = dict(contour=j.contour_agreement(pose, full), chamfer=chamfer, separation=sep,
-                 region=j.region.score(j.frame, pose))
+                 region=j.region.score(j.frame, pose), consensus=self._consensus(pose))
         return {k: float(v) if np.isfinite(v) else 0.0 for k, v in f.items()}  # unmeasurable (a pose in metres): 0
 
     def combine(self, f: dict) -> float:

@@ -47,11 +47,12 @@ class RefineResult(Refinement):
 class HypothesisParams:
     """Settings of :class:`JointRefiner`'s multi-hypothesis refinement."""
 
+    relearn: int = 2              # the start's fit: this many times its colour statistics re-learned at its result and refitted
     deg: float = 20.0             # starts turned +-this about the camera axes through the centre (0: the start only)
     scales: tuple = (8, 4)        # each hypothesis' cheap fit: these scales ...
     iterations: int = 2           # ... with this many Gauss-Newton steps per scale
     keep: int = 1                 # the best this many hypotheses are finished with the full schedule
-    margin: float = 0.05          # a hypothesis replaces the start's own fit only when it ranks this much higher
+    margin: float = 0.05          # a re-learned fit or a hypothesis replaces the first fit only when it ranks this much higher
 
 
 def _finite(score: float) -> float:
@@ -83,8 +84,8 @@ class JointRefiner(RefinerBase):
         joint: JointParams = field(default_factory=JointParams)  # the joint fit's cues, scales, registrations
         hypotheses: HypothesisParams = field(default_factory=HypothesisParams)  # the turned starts and their schedule
         rank: ScoreParams = field(default_factory=ScoreParams)  # the ranking score (score, ok, which candidate wins)
-        min_score: float = 0.5             # ok needs the ranking score >= this ...
-        min_score_registered: float = 0.3  # ... or this for the refit of a registration with q >= joint.trust_q
+        min_score: float = 0.53            # ok needs the ranking score >= this (the contour agreement >= 0.65, as before) ...
+        min_score_registered: float = 0.28  # ... or this for the refit of a registration with q >= joint.trust_q (0.4)
 
         def __post_init__(self):
             super().__post_init__()
@@ -106,35 +107,37 @@ class JointRefiner(RefinerBase):
             self._joint = JointFit(self.model, self.camera, self.params.joint, renderer=RaycastRenderer(self.model))
         return self._joint
 
-    def start(self, img, T) -> RankScore:
-        """Bind ``img`` (validated BGR) to the joint fit with its statistics learned at ``T``, and
-        the ranking score of poses in it (kept in ``rank``)."""
+    def start(self, img, T) -> None:
+        """Bind ``img`` (validated BGR) to the joint fit with its statistics learned at ``T``."""
         self.joint.start(img, T)
-        self.rank = RankScore(self.joint, T, self.params.rank)
-        return self.rank
 
-    def hypotheses(self, T, iterations=None) -> list:
-        """The fitted candidates from ``T`` in the image of :meth:`start`: [(k, pose, ranking
-        score)], k = 0 the full fit from ``T`` itself, then the ``hypotheses.keep`` best-ranked
-        turned starts (:func:`~gotrack_cv.pose.hypotheses.around`, ``k`` their place there), each
-        fitted cheaply (``hypotheses.scales``) and then with the full schedule."""
+    def candidates(self, T, iterations=None) -> list:
+        """The fitted candidates from ``T`` in the image of :meth:`start`: [(k, pose)], k = 0 the
+        start's own fits (the full schedule from ``T``; then, ``hypotheses.relearn`` times, its
+        colour statistics re-learned at the last result and the fit repeated from there:
+        statistics learned at a wrong start are what limits the fit from far), then the turned starts of
+        :func:`~gotrack_cv.pose.hypotheses.around` (``k`` their place there) fitted cheaply
+        (``hypotheses.scales``) with those statistics.  Afterwards :attr:`rank` is the ranking
+        score of poses in this image (the joint fit's statistics as they are then)."""
         hp, j = self.params.hypotheses, self.joint
         fit = j.run(T, iterations=iterations)
-        out = [(0, fit, self.rank(fit))]
-        cheap = []
+        out = [(0, fit)]
+        for _ in range(hp.relearn):
+            if not (np.isfinite(fit).all() and self._in_view(fit) and j.region.start(j.frame, fit)):
+                break
+            fit = j.run(fit, iterations=iterations)
+            out.append((0, fit))
         for k, H in enumerate(around(T, self.model.center, hp.deg)[1:], 1):
             P = j.run(H, scales=hp.scales, iterations=hp.iterations)
             if np.isfinite(P).all() and self._in_view(P):
-                cheap.append((self.rank(P), k, P))
-        for _, k, P in sorted(cheap, key=lambda x: -x[0])[:hp.keep]:
-            P = j.run(P, scales=tuple(s for s in j.params.scales if s < min(hp.scales)) or None, iterations=iterations)
-            if np.isfinite(P).all() and self._in_view(P):
-                out.append((k, P, self.rank(P)))
+                out.append((k, P))
+        self.rank = RankScore(j, T, self.params.rank)
         return out
 
     def _refine(self, img, T, iterations, mask) -> RefineResult:
-        """Joint fit from ``T`` and from the turned hypotheses (:meth:`hypotheses`); the best by the
-        ranking score wins, a hypothesis only when it ranks ``hypotheses.margin`` above the fit
+        """Joint fit from ``T`` and from the turned hypotheses (:meth:`candidates`); the
+        ``hypotheses.keep`` best-ranked hypotheses are finished (the full schedule's finer
+        scales); a hypothesis wins only when it then ranks ``hypotheses.margin`` above the fit
         from ``T``.  Then ``registrations`` model-to-frame registrations (render -> match -> PnP)
         from the winner and, when their q reaches ``refit_min_q`` (on real photos of a model that
         does not look like them the matches are mostly wrong: no refit, less time), a fine refit
@@ -151,15 +154,28 @@ class JointRefiner(RefinerBase):
         if self._joint is None:
             with tm.stage("viewpoints"):  # first use: the joint fit and its sparse viewpoint model (once per mesh)
                 self.joint  # noqa: B018
-        with tm.stage("score"):
-            rank = self.start(img, T)
-            out.score = out.score_start = _finite(rank(T))
         with tm.stage("fit"):
-            fitted = self.hypotheses(T, iterations)
-        k0, pose, s0 = fitted[0]
-        for k, P, s in fitted[1:]:
-            if s > max(s0 + hp.margin, out.score_start):
-                k0, pose, s0 = k, P, s
+            self.start(img, T)
+            cands = self.candidates(T, iterations)
+        with tm.stage("score"):
+            rank = self.rank
+            rank.among([P for _, P in cands])
+            out.score = out.score_start = _finite(rank(T))
+            scored = [(rank(P), k, P) for k, P in cands]
+        s0, k0, pose = scored[0]
+        bar = s0 + hp.margin          # what a re-learned fit or a hypothesis must rank above to replace the first fit
+        for s, k, P in scored[1:]:
+            if k == 0 and s > max(bar, s0):
+                s0, pose = s, P
+        finish = tuple(s for s in jp.scales if s < min(hp.scales)) or None
+        for _, k, P in sorted([x for x in scored if x[1] > 0], key=lambda x: -x[0])[:hp.keep]:
+            with tm.stage("fit"):
+                P = self.joint.run(P, scales=finish, iterations=iterations)
+            if np.isfinite(P).all() and self._in_view(P):
+                with tm.stage("score"):
+                    s = rank(P)
+                if s > max(bar, s0, out.score_start):
+                    k0, pose, s0 = k, P, s
         out.hypothesis = k0
         out.iterations = len(jp.scales) * (iterations or jp.iterations_per_scale)
         candidates, trusted = [(pose, s0)], False
