@@ -305,3 +305,25 @@ def test_demo_frame_ends_within_a_degree(box):
     assert res.ok
     assert rotation_error_deg(res.pose, frame.pose) < 1.0
     assert translation_error(res.pose, frame.pose) < 2.0
+
+
+def test_hypotheses_turn_about_the_centre(box):
+    """The candidates of the refiner and the tracker's recovery search
+    (gotrack_cv.pose.hypotheses.around): the pose (after the kept-up turn when given), then +-deg
+    about each camera axis; every one keeps the object's centre where it was and lies exactly
+    deg from the first."""
+    import cv2
+    from gotrack_cv.pose.hypotheses import around
+    T = perturb_pose(np.eye(4), np.random.default_rng(1), 40.0, 5.0)
+    T[2, 3] += 600.0
+    turn = cv2.Rodrigues(np.array([0.0, 0.1, 0.0]))[0]
+    centre = lambda P: P[:3, :3] @ box.center + P[:3, 3]  # noqa: E731
+    for hyps, first in ((around(T, box.center, 20.0), T), (around(T, box.center, 20.0, turn), None)):
+        first = hyps[0] if first is None else first
+        assert len(hyps) == (7 if first is T else 8)
+        np.testing.assert_allclose(hyps[0], first)
+        for P in hyps[-6:]:
+            np.testing.assert_allclose(centre(P), centre(T), atol=1e-9)
+            assert rotation_error_deg(P, hyps[0]) == pytest.approx(20.0)
+    assert rotation_error_deg(around(T, box.center, 20.0, turn)[0], T) == pytest.approx(np.degrees(0.1))
+    assert len(around(T, box.center, 0.0)) == 1

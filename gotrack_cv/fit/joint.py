@@ -46,7 +46,8 @@ class JointParams:
     region_weight: float = 1.0            # weight of the region cue (0: off)
     edge_weight: float = 1.0              # weight of the edge cue (0: off)
     registrations: int = 2                # render -> match -> PnP registrations from the fitted pose (0: none)
-    point_weight: float = 5.0             # weight of their PnP inliers in a fine refit (0: no refit)
+    point_weight: float = 1.0             # weight of their PnP inliers in a fine refit from the fitted pose (0: no refit) ...
+    trusted_point_weight: float = 5.0     # ... and from the registration's pose after one with q >= trust_q (textured models)
     refit_scales: tuple = (2, 1)          # scales of that refit ...
     refit_iterations: int = 3             # ... and its Gauss-Newton steps per scale
     point_huber_px: float = 2.0           # Huber threshold of those correspondences (px)
@@ -163,17 +164,18 @@ class JointFit:
         return float(s / w) if w > 0 else 0.0
 
     def run(self, pose: np.ndarray, points: tuple | None = None,
-            scales: tuple | None = None, iterations: int | None = None) -> np.ndarray:
+            scales: tuple | None = None, iterations: int | None = None, point_weight: float | None = None) -> np.ndarray:
         """Coarse-to-fine fit from ``pose`` over ``scales`` (default ``Params.scales``) with
         ``iterations`` Gauss-Newton steps per scale (default ``Params.iterations_per_scale``);
-        ``points`` = (points3d, points2d, weights) adds the point cue.  Returns the fitted pose
-        (in the image of ``start``)."""
+        ``points`` = (points3d, points2d, weights) adds the point cue with ``point_weight`` (default
+        ``Params.point_weight``).  Returns the fitted pose (in the image of ``start``)."""
         p = self.params
+        pw = p.point_weight if point_weight is None else point_weight
         fp = FitParams(iterations=iterations or p.iterations_per_scale, step_rot=p.step_rot, step_trans=p.step_trans)
         extra = []
-        if points is not None and p.point_weight > 0 and len(points[0]):
+        if points is not None and pw > 0 and len(points[0]):
             extra.append(PointModality(self.camera.K, points[0], points[1], points[2], huber_px=p.point_huber_px,
-                                       weight=p.point_weight / max(len(points[0]), 1) * 100.0))
+                                       weight=pw / max(len(points[0]), 1) * 100.0))
         for s in scales or p.scales:
             mods = list(extra)
             if p.region_weight > 0 and self.region.prepare(self.frame, pose, max(1, int(round(s)))):

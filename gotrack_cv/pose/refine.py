@@ -141,7 +141,9 @@ class JointRefiner(RefinerBase):
         from ``T``.  Then ``registrations`` model-to-frame registrations (render -> match -> PnP)
         from the winner and, when their q reaches ``refit_min_q`` (on real photos of a model that
         does not look like them the matches are mostly wrong: no refit, less time), a fine refit
-        from the registration's pose with its PnP inliers as a low-weight robust point cue.  The
+        with its PnP inliers as a low-weight robust point cue, from the fitted pose, or, after a
+        registration with q >= ``trust_q`` of a textured model, from the registration's pose with
+        ``trusted_point_weight``.  The
         better-scoring of fit and refit is kept when it beats the start (ties: the fit); after a
         registration with q of at least ``trust_q`` of a
         :attr:`~gotrack_cv.ObjectModel.textured` model the refit wins when it scores within
@@ -186,13 +188,17 @@ class JointRefiner(RefinerBase):
             out.iterations += reg.iterations
             if reg.registration is not None and reg.registration.pose is not None and reg.score >= jp.refit_min_q:
                 if jp.point_weight > 0:
+                    trusted = reg.score >= jp.trust_q and self.model.textured
                     with tm.stage("fit"):
                         pts = (c.points3d[c.inliers], c.points2d[c.inliers], c.weights[c.inliers])
-                        refit = self.joint.run(reg.pose, pts, scales=jp.refit_scales, iterations=jp.refit_iterations)
+                        refit = self.joint.run(reg.pose if trusted else pose, pts, scales=jp.refit_scales,
+                                               iterations=jp.refit_iterations,
+                                               point_weight=jp.trusted_point_weight if trusted else jp.point_weight)
                     with tm.stage("score"):
                         if np.isfinite(refit).all() and self._in_view(refit):
                             candidates.append((refit, _finite(rank(refit))))
-                            trusted = reg.score >= jp.trust_q and self.model.textured
+                        else:
+                            trusted = False
         best, score = max(candidates, key=lambda x: x[1])
         is_refit = len(candidates) > 1 and (best is candidates[1][0] or (trusted and candidates[1][1] >= score - jp.refit_tolerance))
         if is_refit:   # the score saturates within a px or two: a good registration's precision wins
