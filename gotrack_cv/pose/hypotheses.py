@@ -24,7 +24,8 @@ search (:class:`gotrack_cv.tracking.search.GlobalSearch`) and the pose-from-a-bo
 
   The coefficients (:class:`ScoreParams` defaults) were fitted on LM-O development photos only by
   ``python benchmarks/fit_score.py --frames 24 --fit-frames 12 --step 2 --features contour``
-  (docs/BENCHMARKS.md, section Refinement on real photographs, has every feature's held-out AUROC).
+  (docs/BENCHMARKS.md, section "The ranking score's features on real photographs", has every
+  feature's held-out AUROC).
   Only the contour agreement weighs: no other feature, nor a logistic model over several, ranked
   better on held-out photos, and each cost the do-no-harm comparison with the start: the region
   score and the consensus favour the start and the poses near it (statistics learned there, fits
@@ -40,7 +41,6 @@ import cv2
 import numpy as np
 
 from ..core.geometry import rotated_about_center
-from ..cues.region import BINS_BITS, RegionModality
 
 FEATURES = ("contour", "chamfer", "separation", "region", "consensus")
 
@@ -103,7 +103,7 @@ class RankScore:
         bgr = joint.frame.bgr[self.y0:y1, self.x0:x1]
         edges = cv2.Canny(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), 50, 150) if bgr.size else np.zeros((1, 1), np.uint8)
         self.dist = cv2.distanceTransform(np.where(edges > 0, 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
-        self.bins = RegionModality._bins(bgr) if bgr.size else np.zeros((1, 1), np.int32)
+        self.bins = joint.region._bins(bgr) if bgr.size else np.zeros((1, 1), np.int32)  # the region cue's colour bins
         self.pf = self._foreground(pose0, uv - (self.x0, self.y0), r)
         self._memo: dict = {}  # pose bytes -> features (a pose is often asked twice: ranked, then reported)
         self._others: list = []  # the candidates the consensus counts (among())
@@ -148,7 +148,7 @@ class RankScore:
         ring = (d >= p.ring[0] * r) & (d <= p.ring[1] * r)
         if not core.any() or not ring.any():
             return None
-        n = 1 << (3 * BINS_BITS)
+        n = int(self.bins.max()) + 1
         hf = np.bincount(self.bins[core], minlength=n) / core.sum()
         hb = np.bincount(self.bins[ring], minlength=n) / ring.sum()
         return (hf + 1e-4) / (hf + hb + 2e-4)
