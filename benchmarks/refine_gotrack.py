@@ -225,23 +225,19 @@ def main():
                                    f"q AUROC (target >= {AUROC_TARGET:g}; reg: PnP pose's)",
                                    f"ms (target <= {MS_TARGET:g})"], trows)
     n_frames = len({t.im_id for t in targets})
-    notes = [f"Data: LM-O scene 000002, dev split (im_id < 600), {n_frames} photos, {len(targets)} targets "
-             "(visible fraction >= 0.1); start poses as refine_real.py (exactly the stated rotation / translation, "
-             f"seed {args.seed}).",
-             "`reg-*`: gt.GoTrackRefiner with that matcher, 1 registration (`-x3`: 3), no hypotheses; "
-             "its score is the paper's q; `PnP pose`: its best registration's own pose and q, before do no harm "
-             "returns the start pose (does q rank that pose's success?). `joint`: gt.JointRefiner defaults "
-             "(classical flow matcher); `joint+gotrack`: "
-             "the same with matcher='gotrack' for its registrations. GoTrack matcher: models/gotrack_decoder.onnx "
-             "(models/README.md) on DINOv2 ViT-S/14 block-8 tokens of 168 px crops proposes, DIS refines "
-             "(gotrack_cv/matchers/gotrack.py)"
+    notes = [f"LM-O scene 000002, dev split (im_id < 600), {n_frames} photos, {len(targets)} targets (visible >= 0.1); "
+             f"start poses as refine_real.py (seed {args.seed}).",
+             "`reg-*`: gt.GoTrackRefiner, 1 registration (`-x3`: 3), no hypotheses, score q; `PnP pose`: its best "
+             "registration before do no harm (that pose's ADD, and its q's AUROC for it). `joint`: gt.JointRefiner "
+             "defaults (classical flow); `joint+gotrack`: matcher='gotrack'. gotrack: the decoder's flow "
+             "(models/README.md) starts DIS (gotrack_cv/matchers/gotrack.py)"
              + "".join(f"; `@{d.partition('=')[0]}`: the decoder {d.partition('=')[2]}" for d in args.decoder) + ".",
-             "Before issue 32 the matcher was the decoder alone (weight = its visibility): as the registration "
-             "it ruined good starts (75.0 / 40.6 / 18.8 % vs 100 / 43.8 / 18.8 % for reg-flow; q AUROC 0.00-0.69): "
-             "this section at commit c427f8e.",
-             f"ms: wall clock per refinement on this shared machine (load average above); wall {wall / 60:.1f} min."]
-    publish(args.doc, HEADING, notes, [table, "Targets of issue 32 (`reg-*` against `reg-flow`, `joint+*` against "
-                                       "`joint`; ms per refinement, mean over the levels):", target_table])
+             "The decoder alone as the matcher (before issue 32; it ruined good starts): this section at c427f8e.",
+             f"Issue 32's targets: `reg-gotrack` >= `reg-flow` at every level; `joint+gotrack` - `joint` >= "
+             f"{' / '.join(f'{JOINT_MARGIN.get(lv, 0.0):+g}' for lv in levels)} points; q AUROC >= {AUROC_TARGET:g}; "
+             f"<= {MS_TARGET:g} ms (stdout has the table). ms: wall clock on this shared machine; wall {wall / 60:.1f} min."]
+    print(target_table)
+    publish(args.doc, HEADING, notes, [table])
     if args.json:
         Path(args.json).write_text(json.dumps(dict(args=vars(args), wall_s=wall, rows=rows), indent=1))
 
