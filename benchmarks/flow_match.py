@@ -44,7 +44,7 @@ def held_out(n_pairs: int) -> list:
     gen = PairGenerator(training_objects(8, seed=HELD_OUT_SEED), seed=HELD_OUT_SEED)
     names = [m for m in ("flow", "gotrack") if m in MATCHERS]
     matchers = {m: g.create_matcher(m) for m in names}
-    errs = {m: [] for m in names + ["gotrack decoder alone (dense)"] * ("gotrack" in names)}
+    errs = {m: [] for m in names + ["decoder alone (dense)"] * ("gotrack" in names)}
     rot = []
     for i in range(n_pairs):
         p = gen.pair(i)
@@ -58,7 +58,7 @@ def held_out(n_pairs: int) -> list:
             errs[m].append(np.median(e) if len(e) else np.nan)
             if m == "gotrack":
                 pred, _ = matcher.predict(tmpl, p.crop)
-                errs["gotrack decoder alone (dense)"].append(np.median(np.linalg.norm(pred.flow - p.flow, axis=2)[p.visible]))
+                errs["decoder alone (dense)"].append(np.median(np.linalg.norm(pred.flow - p.flow, axis=2)[p.visible]))
     big = np.array(rot) > 15
     return [[k, len(v), f"{np.nanmedian(v):.2f}", f"{np.nanmedian(np.array(v)[big]):.2f}"] for k, v in errs.items()]
 
@@ -117,11 +117,11 @@ def main():
     match_table = markdown_table(["matcher (224 px, 5 deg / 3 mm off)", "matches", "median error px", "median ms"], rows)
     tables = [flow_table, match_table]
     if args.pairs:
-        tables.append(markdown_table([f"held-out render pairs (seed {HELD_OUT_SEED})", "pairs",
-                                      f"median match error px (target <= {EPE_TARGET:g})", "same, starts > 15 deg"],
+        tables.append(markdown_table([f"held-out renders (seed {HELD_OUT_SEED})", "pairs",
+                                      f"median error px (target <= {EPE_TARGET:g})", "starts > 15 deg"],
                                      held_out(args.pairs)))
     publish(args.doc, HEADING, [f"Median true motion of the object pixels in the flow pair: {motion:.2f} px.",
-                                "Target (issue 5): XFeat on a 224 px crop pair <= 25 ms on 2 cores."],
+                                "XFeat target (issue 5): <= 25 ms at 224 px."],
             tables)
 
 
