@@ -31,9 +31,8 @@ from gotrack_cv.pose.register import lift
 from common import markdown_table, publish
 
 HEADING = "Flow backends and matchers (benchmarks/flow_match.py)"
-FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}), ("dis_ultrafast (preset)", "dis_ultrafast", {}), ("dis_fast (preset)", "dis_fast", {}),
-         ("dis_medium (preset)", "dis_medium", {}), ("farneback", "farneback", {}), ("rlof", "rlof", {}),
-         ("deepflow", "deepflow", {}), ("tvl1", "tvl1", {})]
+FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}), ("dis_ultrafast (preset)", "dis_ultrafast", {}),
+         ("dis_medium (preset)", "dis_medium", {}), ("farneback", "farneback", {}), ("rlof", "rlof", {})]
 MATCHERS = ["flow", "contour", "shading", "xfeat", "xfeat+flow"] + (["gotrack"] if dinov2.model_path().is_file() else [])
 HELD_OUT_SEED = 1000  # meshes and pairs of this seed: the decoder was trained on seed 0
 EPE_TARGET = 4.0  # px, issue 32: flow error on held-out renders
@@ -120,7 +119,7 @@ def main():
         tables.append(markdown_table([f"held-out renders (seed {HELD_OUT_SEED})", "pairs",
                                       f"median error px (target <= {EPE_TARGET:g})", "starts > 15 deg"],
                                      held_out(args.pairs)))
-    publish(args.doc, HEADING, [f"Median true motion of the object pixels in the flow pair: {motion:.2f} px.",
+    publish(args.doc, HEADING, [f"Median true motion in the flow pair: {motion:.2f} px.",
                                 "XFeat target (issue 5): <= 25 ms at 224 px."],
             tables)
 
