@@ -32,7 +32,7 @@ from common import markdown_table, publish
 
 HEADING = "Flow backends and matchers (benchmarks/flow_match.py)"
 FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}), ("dis_ultrafast (preset)", "dis_ultrafast", {}),
-         ("dis_medium (preset)", "dis_medium", {}), ("farneback", "farneback", {}), ("rlof", "rlof", {})]
+         ("dis_medium (preset)", "dis_medium", {}), ("rlof", "rlof", {})]
 MATCHERS = ["flow", "contour", "shading", "xfeat", "xfeat+flow"] + (["gotrack"] if dinov2.model_path().is_file() else [])
 HELD_OUT_SEED = 1000  # meshes and pairs of this seed: the decoder was trained on seed 0
 EPE_TARGET = 4.0  # px, issue 32: flow error on held-out renders
@@ -114,14 +114,13 @@ def main():
             err = f"{np.median(np.linalg.norm(true - m.crop_xy[ok], axis=1)):.2f}"
         rows.append([name, len(m), err, f"{ms:.1f}"])
     match_table = markdown_table(["matcher (224 px, 5 deg / 3 mm off)", "matches", "median error px", "median ms"], rows)
-    tables = [flow_table, match_table]
-    if args.pairs:
-        tables.append(markdown_table([f"held-out renders (seed {HELD_OUT_SEED})", "pairs",
-                                      f"median error px (target <= {EPE_TARGET:g})", "starts > 15 deg"],
-                                     held_out(args.pairs)))
-    publish(args.doc, HEADING, [f"Median true motion in the flow pair: {motion:.2f} px.",
-                                "XFeat target (issue 5): <= 25 ms at 224 px."],
-            tables)
+    notes = [f"Median true motion in the flow pair: {motion:.2f} px."]
+    if args.pairs:  # the page keeps two tables: held-out renders as a note
+        rows = held_out(args.pairs)
+        notes.append(f"Held-out renders ({rows[0][1]} pairs, seed {HELD_OUT_SEED}; issue 32: <= {EPE_TARGET:g} px): median "
+                     "match error " + ", ".join(f"{r[0]} {r[2]}" for r in rows) + " px (starts > 15 deg: "
+                     + " / ".join(r[3] for r in rows) + ").")
+    publish(args.doc, HEADING, notes, [flow_table, match_table])
 
 
 if __name__ == "__main__":
