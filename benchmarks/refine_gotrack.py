@@ -227,15 +227,14 @@ def main():
     n_frames = len({t.im_id for t in targets})
     notes = [f"LM-O scene 000002, dev split (im_id < 600), {n_frames} photos, {len(targets)} targets (visible >= 0.1); "
              f"start poses as refine_real.py (seed {args.seed}).",
-             "`reg-*`: gt.GoTrackRefiner, 1 registration (`-x3`: 3), no hypotheses, score q; `PnP pose`: its best "
-             "registration before do no harm (that pose's ADD, and its q's AUROC for it). `joint`: gt.JointRefiner "
-             "defaults (classical flow); `joint+gotrack`: matcher='gotrack'. gotrack: the decoder's flow "
-             "(models/README.md) starts DIS (gotrack_cv/matchers/gotrack.py)"
+             "`reg-*`: gt.GoTrackRefiner, 1 registration, no hypotheses, score q; `PnP pose`: its best registration "
+             "before do no harm (ADD, its q's AUROC). `joint`: gt.JointRefiner (flow matcher); `joint+gotrack`: "
+             "matcher='gotrack' (gotrack_cv/matchers/gotrack.py)"
              + "".join(f"; `@{d.partition('=')[0]}`: the decoder {d.partition('=')[2]}" for d in args.decoder) + ".",
              "The decoder alone as the matcher (before issue 32; it ruined good starts): this section at c427f8e.",
              f"Issue 32's targets: `reg-gotrack` >= `reg-flow` at every level; `joint+gotrack` - `joint` >= "
              f"{' / '.join(f'{JOINT_MARGIN.get(lv, 0.0):+g}' for lv in levels)} points; q AUROC >= {AUROC_TARGET:g}; "
-             f"<= {MS_TARGET:g} ms (stdout has the table). ms: wall clock on this shared machine; wall {wall / 60:.1f} min."]
+             f"<= {MS_TARGET:g} ms. Wall {wall / 60:.1f} min."]
     print(target_table)
     publish(args.doc, HEADING, notes, [table])
     if args.json:
