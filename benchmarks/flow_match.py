@@ -31,9 +31,8 @@ from gotrack_cv.pose.register import lift
 from common import markdown_table, publish
 
 HEADING = "Flow backends and matchers (benchmarks/flow_match.py)"
-FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}), ("dis_ultrafast (preset)", "dis_ultrafast", {}), ("dis_fast (preset)", "dis_fast", {}),
-         ("dis_medium (preset)", "dis_medium", {}), ("farneback", "farneback", {}), ("rlof", "rlof", {}),
-         ("deepflow", "deepflow", {}), ("tvl1", "tvl1", {})]
+FLOWS = [("dis (default: ultrafast, finest scale 0)", "dis", {}), ("dis_ultrafast (preset)", "dis_ultrafast", {}),
+         ("dis_medium (preset)", "dis_medium", {}), ("rlof", "rlof", {})]
 MATCHERS = ["flow", "contour", "shading", "xfeat", "xfeat+flow"] + (["gotrack"] if dinov2.model_path().is_file() else [])
 HELD_OUT_SEED = 1000  # meshes and pairs of this seed: the decoder was trained on seed 0
 EPE_TARGET = 4.0  # px, issue 32: flow error on held-out renders
@@ -44,7 +43,7 @@ def held_out(n_pairs: int) -> list:
     gen = PairGenerator(training_objects(8, seed=HELD_OUT_SEED), seed=HELD_OUT_SEED)
     names = [m for m in ("flow", "gotrack") if m in MATCHERS]
     matchers = {m: g.create_matcher(m) for m in names}
-    errs = {m: [] for m in names + ["gotrack decoder alone (dense)"] * ("gotrack" in names)}
+    errs = {m: [] for m in names + ["decoder alone (dense)"] * ("gotrack" in names)}
     rot = []
     for i in range(n_pairs):
         p = gen.pair(i)
@@ -58,7 +57,7 @@ def held_out(n_pairs: int) -> list:
             errs[m].append(np.median(e) if len(e) else np.nan)
             if m == "gotrack":
                 pred, _ = matcher.predict(tmpl, p.crop)
-                errs["gotrack decoder alone (dense)"].append(np.median(np.linalg.norm(pred.flow - p.flow, axis=2)[p.visible]))
+                errs["decoder alone (dense)"].append(np.median(np.linalg.norm(pred.flow - p.flow, axis=2)[p.visible]))
     big = np.array(rot) > 15
     return [[k, len(v), f"{np.nanmedian(v):.2f}", f"{np.nanmedian(np.array(v)[big]):.2f}"] for k, v in errs.items()]
 
@@ -115,14 +114,13 @@ def main():
             err = f"{np.median(np.linalg.norm(true - m.crop_xy[ok], axis=1)):.2f}"
         rows.append([name, len(m), err, f"{ms:.1f}"])
     match_table = markdown_table(["matcher (224 px, 5 deg / 3 mm off)", "matches", "median error px", "median ms"], rows)
-    tables = [flow_table, match_table]
-    if args.pairs:
-        tables.append(markdown_table([f"held-out render pairs (seed {HELD_OUT_SEED})", "pairs",
-                                      f"median match error px (target <= {EPE_TARGET:g})", "same, starts > 15 deg"],
-                                     held_out(args.pairs)))
-    publish(args.doc, HEADING, [f"Median true motion of the object pixels in the flow pair: {motion:.2f} px.",
-                                "Target (issue 5): XFeat on a 224 px crop pair <= 25 ms on 2 cores."],
-            tables)
+    notes = [f"Median true motion in the flow pair: {motion:.2f} px."]
+    if args.pairs:  # the page keeps two tables: held-out renders as a note
+        rows = held_out(args.pairs)
+        notes.append(f"Held-out renders ({rows[0][1]} pairs, seed {HELD_OUT_SEED}; issue 32: <= {EPE_TARGET:g} px): median "
+                     "match error " + ", ".join(f"{r[0]} {r[2]}" for r in rows) + " px (starts > 15 deg: "
+                     + " / ".join(r[3] for r in rows) + ").")
+    publish(args.doc, HEADING, notes, [flow_table, match_table])
 
 
 if __name__ == "__main__":
