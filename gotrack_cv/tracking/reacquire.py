@@ -190,11 +190,15 @@ class Recovery:
                         self.score = float(fit_.inliers.mean())
                     else:
                         # points that moved together may lie on whatever covered the object: the
-                        # loss detector must call the pose ok, and the colour statistics stay
+                        # loss detector must call the pose ok (once it has recognised the object in
+                        # this video: a model whose outline the photo does not show never gets its
+                        # ok), and the colour statistics stay
                         score, h = self._verdict(frame, fit_.pose, float(fit_.inliers.mean()))
-                        if score < p.loss.threshold:
+                        ok = score >= p.loss.threshold
+                        if not ok and self._ok_seen:
                             return self._register_queue(frame, t0)
                         self._accept(frame, fit_.pose, score, h, tr.moved(keep, moved))
+                        self.ok = ok
                     self.points.tracks = self._seed(frame, self.pose, self.points.tracks, ())
                     return
         self._register_queue(frame, t0)

@@ -80,6 +80,7 @@ class FrameStep:
         else:
             self.score, edge_ok = ratio, False
         self.ok = self.score >= (p.loss.threshold if self.region is not None else p.joint.min_score)
+        self._ok_seen = self._ok_seen or self.ok
         if lost or (points_failed and not self.ok):  # the points and the detector both give up: at once
             self.pose = pose  # the estimate re-acquisition may start from; the tracks and their
             return self._lose(self.score)  # frame stay those of the last tracked frame

@@ -262,6 +262,7 @@ class TrackerGoTrack(FrameStep, Recovery):
             if roi is not None:
                 self.score = self.edges.score(Frame(frame.grey, self.camera, roi=roi), self.pose)
             self.ok = self.score >= self.params.joint.min_score
+        self._ok_seen = self.ok  # whether this object has been called ok in this video (tracking/reacquire.py)
         return bool(registered or self.ok)
 
     def _init_registration(self, frame: Frame, T):
