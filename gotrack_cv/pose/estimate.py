@@ -116,7 +116,7 @@ def far_start_params() -> JointRefiner.Params:
     tens of degrees off puts the contour's neighbourhood on the wrong side of the true contour.
     LM-O dev, 200 targets (commit 46d39a5, the refiner's q then): AR_MSPD 0.397 -> 0.405 from GT boxes
     (ADD(-S) 15.0 -> 13.5 %), 0.316 -> 0.330 from jittered ones (docs/METHOD.md, section Pose from a box)."""
-    p = JointRefiner.Params(min_score=0.0)
+    p = JointRefiner.Params(min_score=0.0, hypotheses=HypothesisParams(relearn=0))  # as measured (8fa2254)
     p.joint.region.fg_core, p.joint.region.bg_gap_px = 0.4, 12
     return p
 
@@ -233,7 +233,7 @@ class PoseEstimator:
         if self.refiner is not None:
             rp = self.refiner.params
             sp = p.refinement.screen or replace(rp, joint=replace(rp.joint, registrations=0, scales=SCREEN_SCALES),
-                                                hypotheses=HypothesisParams(deg=0.0))
+                                                hypotheses=HypothesisParams(deg=0.0, relearn=0))
             self.screener = JointRefiner.create(model, camera, sp)
 
     @classmethod
