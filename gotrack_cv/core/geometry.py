@@ -177,19 +177,21 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
 
 
+def turned_about_center(T, center_model, R) -> np.ndarray:
+    """``T`` (4x4 model->camera) with the rotation ``R`` (3x3, camera axes) applied about the
+    object's centre (``center_model``, model coordinates): the centre stays where it is."""
+    T = np.asarray(T, dtype=np.float64)
+    c = T[:3, :3] @ np.asarray(center_model, dtype=np.float64) + T[:3, 3]
+    out = T.copy()
+    out[:3, :3] = R @ T[:3, :3]
+    out[:3, 3] = R @ (T[:3, 3] - c) + c
+    return out
+
+
 def rotated_about_center(T, center_model, deg: float) -> list:
     """``T`` rotated by +-``deg`` about the camera x, y, z axes through the object's centre (six
     poses; none for ``deg`` <= 0): the hypotheses of re-acquisition and of the refiner's fallback."""
     if deg <= 0:
         return []
-    T = np.asarray(T, dtype=np.float64)
-    c = T[:3, :3] @ np.asarray(center_model, dtype=np.float64) + T[:3, 3]
-    out = []
-    for axis in np.eye(3):
-        for sign in (1.0, -1.0):
-            dR = cv2.Rodrigues(axis * sign * np.radians(deg))[0]
-            H = T.copy()
-            H[:3, :3] = dR @ T[:3, :3]
-            H[:3, 3] = dR @ (T[:3, 3] - c) + c
-            out.append(H)
-    return out
+    return [turned_about_center(T, center_model, cv2.Rodrigues(axis * sign * np.radians(deg))[0])
+            for axis in np.eye(3) for sign in (1.0, -1.0)]

@@ -29,20 +29,19 @@ import time
 import warnings
 from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 
 from ..core.boxes import box_agreement, box_from_pose, validate_box
 from ..core.camera import Camera, as_bgr
 from ..core.crop import VirtualCrop
 from ..core.errors import InvalidInputError, InvalidTypeError
+from ..core.geometry import rotation_error_deg, turned_about_center
 from ..core.model import ObjectModel
 from ..core.params import check_params
 from ..core.render import Light, RaycastRenderer
 from .box_cues import BoxCues, grey_bgr, is_grey, response_maps
 from .foundpose import FeatureEstimator, FeatureParams
 from .onboarding import OnboardingParams, Templates, onboard
-from .hypotheses import turned
 from .refine import HypothesisParams, JointRefiner
 
 
@@ -291,7 +290,7 @@ class PoseEstimator:
         learned_ms = tm.pop("retrieval_ms", 0.0)
         out = self._retrieve_classical(img, box, n, tm)[:max(n - len(learned), 1)]
         tm["retrieval_ms"] += learned_ms
-        return out + [c for c in learned if all(_rot_deg(c.pose, o.pose) >= p.min_view_gap_deg for o in out)]
+        return out + [c for c in learned if all(rotation_error_deg(c.pose, o.pose) >= p.min_view_gap_deg for o in out)]
 
     def _retrieve_learned(self, img, box, n, tm) -> list[Candidate]:
         """The DINOv2 stage's PnP hypotheses (template index as view, inplane 0)."""
@@ -364,7 +363,7 @@ class PoseEstimator:
         out: list[Candidate] = []
         for k in range(max(len(r) for r in ranked)):
             for r in ranked:
-                if k < len(r) and len(out) < n and all(_rot_deg(r[k].pose, o.pose) >= gap for o in out):
+                if k < len(r) and len(out) < n and all(rotation_error_deg(r[k].pose, o.pose) >= gap for o in out):
                     out.append(r[k])
         tm["crop_ms"] = (t1 - t0) * 1e3
         tm["retrieval_ms"] = (time.perf_counter() - t1) * 1e3
@@ -454,7 +453,7 @@ class PoseEstimator:
             warnings.simplefilter("ignore", RuntimeWarning)
             screened = self.screener.refine_hypotheses(img, [c.pose for c in cands], p.refine_iterations).candidates
             memo: dict = {}
-            flips = [turned(screened[i].pose, self.model.center, F)
+            flips = [turned_about_center(screened[i].pose, self.model.center, F)
                      for i in self.order(crop, crop_img, screened, memo)[:p.n_flip] for F in FLIPS]
             flips = self.screener.refine_hypotheses(img, flips, p.refine_iterations).candidates if flips else []
             full = self.order(crop, crop_img, screened, memo)[:p.n_full]
@@ -469,7 +468,7 @@ class PoseEstimator:
         best = ranked[0]
         min_score = JointRefiner.Params().min_score if p.min_score is None else p.min_score
         # ok: the refiner vouches for the winner, and no hypothesis (or flip) far from it ranks close to it
-        rival = max((v for r, v in zip(refined + flips, value) if _rot_deg(r.pose, best.pose) > p.ok_gap_deg),
+        rival = max((v for r, v in zip(refined + flips, value) if rotation_error_deg(r.pose, best.pose) > p.ok_gap_deg),
                     default=-np.inf)
         margin = float(value[:len(refined)].max() - rival)
         colour = memo[id(best)] if id(best) in memo else self.colour_agreement(crop, crop_img, best.pose)
@@ -499,8 +498,3 @@ class PoseEstimator:
         tm["total_ms"] = (time.perf_counter() - t0) * 1e3
         res.features = tm.pop("features", None)
         return res
-
-
-def _rot_deg(A: np.ndarray, B: np.ndarray) -> float:
-    c = (np.trace(A[:3, :3].T @ B[:3, :3]) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))

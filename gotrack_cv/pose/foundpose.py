@@ -27,7 +27,7 @@ from ..core import cache
 from ..core.camera import Camera
 from ..core.crop import VirtualCrop
 from ..core.errors import InvalidInputError
-from ..core.geometry import fibonacci_sphere
+from ..core.geometry import fibonacci_sphere, rotation_error_deg
 from ..core.model import ObjectModel
 from ..core.pnp import PnPParams, solve_pnp
 from ..core.render import Light, RaycastRenderer
@@ -318,13 +318,8 @@ class FeatureEstimator:
         order = [(h.template, h.quality, h.pose) for h in stage.hypotheses if h.pose is not None]
         order += [(int(k), 0.0, self.template_pose(stage.crop, int(k))) for k in np.argsort(-stage.scores)[:4 * n]]
         for k, qual, T in order:
-            if all(_rot_deg(T, o[2]) >= min_gap_deg for o in out):
+            if all(rotation_error_deg(T, o[2]) >= min_gap_deg for o in out):
                 out.append((k, qual, T))
             if len(out) == n:
                 break
         return out
-
-
-def _rot_deg(A: np.ndarray, B: np.ndarray) -> float:
-    c = (np.trace(A[:3, :3].T @ B[:3, :3]) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))

@@ -40,19 +40,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..core.geometry import rotated_about_center
+from ..core.geometry import rotated_about_center, rotation_error_deg, turned_about_center
 
 FEATURES = ("contour", "chamfer", "separation", "region", "consensus")
-
-
-def turned(T: np.ndarray, center_model, R: np.ndarray) -> np.ndarray:
-    """``T`` (4x4 model->camera) with the rotation ``R`` (3x3, camera axes) applied about the
-    object's centre (``center_model``, model coordinates): the centre stays where it is."""
-    c = T[:3, :3] @ np.asarray(center_model, np.float64) + T[:3, 3]
-    out = np.array(T, np.float64, copy=True)
-    out[:3, :3] = R @ T[:3, :3]
-    out[:3, 3] = R @ (T[:3, 3] - c) + c
-    return out
 
 
 def around(T: np.ndarray, center_model, deg: float, turn: np.ndarray | None = None) -> list:
@@ -61,7 +51,7 @@ def around(T: np.ndarray, center_model, deg: float, turn: np.ndarray | None = No
     the camera x, y, z axes through the centre (none for ``deg`` <= 0): 1 (+1) (+6) poses."""
     out = [np.array(T, np.float64, copy=True)]
     if turn is not None:
-        out.insert(0, turned(out[0], center_model, turn))
+        out.insert(0, turned_about_center(out[0], center_model, turn))
     return out + rotated_about_center(out[0], center_model, deg)
 
 
@@ -120,11 +110,8 @@ class RankScore:
         if not others:
             return 0.0
         c = pose[:3, :3] @ m.center + pose[:3, 3]
-        n = 0
-        for Q in others:
-            cos = (np.trace(Q[:3, :3].T @ pose[:3, :3]) - 1.0) / 2.0
-            near = np.linalg.norm(Q[:3, :3] @ m.center + Q[:3, 3] - c) < p.agree_d * m.diameter
-            n += bool(near and cos >= np.cos(np.radians(p.agree_deg)))
+        n = sum(np.linalg.norm(Q[:3, :3] @ m.center + Q[:3, 3] - c) < p.agree_d * m.diameter
+                and rotation_error_deg(Q, pose) <= p.agree_deg for Q in others)
         return n / len(others)
 
     def _mask(self, pose):
