@@ -59,12 +59,16 @@ class LossDetector:
         z = float(np.dot(p.weights, h.features()) + p.bias)
         return float(1.0 / (1.0 + np.exp(-np.clip(z, -30, 30))))
 
+    def is_ok(self, score: float) -> bool:
+        """Whether a loss-detector ``score`` calls the pose ok (``threshold``)."""
+        return score >= self.params.threshold
+
     def update(self, h: Health) -> tuple[float, bool, bool]:
         """(score, ok, lost) of a tracked frame; fills ``h.drop`` from the running level."""
         p = self.params
         h.drop = 0.0 if self.level is None else max(self.level - h.region, 0.0)
         s = self.score(h)
-        ok = s >= p.threshold
+        ok = self.is_ok(s)
         self.bad = 0 if ok else self.bad + 1
         if ok:
             self.level = h.region if self.level is None else (1 - p.level_rate) * self.level + p.level_rate * h.region

@@ -76,7 +76,7 @@ class Recovery:
             self.score = fallback
             return
         self.score = self.loss.score(self.health)
-        self.ok = self.score >= self.params.loss.threshold
+        self.ok = self.loss.is_ok(self.score)
 
     def _region_fit(self, frame: Frame, T):
         """The region cue's wide-basin fit (coarse to fine, ICG's step damping) from ``T`` with the
@@ -125,7 +125,7 @@ class Recovery:
         if got is None:
             return False
         T, score, h = got
-        if score < p.loss.threshold:
+        if not self.loss.is_ok(score):
             if self._lost_updates % 2:
                 self._estimate = T  # the next try from here goes on where this one stopped
             return False
@@ -149,7 +149,7 @@ class Recovery:
                 return False
             own = Frame(frame.image, self.camera)  # the region cue's crop is made at this hypothesis
             got = self._region_fit(own, H)
-            pose = self._confirmed(own, got[0]) if got is not None and got[1] >= p.loss.threshold else None
+            pose = self._confirmed(own, got[0]) if got is not None and self.loss.is_ok(got[1]) else None
             end = time.perf_counter()
             ms, now = (end - now) * 1e3, end
             self._search_ms = ms if not self._search_ms else 0.5 * (self._search_ms + ms)
@@ -194,7 +194,7 @@ class Recovery:
                         # this video: a model whose outline the photo does not show never gets its
                         # ok), and the colour statistics stay
                         score, h = self._verdict(frame, fit_.pose, float(fit_.inliers.mean()))
-                        ok = score >= p.loss.threshold
+                        ok = self.loss.is_ok(score)
                         if not ok and self._ok_seen:
                             return self._register_queue(frame, t0)
                         self._accept(frame, fit_.pose, score, h, tr.moved(keep, moved))

@@ -256,7 +256,7 @@ class TrackerGoTrack(FrameStep, Recovery):
         self.score = best_q
         if self.region is not None:
             self.score = self.loss.score(self.health)
-            self.ok = self.score >= self.params.loss.threshold
+            self.ok = self.loss.is_ok(self.score)
         elif self.edges is not None:
             roi = object_roi(self.model, self.pose, self.camera, 2 * self.params.joint.edge_params.search)
             if roi is not None:
