@@ -9,7 +9,8 @@ match), and a light head adds a sub-patch residual, a local affine flow model (2
 visibility and certainty logits.  Upsampling to pixels: every pixel takes the bilinear blend of
 its neighbouring patches' affine flow models (exact for a locally affine warp) and of their
 logits.  Output: ``flow`` (N, 2, 14h, 14w) template -> crop px, ``visibility_logits`` and
-``certainty_logits`` (N, 1, 14h, 14w).
+``certainty_logits`` (N, 1, 14h, 14w).  Recipe ``photo`` (issue 32) adds :class:`FineHead`, which
+reads both images (ImageNet-normalised RGB) and refines the flow below one patch.
 """
 from __future__ import annotations
 
@@ -119,13 +120,80 @@ class GoTrackDecoder(nn.Module):
         return flow, v[:, 6], v[:, 7]
 
 
-class Exported(nn.Module):
-    """The ONNX graph: tokens + mask -> dense flow, visibility and certainty logits."""
+class FineHead(nn.Module):
+    """Pixel-level refinement below one patch (issue 32): a small siamese CNN turns each image
+    (instance-normalised RGB, so global light and colour casts cancel) into stride-2 features;
+    every template pixel compares its feature with a (2r+1)^2 window of crop features around its
+    coarse match (steps of 2 px) and moves by the soft-argmax of the window.  The coarse flow is an
+    input (no gradient flows back into it)."""
 
-    def __init__(self, net: GoTrackDecoder):
+    def __init__(self, channels: int = 24, radius: int = 3):
         super().__init__()
-        self.net = net
+        self.config = dict(channels=channels, radius=radius)
+        self.norm = nn.InstanceNorm2d(3)
+        self.cnn = nn.Sequential(nn.Conv2d(3, channels, 5, stride=2, padding=2), nn.GELU(),
+                                 nn.Conv2d(channels, channels, 3, padding=1), nn.GELU(),
+                                 nn.Conv2d(channels, channels, 3, padding=2, dilation=2))
+        self.log_scale = nn.Parameter(torch.tensor(1.0))
+        r = torch.arange(-radius, radius + 1, dtype=torch.float32) * 2.0
+        oy, ox = torch.meshgrid(r, r, indexing="ij")
+        self.register_buffer("offsets", torch.stack([ox.flatten(), oy.flatten()], -1), persistent=False)  # (K, 2) px
 
-    def forward(self, template_tokens, crop_tokens, template_mask):
+    def features(self, image):
+        return F.normalize(self.cnn(self.norm(image)), dim=1)
+
+    @staticmethod
+    def _sample(feat, xy, size):
+        """Bilinear ``feat`` (N, C, h, w) of a stride-2 map at image pixels ``xy`` (N, P, K, 2) -> (N, P, K, C)."""
+        g = 2.0 * (xy + 0.5) / torch.tensor([size[1], size[0]], dtype=xy.dtype) - 1.0
+        return F.grid_sample(feat, g, mode="bilinear", padding_mode="zeros", align_corners=False).permute(0, 2, 3, 1)
+
+    def forward(self, template_image, crop_image, xy, coarse):
+        """``xy`` (N, P, 2) template pixels, ``coarse`` (N, P, 2) their coarse flow -> refined flow (N, P, 2)."""
+        size = template_image.shape[-2:]
+        ft, fc = self.features(template_image), self.features(crop_image)
+        coarse = coarse.detach()
+        t = self._sample(ft, xy[:, :, None], size)  # (N, P, 1, C)
+        c = self._sample(fc, (xy + coarse)[:, :, None] + self.offsets[None, None], size)  # (N, P, K, C)
+        prob = ((t * c).sum(-1) * self.log_scale.exp() * 10.0).softmax(-1)  # (N, P, K)
+        return coarse + prob @ self.offsets
+
+    def dense(self, template_image, crop_image, flow):
+        """Refine a dense coarse ``flow`` (N, 2, H, W) at every second pixel, upsampled back to (N, 2, H, W)."""
+        N, _, H, W = flow.shape
+        ys, xs = torch.meshgrid(torch.arange(0, H, 2, dtype=torch.float32) + 0.5,
+                                torch.arange(0, W, 2, dtype=torch.float32) + 0.5, indexing="ij")
+        h, w = ys.shape
+        xy = torch.stack([xs.flatten(), ys.flatten()], -1)[None].expand(N, -1, -1)
+        g = (2.0 * (xy + 0.5) / torch.tensor([W, H], dtype=torch.float32) - 1.0)[:, :, None]
+        coarse = F.grid_sample(flow, g, mode="bilinear", padding_mode="border", align_corners=False)[..., 0]
+        fine = self.forward(template_image, crop_image, xy, coarse.transpose(1, 2))
+        delta = (fine - coarse.transpose(1, 2)).transpose(1, 2).reshape(N, 2, h, w)
+        return flow + F.interpolate(delta, size=(H, W), mode="bilinear", align_corners=False)
+
+
+class GoTrackModel(nn.Module):
+    """What is trained and exported: the decoder (``net``) and, when ``fine`` (its settings) is
+    given, a :class:`FineHead` (``fine``); ``config`` rebuilds it (``GoTrackModel(**config)``)."""
+
+    def __init__(self, fine: dict | None = None, **decoder):
+        super().__init__()
+        self.net = GoTrackDecoder(**decoder)
+        self.fine = FineHead(**fine) if fine is not None else None
+        self.config = dict(self.net.config, fine=self.fine.config if self.fine is not None else None)
+
+
+class Exported(nn.Module):
+    """The ONNX graph: tokens + mask (+ both images when there is a fine head) -> dense flow,
+    visibility and certainty logits (parameter names ``net.*`` / ``fine.*`` as in GoTrackModel)."""
+
+    def __init__(self, model: GoTrackModel):
+        super().__init__()
+        self.net, self.fine = model.net, model.fine
+
+    def forward(self, template_tokens, crop_tokens, template_mask, template_image=None, crop_image=None):
         fields, _ = self.net(template_tokens, crop_tokens, template_mask)
-        return self.net.dense(fields)
+        flow, vis, cert = self.net.dense(fields)
+        if self.fine is not None:
+            flow = self.fine.dense(template_image, crop_image, flow)
+        return flow, vis, cert

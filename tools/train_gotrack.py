@@ -72,11 +72,22 @@ def stage_meshes(work: Path) -> list[Path]:
     return roots
 
 
-def stage_pairs(work: Path, n_pairs: int, n_objects: int, seed: int, deadline: float) -> int:
-    """Render shards pairs_NNNN.npz of SHARD pairs each until ``n_pairs`` or the deadline."""
+def _recipe(work: Path, recipe: str) -> str:
+    """The work folder's recipe (written by its first stage; another one is refused: mixed data)."""
+    f = work / "recipe.txt"
+    if f.exists() and f.read_text().strip() != recipe:
+        raise SystemExit(f"{work}: made with --recipe {f.read_text().strip()}, not {recipe}; use another --work")
+    work.mkdir(parents=True, exist_ok=True)
+    f.write_text(recipe)
+    return recipe
+
+
+def stage_pairs(work: Path, n_pairs: int, n_objects: int, seed: int, deadline: float, recipe: str = "v1") -> int:
+    """Render shards pairs_NNNN.npz of SHARD pairs each until ``n_pairs`` or the deadline
+    (recipe ``photo``: the stronger appearance gap of ``photo_gap_params``)."""
     from tqdm import tqdm
 
-    from gotrack_cv.data.pairs import PairGenerator, training_objects
+    from gotrack_cv.data.pairs import PairGenerator, photo_gap_params, training_objects
 
     pdir = work / "pairs"
     pdir.mkdir(parents=True, exist_ok=True)
@@ -85,7 +96,7 @@ def stage_pairs(work: Path, n_pairs: int, n_objects: int, seed: int, deadline: f
         (work / "pairs.running").touch()
         objs = training_objects(n_objects, seed=seed, mesh_roots=stage_meshes(work))
         (work / "objects.json").write_text(json.dumps([o.name for o in objs], indent=0))
-        gen = PairGenerator(objs, seed=seed)
+        gen = PairGenerator(objs, photo_gap_params() if _recipe(work, recipe) == "photo" else None, seed=seed)
         for j in tqdm(todo, desc="pairs", unit="shard"):
             if time.time() > deadline:
                 break
@@ -158,19 +169,22 @@ def stage_tokens(work: Path, deadline: float, wait_for_pairs: bool = False) -> i
 class Data:
     """Token shards + the pairs' ground truth in memory; ``batch`` draws training samples."""
 
-    def __init__(self, work: Path, names: list[str]):
+    def __init__(self, work: Path, names: list[str], images: bool = False):
         import torch
 
         self.torch = torch
-        tt, ct, tg, mk, fl, vi = [], [], [], [], [], []
+        tt, ct, tg, mk, fl, vi, ti, ci = [], [], [], [], [], [], [], []
         for n in names:
             t = np.load(work / "tokens" / f"tokens_{n}.npz")
             d = np.load(work / "pairs" / f"pairs_{n}.npz")
             tt.append(t["template"]), ct.append(t["crop"]), tg.append(t["target"])
             mk.append(d["mask"]), fl.append(d["flow"]), vi.append(d["visible"])
+            if images:  # BGR uint8 at NET_SIZE, for the fine head
+                ti.append(_resize(d["template"])), ci.append(_resize(d["crop"]))
         self.tt, self.ct, self.target = np.concatenate(tt), np.concatenate(ct), np.concatenate(tg).astype(np.int64)
         self.mask, self.flow, self.vis = np.concatenate(mk), np.concatenate(fl), np.concatenate(vi)
         self.mask_net = _resize(self.mask.astype(np.uint8), nearest=True).astype(np.float32)[:, None]
+        self.ti, self.ci = (np.concatenate(ti), np.concatenate(ci)) if images else (None, None)
 
     def __len__(self):
         return len(self.tt)
@@ -188,53 +202,69 @@ class Data:
             fl.append(self.flow[i, ys, xs].astype(np.float32) * s)
             vi.append(self.vis[i, ys, xs])
         f = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a)).to(dt)  # noqa: E731
+        from gotrack_cv.learned.dinov2 import Encoder
+
+        norm = Encoder.normalise  # the fine head's images: ImageNet-normalised RGB, as at run time
+        imgs = (None, None) if self.ti is None else (f(norm(self.ti[idx])), f(norm(self.ci[idx])))
         return (f(self.tt[idx]), f(self.ct[idx]), f(self.mask_net[idx]), f(self.target[idx], torch.int64),
-                f(np.stack(xy)), f(np.stack(fl)), f(np.stack(vi)))
+                f(np.stack(xy)), f(np.stack(fl)), f(np.stack(vi)), *imgs)
 
 
 def losses(net, batch, thresh_px: float = 4.0 * NET_SIZE / 224):
     """The paper's BCE(visibility) + visible * L1(flow), plus the correlation's cross-entropy
     (the crop patch of each visible template patch) and BCE(certainty) for |flow error| < 4 px
-    (of the 224 px crop).  Returns (total, dict of floats)."""
+    (of the 224 px crop); with a fine head also L1 of its refined flow where the coarse one is
+    within 10 px (the metrics are then the refined flow's).  Returns (total, dict of floats)."""
     import torch
     import torch.nn.functional as F
 
-    tt, ct, mk, target, xy, fl, vi = batch
-    fields, logits = net(tt, ct, mk)
-    flow, vlog, clog = net.sampled(fields, xy)
+    tt, ct, mk, target, xy, fl, vi, ti, ci = batch
+    fields, logits = net.net(tt, ct, mk)
+    flow, vlog, clog = net.net.sampled(fields, xy)
     ce = F.cross_entropy(logits.flatten(0, 1), target.flatten(), ignore_index=-1)
     bce = F.binary_cross_entropy_with_logits(vlog, vi)
-    err = (flow - fl).norm(dim=-1)
     nv = vi.sum().clamp_min(1.0)
     l1 = ((flow - fl).abs().sum(-1) * vi).sum() / nv / 14.0
+    fine_l1 = torch.zeros(())
+    if net.fine is not None:  # the fine head learns where the coarse match is near (within 10 px of 168)
+        near = vi * ((flow - fl).norm(dim=-1) < 10.0).float().detach()
+        flow = net.fine(ti, ci, xy, flow)
+        fine_l1 = ((flow - fl).abs().sum(-1) * near).sum() / near.sum().clamp_min(1.0) / 2.0
+    err = (flow - fl).norm(dim=-1).detach()
     good = (err < thresh_px).float().detach()
     cert = (F.binary_cross_entropy_with_logits(clog, good, reduction="none") * vi).sum() / nv
-    total = ce + bce + l1 + 0.5 * cert
+    total = ce + bce + l1 + fine_l1 + 0.5 * cert
     within = float(((err < thresh_px).float() * vi).sum() / nv)
     vacc = float(((vlog > 0).float() == vi).float().mean())
-    return total, dict(loss=total.item(), ce=ce.item(), vis_bce=bce.item(), flow_l1=l1.item(), cert=cert.item(),
+    return total, dict(loss=total.item(), ce=ce.item(), vis_bce=bce.item(), flow_l1=l1.item(), fine_l1=fine_l1.item(),
+                       cert=cert.item(),
                        epe=float(((err * vi).sum() / nv) * 224 / NET_SIZE), within4=within, vis_acc=vacc)
 
 
-def load_onnx_weights(net, path) -> int:
+def load_onnx_weights(model, path) -> int:
     """Copy the parameters of an exported decoder (ONNX initializers named like the torch
-    parameters) into ``net``; returns how many were found (all, or it raises)."""
+    parameters, ``net.*`` / ``fine.*``) into ``model`` (a GoTrackModel); returns how many were
+    found.  A fine head the file lacks keeps its fresh weights (a v1 decoder starts a photo run);
+    any other missing parameter raises."""
     import onnx
     import torch
     from onnx import numpy_helper
 
     init = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(path)).graph.initializer}
-    state = net.state_dict()
-    found = 0
+    state = model.state_dict()
+    found, missing = 0, []
     for name, v in state.items():
-        a = init.get(name, init.get("net." + name))
+        a = init.get(name, init.get(name.split(".", 1)[1]) if name.startswith("net.") else None)
         if a is not None and tuple(a.shape) == tuple(v.shape):
             state[name] = torch.as_tensor(a.copy())
             found += 1
-    if found != len(state):
-        missing = [n for n in state if n not in init and "net." + n not in init]
-        raise SystemExit(f"{path}: {len(state) - found} of {len(state)} parameters not found ({missing[:5]} ...)")
-    net.load_state_dict(state)
+        else:
+            missing.append(name)
+    if [n for n in missing if not n.startswith("fine.")]:
+        raise SystemExit(f"{path}: {len(missing)} of {len(state)} parameters not found ({missing[:5]} ...)")
+    if missing:
+        print(f"{path}: no fine head inside; the fine head starts fresh ({len(missing)} tensors)")
+    model.load_state_dict(state)
     return found
 
 
@@ -259,34 +289,35 @@ def stage_eval(work: Path, decoder: Path, seed: int) -> dict:
     first shipped one's) on the validation shards of ``work``."""
     import onnx
 
-    from gotrack_net import GoTrackDecoder
+    from gotrack_net import GoTrackModel
 
     meta = {p.key: p.value for p in onnx.load(str(decoder)).metadata_props}
     config = json.loads(meta["config"]) if "config" in meta else dict(dim=96, blocks=1, heads=4, in_dim=384,
                                                                       grid=NET_SIZE // 14)
-    net = GoTrackDecoder(**config)
+    net = GoTrackModel(**config)
     load_onnx_weights(net, decoder)
     names = sorted(f.name[7:11] for f in (work / "tokens").glob("tokens_*.npz"))
-    v = evaluate(net, val_batches(Data(work, names[-VAL_SHARDS:]), seed))
+    v = evaluate(net, val_batches(Data(work, names[-VAL_SHARDS:], images=net.fine is not None), seed))
     print(json.dumps(dict(decoder=str(decoder), val_shards=names[-VAL_SHARDS:], **v), indent=1))
     return v
 
 
 def stage_train(work: Path, steps: int, seed: int, deadline: float, init=None, batch: int = 16,
-                lr: float = 1e-3, dim: int = 96, blocks: int = 1) -> Path:
-    """Train (or resume) the decoder; checkpoint every 25 steps to work/ckpt.pt."""
+                lr: float = 1e-3, dim: int = 96, blocks: int = 1, fine: bool = False) -> Path:
+    """Train (or resume) the decoder (and the fine head with ``fine``); checkpoint every 25 steps
+    to work/ckpt.pt."""
     import torch
 
-    from gotrack_net import GoTrackDecoder
+    from gotrack_net import GoTrackModel
 
     torch.manual_seed(seed)
     torch.set_num_threads(1)  # the machine is shared: one thread, nice 19
     names = sorted(f.name[7:11] for f in (work / "tokens").glob("tokens_*.npz"))
     if len(names) <= VAL_SHARDS:
         raise SystemExit(f"{work / 'tokens'}: {len(names)} token shards; run the pairs and tokens stages first")
-    train = Data(work, names[:-VAL_SHARDS])
-    val = Data(work, names[-VAL_SHARDS:])
-    net = GoTrackDecoder(dim=dim, blocks=blocks, grid=NET_SIZE // 14)
+    train = Data(work, names[:-VAL_SHARDS], images=fine)
+    val = Data(work, names[-VAL_SHARDS:], images=fine)
+    net = GoTrackModel(dim=dim, blocks=blocks, grid=NET_SIZE // 14, fine={} if fine else None)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.02)
     sched = lambda k: min(1.0, (k + 1) / 50) * 0.5 * (1 + np.cos(np.pi * min(k / steps, 1.0)))  # noqa: E731
     ckpt = work / "ckpt.pt"
@@ -373,16 +404,19 @@ def stage_export(work: Path, out: Path, picture: Path) -> dict:
     import onnxruntime as ort
     import torch
 
-    from gotrack_net import Exported, GoTrackDecoder
+    from gotrack_net import Exported, GoTrackModel
 
     c = torch.load(work / "ckpt.pt", weights_only=False)
-    net = GoTrackDecoder(**c["config"])
+    net = GoTrackModel(**c["config"])
     net.load_state_dict(c["net"])
     net.eval()
     g = NET_SIZE // 14
     torch.manual_seed(0)
     args = (torch.randn(2, 384, g, g), torch.randn(2, 384, g, g), (torch.rand(2, 1, NET_SIZE, NET_SIZE) > 0.5).float())
     names = ["template_tokens", "crop_tokens", "template_mask"]
+    if net.fine is not None:  # the fine head reads both images
+        args += (torch.randn(2, 3, NET_SIZE, NET_SIZE), torch.randn(2, 3, NET_SIZE, NET_SIZE))
+        names += ["template_image", "crop_image"]
     outs = ["flow", "visibility_logits", "certainty_logits"]
     torch.onnx.export(Exported(net), args, str(out), input_names=names, output_names=outs, opset_version=17,
                       dynamic_axes={n: {0: "N"} for n in names + outs}, do_constant_folding=False, dynamo=False)
@@ -414,6 +448,8 @@ def main():
     ap.add_argument("stage", choices=("meshes", "pairs", "tokens", "train", "export", "all", "eval"))
     ap.add_argument("--work", type=Path, default=WORK, help="cache folder (meshes, pairs, tokens, checkpoints)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--recipe", choices=("v1", "photo"), default="v1",
+                    help="v1: the shipped decoder's (issue 20); photo: stronger photo gap + pixel-level fine head (issue 32)")
     ap.add_argument("--pairs", type=int, default=4000, help="training pairs to render (multiple of 50)")
     ap.add_argument("--objects", type=int, default=64, help="training meshes")
     ap.add_argument("--minutes", type=float, default=90.0, help="wall-clock budget of the stage(s)")
@@ -431,13 +467,13 @@ def main():
     if args.stage in ("meshes", "all"):
         print("meshes:", stage_meshes(args.work))
     if args.stage in ("pairs", "all"):
-        print("pairs:", stage_pairs(args.work, args.pairs, args.objects, args.seed, deadline))
+        print("pairs:", stage_pairs(args.work, args.pairs, args.objects, args.seed, deadline, args.recipe))
     if args.stage in ("tokens", "all"):
         print("tokens:", stage_tokens(args.work, deadline, args.wait))
     if args.stage in ("train", "all"):
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         stage_train(args.work, args.steps, args.seed, deadline, args.init, args.batch, dim=args.dim,
-                    blocks=args.blocks)
+                    blocks=args.blocks, fine=_recipe(args.work, args.recipe) == "photo")
     if args.stage in ("export", "all"):
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         stage_export(args.work, args.out, args.picture)

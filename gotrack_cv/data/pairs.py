@@ -50,9 +50,21 @@ class PairParams:
     grey_camera: float = 0.1             # probability of a grey (monochrome) image
     jpeg: tuple = (35, 95)               # JPEG quality range of the image
     clutter: int = 3                     # other meshes drawn behind the object (up to this many)
+    noise: tuple = (1.0, 8.0)            # sensor noise sigma range (grey levels); per-pixel, per channel
+    detail: float = 0.0                  # unmodelled surface detail: multiplicative photo texture on the object, +-this
+    shadow: float = 0.0                  # probability of a soft cast shadow over the object
     gap: Gap = field(default_factory=lambda: Gap(clutter=0, blur=0.0, noise=0.0))  # albedo / light gap
     camera: Camera = field(default_factory=lambda: Camera(
         [[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]], 640, 480))  # a VGA camera like LM-O's
+
+
+def photo_gap_params(**overrides) -> PairParams:
+    """The stronger photo gap of the second recipe (issue 32): albedo hue +-25 deg, saturation and
+    gain +-0.45, coloured light +-0.45, stronger highlights, white balance +-0.25, unmodelled surface
+    detail +-35 %, soft cast shadows on half the images, sensor noise up to 14 grey levels."""
+    gap = Gap(hue_deg=25.0, saturation=0.45, albedo_gain=0.45, specular=0.8, light_color=0.45,
+              white_balance=0.25, clutter=0, blur=0.0, noise=0.0)
+    return PairParams(**{**dict(gap=gap, noise=(1.0, 14.0), detail=0.35, shadow=0.5), **overrides})
 
 
 @dataclass
@@ -240,7 +252,8 @@ class PairGenerator:
         cam = Camera(K, side, side)
         gap.camera, gap.rng = cam, np.random.default_rng([self.seed, int(i), 1])
         bg = self._clutter(_backdrop(side, side, rng).astype(np.float32), cam, rng, k)
-        img = gap.frame(T_gt, bg.astype(np.uint8)).bgr.astype(np.float32)
+        fr = gap.frame(T_gt, bg.astype(np.uint8))
+        img = self._surface(fr.bgr.astype(np.float32), fr.mask, radius_px, rng, p)
         occ = np.zeros((side, side), np.uint8)
         c_roi = np.array([side / 2.0, side / 2.0])
         if rng.random() < p.occlusion:
@@ -288,6 +301,28 @@ class PairGenerator:
         return flow, vis
 
     @staticmethod
+    def _surface(img, mask, radius_px, rng, p: PairParams) -> np.ndarray:
+        """What the model's colours lack (``detail``: a photo texture multiplied onto the object) and
+        soft cast shadows (``shadow``: a blurred polygon darkening object and background); off at 0."""
+        h, w = mask.shape
+        if p.detail > 0 and mask.any():
+            tex = _backdrop(w, h, rng).astype(np.float32).mean(-1)
+            tex = cv2.GaussianBlur(tex, (0, 0), rng.uniform(0.5, 2.0))
+            tex = (tex - tex.mean()) / max(float(tex.std()), 1e-3)
+            gain = 1.0 + np.clip(tex * rng.uniform(0.3, 1.0) * p.detail / 2.0, -p.detail, p.detail)
+            img = np.where(mask[..., None], img * gain[..., None], img)
+        if p.shadow > 0 and rng.random() < p.shadow:
+            c = np.array([w, h]) / 2.0 + rng.normal(0, 0.5, 2) * radius_px
+            ang = np.sort(rng.uniform(0, 2 * np.pi, int(rng.integers(3, 8))))
+            r = radius_px * rng.uniform(0.5, 1.5, len(ang))
+            pts = (c + np.stack([np.cos(ang), np.sin(ang)], 1) * r[:, None]).astype(np.int32)
+            sh = np.zeros((h, w), np.float32)
+            cv2.fillPoly(sh, [pts], 1.0, cv2.LINE_AA)
+            sh = cv2.GaussianBlur(sh, (0, 0), max(radius_px * rng.uniform(0.03, 0.25), 0.5))
+            img = img * (1.0 - rng.uniform(0.3, 0.7) * sh)[..., None]
+        return img
+
+    @staticmethod
     def _camera_effects(img, rng, p: PairParams) -> np.ndarray:
         """Gamma / contrast, motion or defocus blur, noise, grey camera, JPEG (uint8 out)."""
         x = np.clip(img, 0, 255) / 255.0
@@ -303,7 +338,7 @@ class PairGenerator:
             x = cv2.filter2D(x, -1, kern / max(kern.sum(), 1e-6))
         elif b < 0.8:
             x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.5))
-        x = x + rng.normal(0, rng.uniform(1.0, 8.0), x.shape)
+        x = x + rng.normal(0, rng.uniform(*p.noise), x.shape)
         out = np.clip(x, 0, 255).astype(np.uint8)
         if rng.random() < p.grey_camera:
             out = cv2.cvtColor(cv2.cvtColor(out, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)

@@ -5,7 +5,9 @@ trained by ``tools/train_gotrack.py``; model card in models/README.md), both thr
 Decoder contract (``DECODER_CONTRACT``, checked at load):
   in  ``template_tokens``, ``crop_tokens`` (N, 384, h, w) float32: DINOv2 patch tokens of the
       template and of the crop (block ``dinov2_block`` of the file's metadata, default 8) as maps,
-      row-major like the encoder's tokens; ``template_mask`` (N, 1, 14h, 14w) 1 on the object
+      row-major like the encoder's tokens; ``template_mask`` (N, 1, 14h, 14w) 1 on the object;
+      optional ``template_image``, ``crop_image`` (N, 3, 14h, 14w) ImageNet-normalised RGB (a
+      decoder with a pixel-level fine head, recipe ``photo`` of tools/train_gotrack.py, reads them)
   out ``flow`` (N, 2, 14h, 14w) template -> crop in pixels, ``visibility_logits`` and
       ``certainty_logits`` (N, 1, 14h, 14w): sigmoid = probability that the template pixel is
       visible in the crop / that its flow is within 4 px (of a 224 px crop)
@@ -26,7 +28,8 @@ from .onnx import FitToModel, OnnxSession, shipped_model
 
 DECODER_FILE = "gotrack_decoder.onnx"
 DECODER_CONTRACT = ("GoTrack decoder: inputs 'template_tokens', 'crop_tokens' (N,384,h,w) float32 DINOv2 patch tokens, "
-                    "'template_mask' (N,1,14h,14w); outputs 'flow' (N,2,14h,14w) template->crop px, "
+                    "'template_mask' (N,1,14h,14w), optional 'template_image', 'crop_image' (N,3,14h,14w) "
+                    "ImageNet-normalised RGB; outputs 'flow' (N,2,14h,14w) template->crop px, "
                     "'visibility_logits', 'certainty_logits' (N,1,14h,14w) (gotrack_cv/learned/gotrack.py, "
                     "models/README.md)")
 
@@ -58,11 +61,15 @@ class GoTrackNet:
     def __init__(self, decoder=None, encoder=None, providers="cpu", threads: int | None = None):
         path = shipped_model(DECODER_FILE) if decoder is None else decoder
         tok = (None, DIM, None, None)
+        img = (None, 3, None, None)
         self.decoder = OnnxSession(path, {"template_tokens": tok, "crop_tokens": tok,
-                                          "template_mask": (None, 1, None, None)},
+                                          "template_mask": (None, 1, None, None), "template_image": img,
+                                          "crop_image": img},
                                    {"flow": (None, 2, None, None), "visibility_logits": (None, 1, None, None),
                                     "certainty_logits": (None, 1, None, None)},
-                                   DECODER_CONTRACT, providers=providers, threads=threads)
+                                   DECODER_CONTRACT, optional=("template_image", "crop_image"), providers=providers,
+                                   threads=threads)
+        self.reads_images = "template_image" in self.decoder.input_shapes
         meta = self.decoder.session.get_modelmeta().custom_metadata_map
         self.block = int(meta.get("dinov2_block", 8))
         grid = self.decoder.fixed_hw("template_tokens")
@@ -83,7 +90,11 @@ class GoTrackNet:
         maps = np.ascontiguousarray(tok.tokens.reshape(2, h, w, DIM).transpose(0, 3, 1, 2), dtype=np.float32)
         m = fit(mask.astype(np.float32), nearest=True, zero=True)[None, None]
         t0 = cv2.getTickCount()
-        out = self.decoder.run({"template_tokens": maps[:1], "crop_tokens": maps[1:], "template_mask": m})
+        feeds = {"template_tokens": maps[:1], "crop_tokens": maps[1:], "template_mask": m}
+        if self.reads_images:
+            rgb = Encoder.normalise(both)
+            feeds.update(template_image=rgb[:1], crop_image=rgb[1:])
+        out = self.decoder.run(feeds)
         dec_ms = (cv2.getTickCount() - t0) / cv2.getTickFrequency() * 1e3
         flow = fit.back(out["flow"][0], is_flow=True)
         vis = _sigmoid(fit.back(out["visibility_logits"][0])[..., 0])
