@@ -24,7 +24,7 @@ import gotrack_cv as g
 from gotrack_cv.data.meshes import textured_box
 from gotrack_cv.data.synthetic import make_sequence, rbot_camera
 from gotrack_cv.core.geometry import invert, perturb_pose, transform_points
-from gotrack_cv.data.pairs import PairGenerator, training_objects
+from gotrack_cv.data.pairs import PairGenerator, photo_gap_params, training_objects
 from gotrack_cv.learned import dinov2
 from gotrack_cv.pose.register import lift
 
@@ -38,12 +38,18 @@ HELD_OUT_SEED = 1000  # meshes and pairs of this seed: the decoder was trained o
 EPE_TARGET = 4.0  # px, issue 32: flow error on held-out renders
 
 
-def held_out(n_pairs: int) -> list:
-    """Rows (what, pairs, median of per-pair median errors px, same for starts > 15 deg) on held-out pairs."""
-    gen = PairGenerator(training_objects(8, seed=HELD_OUT_SEED), seed=HELD_OUT_SEED)
+def held_out(n_pairs: int, decoders=(), gap: str = "v1") -> list:
+    """Rows (what, pairs, median of per-pair median errors px, same for starts > 15 deg) on held-out
+    pairs; ``decoders`` (name, path) add the hybrid and the decoder alone with that file; ``gap``
+    "photo": the pairs carry the stronger photo gap of the issue-32 recipe."""
+    params = photo_gap_params() if gap == "photo" else None
+    gen = PairGenerator(training_objects(8, seed=HELD_OUT_SEED), params, seed=HELD_OUT_SEED)
     names = [m for m in ("flow", "gotrack") if m in MATCHERS]
     matchers = {m: g.create_matcher(m) for m in names}
-    errs = {m: [] for m in names + ["decoder alone (dense)"] * ("gotrack" in names)}
+    if "gotrack" in names:
+        matchers.update({f"gotrack@{n}": g.create_matcher("gotrack", model=path) for n, path in decoders})
+    errs = {m: [] for m in matchers}
+    errs.update({f"decoder alone{m[7:]} (dense)": [] for m in matchers if m.startswith("gotrack")})
     rot = []
     for i in range(n_pairs):
         p = gen.pair(i)
@@ -55,9 +61,9 @@ def held_out(n_pairs: int) -> list:
             vis = p.visible[yi, xi]
             e = np.linalg.norm(got.crop_xy - got.template_xy - p.flow[yi, xi], axis=1)[vis]
             errs[m].append(np.median(e) if len(e) else np.nan)
-            if m == "gotrack":
+            if m.startswith("gotrack"):
                 pred, _ = matcher.predict(tmpl, p.crop)
-                errs["decoder alone (dense)"].append(np.median(np.linalg.norm(pred.flow - p.flow, axis=2)[p.visible]))
+                errs[f"decoder alone{m[7:]} (dense)"].append(np.median(np.linalg.norm(pred.flow - p.flow, axis=2)[p.visible]))
     big = np.array(rot) > 15
     return [[k, len(v), f"{np.nanmedian(v):.2f}", f"{np.nanmedian(np.array(v)[big]):.2f}"] for k, v in errs.items()]
 
@@ -77,7 +83,17 @@ def main():
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--pairs", type=int, default=30, help="held-out render pairs (0: skip that table)")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
+    ap.add_argument("--decoder", action="append", default=[], metavar="NAME=PATH",
+                    help="held-out table: also the gotrack matcher / decoder alone with this decoder file")
+    ap.add_argument("--gap", choices=("v1", "photo"), default="v1",
+                    help="held-out pairs' appearance: v1 (the shipped decoder's training gap) or photo (issue 32's)")
+    ap.add_argument("--held-out-only", action="store_true", help="only the held-out table, printed")
     args = ap.parse_args()
+    decoders = [tuple(d.split("=", 1)) for d in args.decoder]
+    if args.held_out_only:
+        rows = held_out(args.pairs, decoders, args.gap)
+        print(markdown_table(["held-out pairs (" + args.gap + ")", "pairs", "median px", "starts > 15 deg"], rows))
+        return
     model, cam = textured_box(), rbot_camera()
     f0, f1 = list(make_sequence(model, cam, n_frames=2, seed=7))
     V = g.make_crop(model, f0.pose, cam, 160)
@@ -116,8 +132,8 @@ def main():
     match_table = markdown_table(["matcher (224 px, 5 deg / 3 mm off)", "matches", "median error px", "median ms"], rows)
     notes = [f"Median true motion in the flow pair: {motion:.2f} px."]
     if args.pairs:  # the page keeps two tables: held-out renders as a note
-        rows = held_out(args.pairs)
-        notes.append(f"Held-out renders ({rows[0][1]} pairs, seed {HELD_OUT_SEED}; issue 32: <= {EPE_TARGET:g} px): median "
+        rows = held_out(args.pairs, decoders, args.gap)
+        notes.append(f"Held-out renders ({rows[0][1]} pairs, seed {HELD_OUT_SEED}, {args.gap} gap; issue 32: <= {EPE_TARGET:g} px): median "
                      "match error " + ", ".join(f"{r[0]} {r[2]}" for r in rows) + " px (starts > 15 deg: "
                      + " / ".join(r[3] for r in rows) + ").")
     publish(args.doc, HEADING, notes, [flow_table, match_table])

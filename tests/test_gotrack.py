@@ -82,6 +82,28 @@ def test_decoder_contract_errors_name_the_file_and_the_contract(tmp_path):
     assert "'template_tokens' has shape" in str(e.value)
 
 
+@needs_net
+def test_a_decoder_with_image_inputs_gets_both_images_imagenet_normalised(tmp_path):
+    """The fine head of recipe 'photo' reads the template and crop images: a decoder whose flow is
+    the crop image's first two channels must return them (normalised, at the input's size)."""
+    path = tmp_path / "images.onnx"
+    tok, img, px = ["N", 384, 12, 12], ["N", 3, 168, 168], ["N", 1, 168, 168]
+    inits = [("c0", np.int64([0])), ("c2", np.int64([2])), ("ax1", np.int64([1]))]
+    nodes = [node("Slice", ["crop_image", "c0", "c2", "ax1"], "flow"),
+             node("Identity", ["template_mask"], "visibility_logits"),
+             node("Identity", ["template_mask"], "certainty_logits")]
+    save_model(path, nodes, [("template_tokens", tok), ("crop_tokens", tok), ("template_mask", px),
+                             ("template_image", img), ("crop_image", img)],
+               [("flow", ["N", 2, 168, 168]), ("visibility_logits", px), ("certainty_logits", px)], inits)
+    net = GoTrackNet(path, encoder=str(DINO))
+    assert net.reads_images
+    crop = np.zeros((168, 168, 3), np.uint8)
+    crop[..., 2], crop[..., 1] = 255, 0  # BGR: red 1, green 0
+    got = net.predict(np.zeros_like(crop), np.ones((168, 168), bool), crop)
+    want = ((1.0 - 0.485) / 0.229, (0.0 - 0.456) / 0.224)  # ImageNet-normalised R, G
+    np.testing.assert_allclose(got.flow[84, 84], want, atol=1e-4)
+
+
 @pytest.fixture(scope="module")
 def matcher():
     from gotrack_cv.matchers import create_matcher
