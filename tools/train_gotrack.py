@@ -303,9 +303,9 @@ def stage_eval(work: Path, decoder: Path, seed: int) -> dict:
 
 
 def stage_train(work: Path, steps: int, seed: int, deadline: float, init=None, batch: int = 16,
-                lr: float = 1e-3, dim: int = 96, blocks: int = 1, fine: bool = False) -> Path:
+                lr: float = 1e-3, dim: int = 96, blocks: int = 1, fine: bool = False, val_every: int = 25) -> Path:
     """Train (or resume) the decoder (and the fine head with ``fine``); checkpoint every 25 steps
-    to work/ckpt.pt."""
+    to work/ckpt.pt, validation every ``val_every`` steps (a multiple of 25)."""
     import torch
 
     from gotrack_net import GoTrackModel
@@ -347,8 +347,9 @@ def stage_train(work: Path, steps: int, seed: int, deadline: float, init=None, b
         state["step"] += 1
         state["history"].append(dict(step=state["step"], **info))
         if state["step"] % 25 == 0 or state["step"] == steps:
-            v = evaluate(net, vbatches)
-            state["val"].append(dict(step=state["step"], **v))
+            if state["step"] % val_every == 0 or state["step"] == steps:
+                state["val"].append(dict(step=state["step"], **evaluate(net, vbatches)))
+            v = state["val"][-1]
             now = time.time()
             state["seconds"] += now - t_last
             t_last = now
@@ -455,6 +456,7 @@ def main():
     ap.add_argument("--minutes", type=float, default=90.0, help="wall-clock budget of the stage(s)")
     ap.add_argument("--steps", type=int, default=1200, help="training steps (batches of --batch pairs)")
     ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--val-every", type=int, default=25, help="validation every this many steps (multiple of 25)")
     ap.add_argument("--dim", type=int, default=96, help="decoder width")
     ap.add_argument("--blocks", type=int, default=1, help="decoder blocks per branch")
     ap.add_argument("--init", help="start from this exported decoder (e.g. models/gotrack_decoder.onnx)")
@@ -462,6 +464,8 @@ def main():
     ap.add_argument("--out", type=Path, default=ROOT / "models" / "gotrack_decoder.onnx")
     ap.add_argument("--picture", type=Path, default=ROOT / "docs" / "gotrack_training.png")
     args = ap.parse_args()
+    if args.val_every < 25 or args.val_every % 25:
+        raise SystemExit(f"--val-every must be a multiple of 25 (the checkpoint interval), got {args.val_every}")
     t0 = time.time()
     deadline = t0 + 60 * args.minutes
     if args.stage in ("meshes", "all"):
@@ -473,7 +477,7 @@ def main():
     if args.stage in ("train", "all"):
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         stage_train(args.work, args.steps, args.seed, deadline, args.init, args.batch, dim=args.dim,
-                    blocks=args.blocks, fine=_recipe(args.work, args.recipe) == "photo")
+                    blocks=args.blocks, fine=_recipe(args.work, args.recipe) == "photo", val_every=args.val_every)
     if args.stage in ("export", "all"):
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         stage_export(args.work, args.out, args.picture)
