@@ -16,12 +16,22 @@ On RBOT-like sequences (benchmarks/track_rbot.py's: the same objects, seeds and 
 
     python benchmarks/profile_speed.py --cache /tmp/rbot_cache            # ~3 min
     python benchmarks/profile_speed.py --cache /tmp/rbot_cache --doc docs/BENCHMARKS.md
+
+``--gotrack N`` profiles instead one registration of ``gt.GoTrackRefiner`` with ``matcher="gotrack"``
+(issue 32: <= 500 ms) on the visible objects of the first N LM-O dev photos, from 5 / 15 / 30 deg (=
+mm) off: ms per registration (wall / CPU) against ``reg-flow`` (the classical flow matcher) and the same
+matcher on the full DINOv2 graph, registering in turn target by target; with ``--baseline REV`` also
+the matcher of commit REV (its gotrack_cv/ and models/ taken with ``git archive``, imported beside this
+tree's in the same process) and the largest pose / q differences to it; then the stages (cProfile).
+
+    python benchmarks/profile_speed.py --gotrack 2 --baseline 13ba3f3   # ~3 min
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import cProfile
+import importlib
 import os
 import pstats
 import subprocess
@@ -44,6 +54,7 @@ from gotrack_cv.core.geometry import perturb_pose  # noqa: E402
 from gotrack_cv.cues import kernels  # noqa: E402
 from gotrack_cv.cues.viewpoints import build_sparse_views  # noqa: E402
 from gotrack_cv.data import synthetic  # noqa: E402
+from gotrack_cv.learned import dinov2  # noqa: E402
 
 HEADING = "Speed profile (benchmarks/profile_speed.py)"
 CUBE = "ViSP cube (real)"
@@ -80,6 +91,19 @@ ESTIMATE_STAGES = (("estimate (all)", "pose/estimate.py", "estimate"),
                    ("- region prepare", "cues/region.py", "prepare"),
                    ("- normal equations", "fit/optimize.py", "normal_equations"),
                    ("renders", "core/render.py", "render"))
+
+GOTRACK_STAGES = (("registration (all)", "pose/register.py", "register"),
+                  ("network (encoder, decoder, resizes)", "learned/gotrack.py", "predict"),
+                  ("- DINOv2 encoder (template + crop)", "learned/dinov2.py", "encode"),
+                  ("dense flow (the network, 4 DIS, fill, invert, checks)", "matchers/gotrack.py", "dense_flow"),
+                  ("- DIS from zero both ways + its check", "matchers/flow.py", "dense_flow"),
+                  ("- fill_flow (2)", "matchers/gotrack.py", "fill_flow"),
+                  ("- invert_flow", "matchers/gotrack.py", "invert_flow"),
+                  ("- consistency checks (2)", "matchers/flow.py", "consistency"),
+                  ("shading part (untextured pixels)", "matchers/shading.py", "match_detailed"),
+                  ("render", "core/render.py", "render"),
+                  ("RANSAC-PnP", "core/pnp.py", "solve_pnp"))
+GOTRACK_LEVELS = (5, 15, 30)
 
 
 def sequences(names, frames, cache, cube: bool):
@@ -199,6 +223,71 @@ def install_mb() -> str:
     return f"numba {numba.__version__} {size(numba):.0f} MB + llvmlite {size(llvmlite):.0f} MB"
 
 
+def baseline_matcher(rev: str, folder: str) -> str:
+    """Registers the GoTrack matcher of commit ``rev`` (its gotrack_cv/ and models/, ``git archive``d
+    into ``folder`` as package ``gotrack_cv_<rev>``) as matcher ``gotrack@<rev>``; returns the name."""
+    pkg = "gotrack_cv_" + "".join(c if c.isalnum() else "_" for c in rev)
+    tar = subprocess.run(["git", "archive", rev, "gotrack_cv", "models"], cwd=Path(__file__).resolve().parent.parent,
+                         capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", folder], input=tar, check=True)
+    os.rename(Path(folder, "gotrack_cv"), Path(folder, pkg))  # relative imports only: it runs under any name
+    sys.path.insert(0, folder)
+    gt.matchers.register_matcher(f"gotrack@{rev}", importlib.import_module(f"{pkg}.matchers").GoTrackMatcher)
+    return f"gotrack@{rev}"
+
+
+def gotrack_profile(frames: int, baseline: str | None):
+    """``--gotrack``: the GoTrack registration, timed in turn with its baselines, then by stages."""
+    targets = real_data.lmo_targets(min_visib=0.1, max_frames=frames, split="dev")
+    camera, base = real_data.lmo_camera(), real_data.lmo_models()
+    images = {t.im_id: real_data.lmo_image(t.im_id) for t in targets}
+    starts = [(t, perturb_pose(t.pose_gt, np.random.default_rng([0, lv, i]), lv, float(lv)))
+              for lv in GOTRACK_LEVELS for i, t in enumerate(targets)]
+    methods = {"reg-gotrack": ("gotrack", {}), "reg-gotrack, full DINOv2 graph": ("gotrack", {"encoder": dinov2.model_path()}),
+               "reg-flow": ("flow", {})}
+    tmp = tempfile.TemporaryDirectory()
+    if baseline:
+        methods[f"reg-gotrack at {baseline}"] = (baseline_matcher(baseline, tmp.name), {})
+    load0 = os.getloadavg()
+    refs = {}
+    for name, (matcher, kw) in methods.items():
+        p = gt.GoTrackRefiner.Params(matcher=matcher, iterations=1, hypotheses_deg=0.0, matcher_kwargs=kw)
+        refs[name] = {oid: gt.GoTrackRefiner.create(base[oid], camera, p) for oid in {t.obj_id for t in targets}}
+        for t in {t.obj_id: t for t in targets}.values():  # warm-up: session start, first render
+            refs[name][t.obj_id].refine(images[t.im_id], t.pose_gt)
+    rec = {name: ([], [], [], []) for name in methods}  # poses, q, wall ms, CPU ms
+    for t, p0 in starts:
+        for name, r in refs.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            res = r[t.obj_id].refine(images[t.im_id], p0)
+            for lst, v in zip(rec[name], (res.pose, res.score, (time.perf_counter() - w0) * 1e3,
+                                          (time.process_time() - c0) * 1e3)):
+                lst.append(v)
+    load1 = os.getloadavg()
+    mean = {k: (np.mean(v[2]), np.mean(v[3])) for k, v in rec.items()}
+    ref_pose, ref_q = np.stack(rec["reg-gotrack"][0]), np.asarray(rec["reg-gotrack"][1])
+    rows = []
+    for name, (poses, q, _, _) in rec.items():
+        (w, c), (wf, cf), (w0, c0) = mean[name], mean["reg-flow"], mean["reg-gotrack"]
+        d = np.abs(np.stack(poses) - ref_pose)
+        diff = (f"{d[:, :3, :3].max():.1e} / {d[:, :3, 3].max():.1e} / {np.abs(np.asarray(q) - ref_q).max():.1e}"
+                if name.startswith("reg-gotrack") else "-")
+        rows.append([name, f"{w:.0f} / {c:.0f}", f"{w / wf:.2f} / {c / cf:.2f}", f"{w0 / w:.2f} / {c0 / c:.2f}", diff])
+    table = markdown_table(["method (one registration)", "ms wall / CPU", "x reg-flow", "reg-gotrack x this",
+                            "difference to reg-gotrack: R / t mm / q"], rows)
+    prof = cProfile.Profile()
+    prof.enable()
+    for t, p0 in starts:
+        refs["reg-gotrack"][t.obj_id].refine(images[t.im_id], p0)
+    prof.disable()
+    stages = markdown_table(["reg-gotrack stage (cProfile, cumulative)", "ms per registration", "% of registration"],
+                            stage_rows(prof, GOTRACK_STAGES, len(starts)))
+    print(f"{len(starts)} registrations ({len(targets)} LM-O dev targets x {GOTRACK_LEVELS} deg = mm), in turn; "
+          f"DINOv2 run by reg-gotrack: {dinov2.runtime_path(8).name}; load average {load0[0]:.1f} before, "
+          f"{load1[0]:.1f} after (1 min), {os.cpu_count()} cores\n\n{table}\n\n{stages}")
+    tmp.cleanup()
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=60, help="frames per sequence")
@@ -206,7 +295,11 @@ def main():
     ap.add_argument("--cache", help="folder for rendered sequences (JPEG), as track_rbot.py's")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
     ap.add_argument("--no-cube", action="store_true", help="leave out ViSP's cube video (a ~75 MB download on first use)")
+    ap.add_argument("--gotrack", type=int, metavar="N", help="profile GoTrack's registration on N LM-O dev photos instead")
+    ap.add_argument("--baseline", metavar="REV", help="--gotrack: also time the gotrack matcher of this commit")
     args = ap.parse_args()
+    if args.gotrack:
+        return gotrack_profile(args.gotrack, args.baseline)
     seqs = sequences(args.objects.split(","), args.frames, args.cache, not args.no_cube)
     rows, worst, sums, ratio = [], 0.0, np.zeros(6), {}
     for k, (m, cam, f, p0) in seqs.items():

@@ -1,4 +1,6 @@
-"""gotrack_cv.learned.dinov2: the fetched DINOv2 backbone's contract, errors and patch tokens."""
+"""gotrack_cv.learned.dinov2: the fetched DINOv2 backbone's contract, errors, patch tokens and its cut."""
+import os
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from test_learned import node, save_model
 # resolved at collection, before conftest points GOTRACK_CV_CACHE at a private folder: the model
 # fetched by the set-up command (install.sh runs `gotrack-cv models fetch dinov2`)
 MODEL = dinov2.model_path()
+CUT = dinov2.runtime_path(8)  # the set-up command's block-8 cut when it is there and current
 needs_model = pytest.mark.skipif(not MODEL.is_file(), reason=f"DINOv2 model not fetched ({MODEL} missing): "
                                                              f"run `{dinov2.FETCH_COMMAND}`")
 
@@ -84,3 +87,77 @@ def test_patch_tokens_follow_the_image_content(encoder):
     expect = jb + 1
     hit = sim.argmax(1) == expect
     assert hit[ok].mean() > 0.8
+
+
+def _tiny_full(path, seed=0):
+    """A contract-valid stand-in for the full graph: block8 = [mean token, patch tokens of a 14 px
+    conv], then block11 and final further on (what a cut after block 8 must drop)."""
+    w = np.random.default_rng(seed).standard_normal((384, 3, 14, 14)).astype(np.float32) * 0.01
+    nodes = [node("Conv", ["image", "w"], "c", strides=[14, 14]), node("Reshape", ["c", "shape"], "r"),
+             node("Transpose", ["r"], "t", perm=[0, 2, 1]), node("ReduceMean", ["t", "ax"], "cls", keepdims=1),
+             node("Concat", ["cls", "t"], "block8", axis=1), node("Relu", ["block8"], "block11"),
+             node("Add", ["block11", "block8"], "final")]
+    tok = ["B", "T", 384]
+    return save_model(path, nodes, [("image", ["B", 3, "H", "W"])], [("block8", tok), ("block11", tok), ("final", tok)],
+                      [("w", w), ("shape", np.int64([0, 384, -1])), ("ax", np.int64([1]))])
+
+
+def _crops():
+    return np.random.default_rng(1).integers(0, 256, (2, 56, 84, 3), dtype=np.uint8)
+
+
+def test_setup_cut_gives_the_full_tokens_and_is_run_only_while_current(tmp_path, monkeypatch):
+    """fetch() with the model there makes only the cut (nothing downloaded); Encoder(block=8) then runs
+    the cut, with the full graph's tokens; the full graph stays the fallback: for other blocks, without
+    a cut, with an unreadable card, and after the full file is replaced (until fetch cuts again)."""
+    monkeypatch.setenv("GOTRACK_CV_CACHE", str(tmp_path))
+    full, cut = dinov2.model_path(), dinov2.cut_path(8)
+    full.parent.mkdir(parents=True)
+    _tiny_full(full)
+    assert dinov2.Encoder(block=8).path == full  # no cut yet
+    logs = []
+    dinov2.fetch(log=logs.append)
+    assert cut.is_file() and dinov2.Encoder(block=8).path == cut
+    want = dinov2.Encoder(full, block=8).encode(_crops()).tokens
+    np.testing.assert_allclose(dinov2.Encoder(block=8).encode(_crops()).tokens, want, atol=dinov2.CUT_ATOL, rtol=0)
+    for later in (11, "final"):  # the cut really ends at block 8
+        with pytest.raises(ModelFileError, match=f"{later}'"):
+            dinov2.Encoder(cut, block=later)
+    assert dinov2.Encoder(block=11).path == full and dinov2.Encoder(block="final").path == full
+    dinov2.fetch(log=logs.append)
+    assert "are there" in logs[-1]
+
+    before = full.stat().st_mtime_ns
+    _tiny_full(full, seed=1)  # the full model replaced, e.g. by tools/export_dinov2.py
+    if full.stat().st_mtime_ns == before:  # a coarse file-system clock: written later in real life
+        os.utime(full, ns=(before + 10**9, before + 10**9))
+    assert dinov2.runtime_path(8) == full
+    new = dinov2.Encoder(block=8).encode(_crops()).tokens
+    assert not np.allclose(new, want, atol=1e-3)  # the new model's tokens, not the old cut's
+    dinov2.fetch(log=logs.append)
+    assert dinov2.runtime_path(8) == cut
+    np.testing.assert_allclose(dinov2.Encoder(block=8).encode(_crops()).tokens, new, atol=dinov2.CUT_ATOL, rtol=0)
+    cut.with_suffix(".json").write_text("{not json")
+    assert dinov2.runtime_path(8) == full
+    cut.with_suffix(".json").unlink()
+    assert dinov2.runtime_path(8) == full
+
+
+def test_a_cut_that_changes_the_tokens_is_never_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("GOTRACK_CV_CACHE", str(tmp_path))
+    full = dinov2.model_path()
+    full.parent.mkdir(parents=True)
+    _tiny_full(full)
+    monkeypatch.setattr(dinov2, "cut", lambda src, dst, block: _tiny_full(dst, seed=2))  # a broken cut
+    with pytest.raises(ModelFileError, match="differ from the full graph"):
+        dinov2.fetch(log=lambda *_: None)
+    assert not dinov2.cut_path(8).exists() and dinov2.runtime_path(8) == full
+
+
+@pytest.mark.skipif(CUT == MODEL, reason=f"no current block-8 cut beside {MODEL}: run `{dinov2.FETCH_COMMAND}`")
+def test_the_fetched_cut_gives_the_full_models_tokens():
+    """The real DINOv2 cut made by the set-up command against the full graph on a textured crop."""
+    img = np.stack([procedural_texture(256, seed=s)[:168, :168] for s in (3, 4)])
+    want = dinov2.Encoder(MODEL, block=8).encode(img).tokens
+    got = dinov2.Encoder(CUT, block=8).encode(img).tokens
+    assert np.abs(got - want).max() <= dinov2.CUT_ATOL

@@ -90,6 +90,9 @@ class OnnxSession:
         so.log_severity_level = 3  # errors only (no "unused initializer" chatter)
         if threads:
             so.intra_op_num_threads = int(threads)
+        # idle workers sleep instead of spinning: a spinning pool takes the core that the matching after
+        # each run needs (~60 ms of CPU burnt after a DINOv2 run; benchmarks/profile_speed.py --gotrack)
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         prov = select_providers(providers)
         try:
             self.session = ort.InferenceSession(self.path, so, providers=prov)
