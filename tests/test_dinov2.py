@@ -1,5 +1,6 @@
 """gotrack_cv.learned.dinov2: the fetched DINOv2 backbone's contract, errors, patch tokens and its cut."""
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -161,3 +162,17 @@ def test_the_fetched_cut_gives_the_full_models_tokens():
     want = dinov2.Encoder(MODEL, block=8).encode(img).tokens
     got = dinov2.Encoder(CUT, block=8).encode(img).tokens
     assert np.abs(got - want).max() <= dinov2.CUT_ATOL
+
+
+def test_fetch_without_onnx_keeps_the_full_model_running(tmp_path, monkeypatch):
+    """The model there but onnx missing (the cut needs it): fetch says so and does not fail; the
+    encoder runs the full graph."""
+    monkeypatch.setenv("GOTRACK_CV_CACHE", str(tmp_path))
+    full = dinov2.model_path()
+    full.parent.mkdir(parents=True)
+    _tiny_full(full)
+    monkeypatch.setitem(sys.modules, "onnx", None)
+    logs = []
+    assert dinov2.fetch(log=logs.append) == full
+    assert "need the onnx package" in logs[-1] and not dinov2.cut_path(8).exists()
+    assert dinov2.Encoder(block=8).path == full
