@@ -72,7 +72,7 @@ class GoTrackMatcher(FlowMatcher):
     @dataclass
     class Params(FlowMatcher.Params):
         model: object = None  # decoder ONNX (None: the shipped models/gotrack_decoder.onnx)
-        encoder: object = None  # DINOv2 ONNX path or Encoder (None: the one `gotrack-cv models fetch dinov2` fetched)
+        encoder: object = None  # DINOv2 ONNX path or Encoder (None: what `gotrack-cv models fetch dinov2` fetched and cut)
         max_correction: float = 14.0  # px: refined flow further than this from the network's is rejected
         visibility_prior: bool = True  # weights times the network's visibility (False: agreement gate only)
         providers: object = "cpu"  # onnxruntime providers: "cpu", "cuda", "tensorrt", "auto" or a list
