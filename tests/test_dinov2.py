@@ -92,15 +92,22 @@ def test_patch_tokens_follow_the_image_content(encoder):
 
 def _tiny_full(path, seed=0):
     """A contract-valid stand-in for the full graph: block8 = [mean token, patch tokens of a 14 px
-    conv], then block11 and final further on (what a cut after block 8 must drop)."""
-    w = np.random.default_rng(seed).standard_normal((384, 3, 14, 14)).astype(np.float32) * 0.01
+    conv] + a position term that depends on the image height (tensor "posx", (1, 384, 1, 1)), then
+    block11 and final further on (what a cut after block 8 must drop)."""
+    rng = np.random.default_rng(seed)
+    w = rng.standard_normal((384, 3, 14, 14)).astype(np.float32) * 0.01
+    pe = rng.standard_normal((1, 384, 1, 1)).astype(np.float32) * 0.01
     nodes = [node("Conv", ["image", "w"], "c", strides=[14, 14]), node("Reshape", ["c", "shape"], "r"),
              node("Transpose", ["r"], "t", perm=[0, 2, 1]), node("ReduceMean", ["t", "ax"], "cls", keepdims=1),
-             node("Concat", ["cls", "t"], "block8", axis=1), node("Relu", ["block8"], "block11"),
+             node("Concat", ["cls", "t"], "tok", axis=1),
+             node("Shape", ["image"], "shp"), node("Gather", ["shp", "two"], "hh"), node("Cast", ["hh"], "hf", to=1),
+             node("Mul", ["pe", "hf"], "posx"), node("Reshape", ["posx", "row"], "posr"),
+             node("Add", ["tok", "posr"], "block8"), node("Relu", ["block8"], "block11"),
              node("Add", ["block11", "block8"], "final")]
     tok = ["B", "T", 384]
     return save_model(path, nodes, [("image", ["B", 3, "H", "W"])], [("block8", tok), ("block11", tok), ("final", tok)],
-                      [("w", w), ("shape", np.int64([0, 384, -1])), ("ax", np.int64([1]))])
+                      [("w", w), ("pe", pe), ("shape", np.int64([0, 384, -1])), ("ax", np.int64([1])),
+                       ("two", np.int64(2)), ("row", np.int64([1, 1, 384]))])
 
 
 def _crops():
@@ -142,6 +149,33 @@ def test_setup_cut_gives_the_full_tokens_and_is_run_only_while_current(tmp_path,
     assert dinov2.runtime_path(8) == full
     cut.with_suffix(".json").unlink()
     assert dinov2.runtime_path(8) == full
+
+
+def test_the_cut_takes_the_position_term_from_its_companion_once_per_size(tmp_path, monkeypatch):
+    """With the position tensor named (the real graph's POS_TENSOR), the cut takes it as input
+    pos_embed from its companion graph: the full graph's tokens at every size (the term depends on
+    H), the companion run once per size; a missing companion means the full graph (or, for that file
+    given by hand, an error naming the companion)."""
+    monkeypatch.setenv("GOTRACK_CV_CACHE", str(tmp_path))
+    monkeypatch.setattr(dinov2, "POS_TENSOR", "posx")
+    full, cut = dinov2.model_path(), dinov2.cut_path(8)
+    full.parent.mkdir(parents=True)
+    _tiny_full(full)
+    dinov2.fetch(log=lambda *_: None)
+    enc, ref = dinov2.Encoder(block=8), dinov2.Encoder(full, block=8)
+    assert enc.path == cut and "pos_embed" in enc.net.input_shapes and ref.pos is None
+    calls = []
+    run = enc.pos.run
+    monkeypatch.setattr(enc.pos, "run", lambda feeds: calls.append(feeds["image"].shape) or run(feeds))
+    for size in ((56, 84), (42, 70), (56, 84), (42, 70)):
+        crops = np.random.default_rng(size[0]).integers(0, 256, (3, *size, 3), dtype=np.uint8)
+        np.testing.assert_allclose(enc.encode(crops, batch=2).tokens, ref.encode(crops).tokens,
+                                   atol=dinov2.CUT_ATOL, rtol=0)
+    assert calls == [(1, 3, 56, 84), (1, 3, 42, 70)]  # once per size
+    dinov2.companion_path(cut).unlink()
+    assert dinov2.runtime_path(8) == full
+    with pytest.raises(ModelFileError, match="block8_pos.onnx"):
+        dinov2.Encoder(cut, block=8)
 
 
 def test_a_cut_that_changes_the_tokens_is_never_cached(tmp_path, monkeypatch):
