@@ -69,6 +69,8 @@ METHODS = {
     "contour+interior": _refiner(joint=dict(score_weights=(1.0, 0.0, 1.0))),  # score: mean of the two terms
     "any-gain": _refiner(min_score=0.0),                           # ok whenever the score beats the start's
     "far-start": _refiner(joint=dict(region=far_start_params().joint.region)),  # the estimator's region statistics
+    "ours+net": _refiner(hypotheses=dict(network=1)),            # defaults + the GoTrack network's registration as a hypothesis (issue 32)
+    "ours+net3": _refiner(hypotheses=dict(network=3)),           # ... its three registrations, each from the last one's pose
 }
 
 
@@ -185,6 +187,10 @@ def main():
     ap.add_argument("--quick", action="store_true", help="10 photos, smoke test")
     ap.add_argument("--learned-score", action="store_true", help="also the DINOv2 feature agreement of render and "
                     "photo at the returned pose (gotrack_cv.pose.learned_score; needs gotrack-cv models fetch dinov2)")
+    ap.add_argument("--decoder", help="GoTrack decoder ONNX of the network hypothesis (ours+net, ours+net3; default: "
+                                      "the shipped one)")
+    ap.add_argument("--network-min-q", type=float, default=gt.JointRefiner.Params().hypotheses.network_min_q,
+                    help="its q gate (JointRefiner.Params.hypotheses.network_min_q; 0: every registration counts)")
     ap.add_argument("--json", help="write all numbers to this file")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
     ap.add_argument("--section", default="", help="suffix of the doc heading (keeps several runs apart)")
@@ -195,6 +201,9 @@ def main():
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         ap.error(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
+    for m, n in (("ours+net", 1), ("ours+net3", 3)):  # the network hypothesis' decoder and q gate
+        METHODS[m] = _refiner(hypotheses=dict(network=n, network_kwargs={"model": args.decoder} if args.decoder else {},
+                                              network_min_q=args.network_min_q))
     levels = [int(v) for v in args.levels.split(",")]
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
 

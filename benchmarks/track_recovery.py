@@ -17,6 +17,11 @@ updates against ``budget_ms``.  cv2.rapid (the classical peer) and a static trac
 
     python benchmarks/track_recovery.py --quick                     # dev split, 2 objects
     python benchmarks/track_recovery.py --doc docs/BENCHMARKS.md    # both splits
+    python benchmarks/track_recovery.py --quick --network 3         # + ours with the network's search hypothesis
+
+``--network K`` adds the row ``ours+net``: ours with ``recovery.search.network_every`` = K (the GoTrack
+network's registration from the last good pose as a search hypothesis, issue 32; ``--decoder``: its
+decoder ONNX), on the same frames in the same run.
 """
 from __future__ import annotations
 
@@ -29,6 +34,7 @@ import numpy as np
 import open3d as o3d
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import gotrack_cv as gt  # noqa: E402
 from common import markdown_table, provenance, write_section  # noqa: E402
 from refine_real import auroc, untextured  # noqa: E402
 from track_rbot import OURS, RAPID, STATIC, fmt, jpeg_stream, make_methods, read_stream  # noqa: E402
@@ -36,6 +42,7 @@ from real_data import lmo_models  # noqa: E402
 from gotrack_cv.app.eval import rbot_step  # noqa: E402
 from gotrack_cv.data import events, synthetic  # noqa: E402
 from gotrack_cv.data.meshes import printed_carton  # noqa: E402
+from gotrack_cv.tracking.search import SearchParams  # noqa: E402
 
 HEADING = "Losing and finding the object (benchmarks/track_recovery.py)"
 LMO = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "duck": 9, "glue": 11}
@@ -49,6 +56,19 @@ QUICK = (("ape", "carton A"), (("blackout", "lambert"), ("leave", "lambert"), ("
 SEEN = 0.1         # frames with less of the object seen are not scored
 RECOVER_IN = 10    # frames after the object's return within which a recovery counts
 SETTLE = 5         # a re-acquisition with no successful frame among its first this many is a wrong one
+NET = "ours+net"   # ours with the network's search hypothesis (--network)
+TRACKERS = (OURS, NET)  # the rows with the tracker's own numbers (ok, re-acquisitions, lost updates)
+
+
+def network_params(every: int, iterations: int = 1, decoder=None):
+    """TrackerGoTrack.Params with the network's search hypothesis every ``every`` searching updates
+    (None for 0: the defaults)."""
+    if every <= 0:
+        return None
+    p = gt.TrackerGoTrack.Params()
+    p.recovery.search = SearchParams(network_every=every, network_iterations=iterations,
+                                     network_kwargs={"model": decoder} if decoder else {})
+    return p
 
 
 def make_object(name: str, lmo: dict):
@@ -105,7 +125,7 @@ def score_sequence(res, shown, event):
     for name, (wr, nr) in res.items():
         d = dict(frames=int(seen.sum()), success=100 * wr["success"][seen].mean(), resets=wr["resets"],
                  success_nr=100 * nr["success"][seen].mean(), ms=float(wr["ms"].mean()))
-        if name == OURS:
+        if name in TRACKERS:
             ok = np.r_[wr["ok"][seen], nr["ok"][seen]]
             succ = np.r_[wr["success"][seen], nr["success"][seen]]
             d.update(ok=ok, succ=succ, score=np.r_[wr["score"][seen], nr["score"][seen]],
@@ -150,7 +170,7 @@ def table(groups, key_header, methods=None):
         for name, s in by_method.items():
             if methods is not None and name not in methods:
                 continue
-            ours = name == OURS
+            ours = name in TRACKERS
             rows.append([*key, name, fmt(s["success"]), s["resets"], fmt(s["success_nr"]),
                          fmt(s.get("recovered")) if "recovered" in s else "-",
                          fmt(s.get("rec_frames"), ".0f") if "recovered" in s else "-",
@@ -171,8 +191,12 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache", default="/tmp/gotrack_recovery_cache", help="folder for rendered sequences")
     ap.add_argument("--quick", action="store_true", help="dev: ape and carton A, lambert blackout / leave / passing")
+    ap.add_argument("--network", type=int, default=0, help=f"add {NET}: recovery.search.network_every (0: no such row)")
+    ap.add_argument("--network-iterations", type=int, default=1, help="its recovery.search.network_iterations")
+    ap.add_argument("--decoder", help="its recovery.search.network_kwargs model=: the GoTrack decoder ONNX (default: shipped)")
     ap.add_argument("--doc", help=f"replace the '## {HEADING}' section of this markdown file")
     args = ap.parse_args()
+    net = network_params(args.network, args.network_iterations, args.decoder)
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     splits = {"dev": QUICK} if args.quick else {s: SPLITS[s] for s in args.splits.split(",")}
     lmo = lmo_models()
@@ -188,13 +212,18 @@ def main():
                 frames, poses, shown = load_sequence(model, camera, name, event, renderer, args.frames, seed, args.cache)
                 t1 = time.perf_counter()
                 res = {}
-                for mname, make in make_methods(model, camera).items():
+                makers = make_methods(model, camera)
+                if net is not None:
+                    makers[NET] = lambda: gt.TrackerGoTrack.create(model, camera, net)  # noqa: B023 (used in this loop)
+                for mname, make in makers.items():
                     res[mname] = (run_pass(make(), frames, poses, True), run_pass(make(), frames, poses, False))
                 per[(split, name, event, renderer)] = sc = score_sequence(res, shown, event)
                 o = sc[OURS]
                 print(f"{split} {name} {event} {renderer}: ours {o['success']:.1f} / {o['success_nr']:.1f} % "
                       f"recovery {o.get('recovery', '-')} false re-acq {o['false_reacq']} / lost {o['lost']}; "
-                      f"rapid {sc[RAPID]['success']:.1f} / {sc[RAPID]['success_nr']:.1f} %; "
+                      + (f"ours+net {sc[NET]['success']:.1f} / {sc[NET]['success_nr']:.1f} % recovery "
+                         f"{sc[NET].get('recovery', '-')} false {sc[NET]['false_reacq']}; " if net is not None else "")
+                      + f"rapid {sc[RAPID]['success']:.1f} / {sc[RAPID]['success_nr']:.1f} %; "
                       f"{time.perf_counter() - t1:.0f} s", flush=True)
     wall = time.perf_counter() - t0
     methods = list(next(iter(per.values())))
@@ -217,7 +246,7 @@ def main():
         f"failing pose, wrong = no success in the next {SETTLE} frames; per lost update. ok=success, AUROC: both passes.",
         "", "By split:", "", table(group(lambda s, o, e, r: (s,)), ["split"]),
         "", "Ours by split and event (both renderers):", "",
-        table(group(lambda s, o, e, r: (s, e)), ["split", "event"], methods=(OURS,)),
+        table(group(lambda s, o, e, r: (s, e)), ["split", "event"], methods=TRACKERS),
         "", "By split and variant:", "", table(group(lambda s, o, e, r: (s, f"{e} {r}")), ["split", "variant"]),
         "", "By split and object:", "", table(group(lambda s, o, e, r: (s, o)), ["split", "object"])])
     print(body)

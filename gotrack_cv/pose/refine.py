@@ -1,8 +1,9 @@
 """The joint refiner of one object in one image, the default (docs/METHOD.md, section Refinement
 on real photographs): one robust fit over region, edge (and optionally point) cues,
 :mod:`gotrack_cv.fit.joint`, from the start pose and from hypotheses turned about the object's
-centre (:func:`gotrack_cv.pose.hypotheses.around`, a cheap schedule each, the best finished),
-ranked by :class:`gotrack_cv.pose.hypotheses.RankScore`; then a few model-to-frame registrations
+centre (:func:`gotrack_cv.pose.hypotheses.around`) and, opt-in, from the GoTrack network's
+registration (``HypothesisParams.network``), a cheap schedule each, the best finished, ranked by
+:class:`gotrack_cv.pose.hypotheses.RankScore`; then a few model-to-frame registrations
 (:class:`~gotrack_cv.pose.register.GoTrackRefiner`, GoTrack's render -> match -> PnP step) from
 the winner, whose PnP inliers join a fine refit from the registration's pose.  Do no harm: the
 score is measured at the start pose too, a hypothesis replaces the start's own fit only when it
@@ -33,7 +34,8 @@ class RefineResult(Refinement):
     fit's :class:`~gotrack_cv.fit.joint.ScoreTerms` and ``features`` the ranking score's features
     at ``pose``; ``iterations`` counts Gauss-Newton steps and registrations; ``registration`` the
     best of the registrations from the winning fit; ``hypothesis`` which start won (0: the input
-    pose, k > 0: the k-th of :func:`~gotrack_cv.pose.hypotheses.around`).  ``ok``: the best
+    pose, k > 0: the k-th of :func:`~gotrack_cv.pose.hypotheses.around`, one past them the
+    network's registration, ``Params.hypotheses.network``).  ``ok``: the best
     candidate beats ``score_start`` and scores at least ``Params.min_score``
     (``min_score_registered`` when it is the refit of a registration with q >= ``joint.trust_q``).
     """
@@ -53,6 +55,12 @@ class HypothesisParams:
     iterations: int = 2           # ... with this many Gauss-Newton steps per scale
     keep: int = 1                 # the best this many hypotheses are finished with the full schedule
     margin: float = 0.05          # a re-learned fit or a hypothesis replaces the first fit only when it ranks this much higher
+    network: int = 0              # registrations with the GoTrack network (matcher "gotrack") from the start, their pose one more hypothesis (0: off)
+    network_kwargs: dict = field(default_factory=dict)  # keyword arguments of that matcher (model=: a decoder ONNX; default: the shipped one)
+    network_min_q: float = 0.1    # ... their pose counts only when their q reaches this (renders: 0.35-0.95 where they converged, < 0.01 where not)
+
+    def __post_init__(self):
+        check_params(self, at_least={"network": 0, "network_min_q": 0}, where="JointRefiner.Params.hypotheses")
 
 
 def _finite(score: float) -> float:
@@ -97,6 +105,7 @@ class JointRefiner(RefinerBase):
         self.registrar = GoTrackRefiner(model, camera, GoTrackRefiner.Params(**p.registration_settings()),
                                              renderer)
         self._joint: JointFit | None = None
+        self._network: GoTrackRefiner | None = None
         self.rank: RankScore | None = None  # the ranking score of the last refinement's image
 
     @property
@@ -107,18 +116,32 @@ class JointRefiner(RefinerBase):
             self._joint = JointFit(self.model, self.camera, self.params.joint, renderer=RaycastRenderer(self.model))
         return self._joint
 
+    @property
+    def network(self) -> GoTrackRefiner:
+        """The registrations of the network hypothesis (``hypotheses.network``): this refiner's
+        registration settings with ``matcher="gotrack"`` and ``hypotheses.network_kwargs`` (e.g. the
+        decoder ``model=``), built on first use (it loads the DINOv2 encoder and the decoder)."""
+        if self._network is None:
+            s = dict(self.params.registration_settings(), matcher="gotrack",
+                     matcher_kwargs=dict(self.params.hypotheses.network_kwargs))
+            self._network = GoTrackRefiner(self.model, self.camera, GoTrackRefiner.Params(**s), self.registrar.renderer)
+        return self._network
+
     def start(self, img, T) -> None:
         """Bind ``img`` (validated BGR) to the joint fit with its statistics learned at ``T``."""
         self.joint.start(img, T)
 
-    def candidates(self, T, iterations=None) -> list:
+    def candidates(self, T, iterations=None, timings: dict | None = None) -> list:
         """The fitted candidates from ``T`` in the image of :meth:`start`: [(k, pose)], k = 0 the
         start's own fits (the full schedule from ``T``; then, ``hypotheses.relearn`` times, its
         colour statistics re-learned at the last result and the fit repeated from there:
         statistics learned at a wrong start are what limits the fit from far), then the turned starts of
         :func:`~gotrack_cv.pose.hypotheses.around` (``k`` their place there) fitted cheaply
-        (``hypotheses.scales``) with those statistics.  Afterwards :attr:`rank` is the ranking
-        score of poses in this image (the joint fit's statistics as they are then)."""
+        (``hypotheses.scales``) with those statistics, then, with ``hypotheses.network`` > 0, the
+        pose of the network's registrations from ``T`` (:attr:`network`, ``k`` one past the turned
+        starts) fitted the same way, when their q reaches ``hypotheses.network_min_q``.
+        Afterwards :attr:`rank` is the ranking score of poses in this image (the joint fit's
+        statistics as they are then); ``timings``: a dict the network's stage ms are added to."""
         hp, j = self.params.hypotheses, self.joint
         fit = j.run(T, iterations=iterations)
         out = [(0, fit)]
@@ -127,7 +150,12 @@ class JointRefiner(RefinerBase):
                 break
             fit = j.run(fit, iterations=iterations)
             out.append((0, fit))
-        for k, H in enumerate(around(T, self.model.center, hp.deg)[1:], 1):
+        starts = around(T, self.model.center, hp.deg)[1:]
+        if hp.network > 0:
+            reg = self.network.run(j.frame.bgr, T, hp.network, timings=timings)
+            if reg.registration is not None and reg.score >= hp.network_min_q and self._in_view(reg.pose):
+                starts.append(reg.pose)
+        for k, H in enumerate(starts, 1):
             P = j.run(H, scales=hp.scales, iterations=hp.iterations)
             if np.isfinite(P).all() and self._in_view(P):
                 out.append((k, P))
@@ -158,7 +186,7 @@ class JointRefiner(RefinerBase):
                 self.joint  # noqa: B018
         with tm.stage("fit"):
             self.start(img, T)
-            cands = self.candidates(T, iterations)
+            cands = self.candidates(T, iterations, out.timings)
         with tm.stage("score"):
             rank = self.rank
             rank.among([P for _, P in cands])

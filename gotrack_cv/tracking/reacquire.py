@@ -135,7 +135,8 @@ class Recovery:
     def _search_image(self, frame: Frame, t0: float) -> bool:
         """From the ``search.after``-th lost update on: region-cue fits from the whole-image
         search's hypotheses (:class:`~gotrack_cv.tracking.search.GlobalSearch`) while the update
-        stays within ``budget_ms``; restarts at the first the loss detector calls ok."""
+        stays within ``budget_ms``, then (opt-in, ``search.network_every``) from the GoTrack
+        network's registration; restarts at the first the loss detector calls ok.""" 
         p = self.params
         if self.state != SEARCHING:
             return False
@@ -146,18 +147,31 @@ class Recovery:
         while (now - t0) * 1e3 + 1.25 * self._search_ms <= p.recovery.budget_ms:
             H = self.search.next(found, self.last_good, self.model.center, self.camera, turn)
             if H is None:
-                return False
-            own = Frame(frame.image, self.camera)  # the region cue's crop is made at this hypothesis
-            got = self._region_fit(own, H)
-            pose = self._confirmed(own, got[0]) if got is not None and self.loss.is_ok(got[1]) else None
+                break
+            hit = self._search_fit(frame, H)
             end = time.perf_counter()
             ms, now = (end - now) * 1e3, end
             self._search_ms = ms if not self._search_ms else 0.5 * (self._search_ms + ms)
-            if pose is not None:
-                self._accept(own, pose, *got[1:])
+            if hit is not None:
+                self._accept(*hit)
                 return True
-        self._search_ms *= 0.9  # as the registration steps' estimate (_reacquire)
-        return False
+        else:
+            self._search_ms *= 0.9  # as the registration steps' estimate (_reacquire)
+        # opt-in (search.network_every): the GoTrack network's registration from the last good pose, outside the budget
+        H = self.search.network(frame.bgr, self.last_good, self.refiner, self._lost_updates - p.recovery.search.after)
+        hit = self._search_fit(frame, H) if H is not None else None
+        if hit is not None:
+            self._accept(*hit)
+        return hit is not None
+
+    def _search_fit(self, frame: Frame, H):
+        """A region-cue fit from the search's hypothesis ``H``: (its frame, the pose to restart at,
+        loss-detector score, :class:`Health`) when the loss detector calls it ok and
+        :meth:`_confirmed` keeps it, else None."""
+        own = Frame(frame.image, self.camera)  # the region cue's crop is made at this hypothesis
+        got = self._region_fit(own, H)
+        pose = self._confirmed(own, got[0]) if got is not None and self.loss.is_ok(got[1]) else None
+        return (own, pose, *got[1:]) if pose is not None else None
 
     def _confirmed(self, frame: Frame, T):
         """The pose to restart at from a whole-image hypothesis the region cue fitted to ``T`` and

@@ -13,17 +13,25 @@ tracker fits each hypothesis with the region cue (its wide-basin schedule) and a
 its loss detector calls the result ok and, where the registration has seen the object in this
 video, one registration step there is trusted: a search that finds a look-alike, or the
 object turned the wrong way round, stays lost.
+
+Opt-in (``SearchParams.network_every``): every few searching updates the GoTrack network
+(``matcher="gotrack"``, its decoder ``network_kwargs["model"]``) registers the model from the
+last good pose, and that pose is one more hypothesis, fitted and accepted the same way (issue 32:
+the network survives offsets that classical flow does not).  One such registration costs far more than an
+update's ``budget_ms`` (hundreds of ms on a CPU); it runs outside that budget.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from ..core.camera import Camera
+from ..core.params import check_params
 from ..cues.region import RegionModality
 from ..pose.hypotheses import around
+from ..pose.register import GoTrackRefiner
 
 
 @dataclass
@@ -35,6 +43,13 @@ class SearchParams:
     candidates: int = 3          # separated peaks of the foreground map kept per frame
     min_foreground: float = 0.2   # a peak's mean foreground probability over the object's disk, at least
     hypotheses_deg: float = 30.0  # each candidate also with the last rotation turned by this about each axis (0: last only)
+    network_every: int = 0       # every this many searching updates (the first included) the GoTrack network's registration from the last good pose is a hypothesis too (0: off)
+    network_iterations: int = 1  # ... with this many registrations, each from the last one's pose
+    network_kwargs: dict = field(default_factory=dict)  # ... and these keyword arguments of the "gotrack" matcher (model=: a decoder ONNX; default: the shipped one)
+
+    def __post_init__(self):
+        check_params(self, at_least={"network_every": 0, "network_iterations": 1},
+                     where="TrackerGoTrack.Params.recovery.search")
 
 
 class GlobalSearch:
@@ -44,6 +59,7 @@ class GlobalSearch:
 
     def __init__(self, params: SearchParams | None = None):
         self.params = params or SearchParams()
+        self._network: GoTrackRefiner | None = None  # the network's registrations (network()), built on first use
         self.reset()
 
     def reset(self) -> None:
@@ -99,6 +115,21 @@ class GlobalSearch:
         T = last_good.copy()
         T[:3, 3] += C - c
         return around(T, center, self.params.hypotheses_deg, turn)
+
+    def network(self, bgr: np.ndarray, last_good: np.ndarray, refiner: GoTrackRefiner, searching: int):
+        """The pose of ``network_iterations`` registrations of the GoTrack network from
+        ``last_good`` in ``bgr`` (validated BGR), with ``refiner``'s registration settings but the
+        matcher ``"gotrack"`` with ``network_kwargs``, on the ``searching``-th searching update
+        (1, 1 + ``network_every``, ...); None on the others, when ``network_every`` is 0, or when
+        its PnP fails."""
+        p = self.params
+        if p.network_every <= 0 or (searching - 1) % p.network_every:
+            return None
+        if self._network is None:
+            rp = replace(refiner.params, matcher="gotrack", matcher_kwargs=dict(p.network_kwargs))
+            self._network = GoTrackRefiner(refiner.model, refiner.camera, rp, refiner.renderer)
+        reg = self._network.run(bgr, last_good, p.network_iterations)  # (a pose behind the camera: no registration)
+        return reg.pose if reg.registration is not None else None
 
     def locate(self, bgr, region: RegionModality, last_good, center, radius: float, camera: Camera) -> list:
         """:meth:`candidates` for an object of bounding ``radius`` (model units) at the distance of
