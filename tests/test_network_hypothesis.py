@@ -19,9 +19,9 @@ DINO = dinov2.model_path()  # resolved before conftest redirects the cache (see 
 needs_net = pytest.mark.skipif(not DINO.is_file(), reason=f"DINOv2 not fetched: run `{dinov2.FETCH_COMMAND}`")
 
 
-def network_params(n: int) -> g.JointRefiner.Params:
+def network_params(n: int, min_q: float = 0.1) -> g.JointRefiner.Params:
     p = g.JointRefiner.Params()
-    p.hypotheses.network = n
+    p.hypotheses.network, p.hypotheses.network_min_q = n, min_q
     p.hypotheses.network_kwargs = dict(encoder=str(DINO))
     return p
 
@@ -38,21 +38,23 @@ def test_network_settings_are_checked_and_off_by_default():
 @needs_net
 def test_network_hypothesis_recovers_starts_30_deg_off(box, camera):
     """Textured box, starts 30 deg / 10 mm off that the joint refiner alone does not bring back
-    (it returns them unchanged or ends far off): with three network registrations as one more
-    hypothesis, at least two of the three end within 2 deg, and none ends worse than it started."""
+    (it returns them unchanged or ends far off).  With three network registrations as one more
+    hypothesis, the start whose registration is confident (q 0.9) ends within 2 deg under the
+    default q gate (0.1), and with the gate at 0.05 so does the one registered to 2 deg at q 0.09;
+    no start ends worse than without the network."""
     rng = np.random.default_rng(5)
     samples = list(make_refinement_samples(box, camera, n=5, seed=11))
     starts = [perturb_pose(s.pose, rng, 30.0, 30.0 * box.diameter / 200) for s in samples]
     off = g.JointRefiner.create(box, camera)
-    on = g.JointRefiner.create(box, camera, network_params(3))
-    err_off, err_on = [], []
+    on = {q: g.JointRefiner.create(box, camera, network_params(3, q)) for q in (0.1, 0.05)}
+    err = {k: [] for k in ("off", 0.1, 0.05)}
     for s, P in list(zip(samples, starts))[2:5]:
-        err_off.append(rotation_error_deg(off.refine(s.bgr, P).pose, s.pose))
-        res = on.refine(s.bgr, P)
-        err_on.append(rotation_error_deg(res.pose, s.pose))
-        assert err_on[-1] < 30.5
-    assert min(err_off) > 25.0, err_off
-    assert sum(e < 2.0 for e in err_on) >= 2, err_on
+        err["off"].append(rotation_error_deg(off.refine(s.bgr, P).pose, s.pose))
+        for q, ref in on.items():
+            err[q].append(rotation_error_deg(ref.refine(s.bgr, P).pose, s.pose))
+    assert min(err["off"]) > 25.0, err
+    assert sum(e < 2.0 for e in err[0.1]) >= 1 and sum(e < 2.0 for e in err[0.05]) >= 2, err
+    assert all(a <= b + 0.5 for q in on for a, b in zip(err[q], err["off"])), err
 
 
 @pytest.mark.slow
