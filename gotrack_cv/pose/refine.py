@@ -57,7 +57,7 @@ class HypothesisParams:
     margin: float = 0.05          # a re-learned fit or a hypothesis replaces the first fit only when it ranks this much higher
     network: int = 0              # registrations with the GoTrack network (matcher "gotrack") from the start, their pose one more hypothesis (0: off)
     network_kwargs: dict = field(default_factory=dict)  # keyword arguments of that matcher (model=: a decoder ONNX; default: the shipped one)
-    network_min_q: float = 0.1    # ... their pose counts only when their q reaches this (shipped decoder: renders 0.09-0.95 where converged, < 0.01 not; LM-O dev photos <= 0.05)
+    network_min_q: float = 0.1    # ... their pose counts only when their q reaches this (shipped decoder: renders 0.09-0.95 where converged, < 0.01 not; first 4 LM-O dev photos <= 0.05)
 
     def __post_init__(self):
         check_params(self, at_least={"network": 0, "network_min_q": 0}, where="JointRefiner.Params.hypotheses")
