@@ -459,6 +459,7 @@ def main():
     ap.add_argument("--val-every", type=int, default=25, help="validation every this many steps (multiple of 25)")
     ap.add_argument("--dim", type=int, default=96, help="decoder width")
     ap.add_argument("--blocks", type=int, default=1, help="decoder blocks per branch")
+    ap.add_argument("--no-fine-head", action="store_true", help="recipe photo's data without its fine head (ablation)")
     ap.add_argument("--init", help="start from this exported decoder (e.g. models/gotrack_decoder.onnx)")
     ap.add_argument("--wait", action="store_true", help="tokens: wait for a pairs stage running beside it")
     ap.add_argument("--out", type=Path, default=ROOT / "models" / "gotrack_decoder.onnx")
@@ -477,7 +478,8 @@ def main():
     if args.stage in ("train", "all"):
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         stage_train(args.work, args.steps, args.seed, deadline, args.init, args.batch, dim=args.dim,
-                    blocks=args.blocks, fine=_recipe(args.work, args.recipe) == "photo", val_every=args.val_every)
+                    blocks=args.blocks, fine=_recipe(args.work, args.recipe) == "photo" and not args.no_fine_head,
+                    val_every=args.val_every)
     if args.stage in ("export", "all"):
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         stage_export(args.work, args.out, args.picture)
