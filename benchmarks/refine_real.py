@@ -55,6 +55,13 @@ def _refiner(joint=None, hypotheses=None, **params):
     return make
 
 
+def _network(n: int, decoder=None, min_q: float | None = None):
+    """The defaults + ``n`` registrations of the GoTrack network as a hypothesis (``decoder``: its
+    ONNX, None the shipped one; ``min_q``: its q gate, None the default)."""
+    hyp = dict(network=n, network_kwargs={"model": decoder} if decoder else {})
+    return _refiner(hypotheses=hyp if min_q is None else dict(hyp, network_min_q=min_q))
+
+
 #: method name -> factory(model, camera) of an object with ``refine(image, pose0) -> RefineResult``.
 METHODS = {
     "none": lambda model, camera: NoRefinement(),
@@ -69,8 +76,8 @@ METHODS = {
     "contour+interior": _refiner(joint=dict(score_weights=(1.0, 0.0, 1.0))),  # score: mean of the two terms
     "any-gain": _refiner(min_score=0.0),                           # ok whenever the score beats the start's
     "far-start": _refiner(joint=dict(region=far_start_params().joint.region)),  # the estimator's region statistics
-    "ours+net": _refiner(hypotheses=dict(network=1)),            # defaults + the GoTrack network's registration as a hypothesis (issue 32)
-    "ours+net3": _refiner(hypotheses=dict(network=3)),           # ... its three registrations, each from the last one's pose
+    "ours+net": _network(1),            # defaults + the GoTrack network's registration as a hypothesis (issue 32)
+    "ours+net3": _network(3),           # ... its three registrations, each from the last one's pose
 }
 
 
@@ -202,8 +209,7 @@ def main():
     if unknown:
         ap.error(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
     for m, n in (("ours+net", 1), ("ours+net3", 3)):  # the network hypothesis' decoder and q gate
-        METHODS[m] = _refiner(hypotheses=dict(network=n, network_kwargs={"model": args.decoder} if args.decoder else {},
-                                              network_min_q=args.network_min_q))
+        METHODS[m] = _network(n, args.decoder, args.network_min_q)
     levels = [int(v) for v in args.levels.split(",")]
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
 

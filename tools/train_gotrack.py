@@ -125,14 +125,9 @@ def _resize(imgs, nearest=False):
 def stage_tokens(work: Path, deadline: float, wait_for_pairs: bool = False) -> int:
     """tokens_NNNN.npz per pair shard: float16 (n, 384, 12, 12) template / crop tokens of block
     BLOCK, and the correlation target of each template patch (its crop patch, -1 = not visible)."""
-    import onnx.utils
+    from gotrack_cv.learned.dinov2 import Encoder
 
-    from gotrack_cv.learned.dinov2 import Encoder, model_path
-
-    cut = work / f"dinov2_block{BLOCK}.onnx"  # the fetched graph up to block BLOCK: the same tokens, ~30 % less work
-    if not cut.exists():
-        onnx.utils.extract_model(str(model_path()), str(cut), ["image"], [f"block{BLOCK}"])
-    enc = Encoder(cut, block=BLOCK, threads=1)
+    enc = Encoder(block=BLOCK, threads=1)  # the set-up's graph cut after BLOCK where it made one (same tokens)
     tdir = work / "tokens"
     tdir.mkdir(parents=True, exist_ok=True)
     done = 0

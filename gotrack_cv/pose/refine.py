@@ -122,9 +122,7 @@ class JointRefiner(RefinerBase):
         registration settings with ``matcher="gotrack"`` and ``hypotheses.network_kwargs`` (e.g. the
         decoder ``model=``), built on first use (it loads the DINOv2 encoder and the decoder)."""
         if self._network is None:
-            s = dict(self.params.registration_settings(), matcher="gotrack",
-                     matcher_kwargs=dict(self.params.hypotheses.network_kwargs))
-            self._network = GoTrackRefiner(self.model, self.camera, GoTrackRefiner.Params(**s), self.registrar.renderer)
+            self._network = self.registrar.with_matcher("gotrack", self.params.hypotheses.network_kwargs)
         return self._network
 
     def start(self, img, T) -> None:

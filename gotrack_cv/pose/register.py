@@ -11,7 +11,7 @@ few from its fitted pose.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -141,6 +141,12 @@ class GoTrackRefiner(RefinerBase):
         self.renderer = renderer or RaycastRenderer(model, light=p.light)
         self.matcher = create_matcher(p.matcher, **p.matcher_kwargs)
         self.rng = np.random.default_rng(p.seed)
+
+    def with_matcher(self, matcher, matcher_kwargs: dict | None = None) -> "GoTrackRefiner":
+        """A refiner with these settings and this renderer but another matcher (name or object) and
+        its keyword arguments, e.g. the GoTrack network's ``"gotrack"`` for a hypothesis."""
+        p = replace(self.params, matcher=matcher, matcher_kwargs=dict(matcher_kwargs or {}))
+        return GoTrackRefiner(self.model, self.camera, p, self.renderer)
 
     def register(self, image: np.ndarray, pose: np.ndarray, size: int | None = None,
                  margin: float | None = None, mask: np.ndarray | None = None,

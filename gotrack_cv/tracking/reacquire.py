@@ -136,7 +136,7 @@ class Recovery:
         """From the ``search.after``-th lost update on: region-cue fits from the whole-image
         search's hypotheses (:class:`~gotrack_cv.tracking.search.GlobalSearch`) while the update
         stays within ``budget_ms``, then (opt-in, ``search.network_every``) from the GoTrack
-        network's registration; restarts at the first the loss detector calls ok.""" 
+        network's registration; restarts at the first the loss detector calls ok."""
         p = self.params
         if self.state != SEARCHING:
             return False

@@ -22,7 +22,7 @@ update's ``budget_ms`` (hundreds of ms on a CPU); it runs outside that budget.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -126,8 +126,7 @@ class GlobalSearch:
         if p.network_every <= 0 or (searching - 1) % p.network_every:
             return None
         if self._network is None:
-            rp = replace(refiner.params, matcher="gotrack", matcher_kwargs=dict(p.network_kwargs))
-            self._network = GoTrackRefiner(refiner.model, refiner.camera, rp, refiner.renderer)
+            self._network = refiner.with_matcher("gotrack", p.network_kwargs)
         reg = self._network.run(bgr, last_good, p.network_iterations)  # (a pose behind the camera: no registration)
         return reg.pose if reg.registration is not None else None
 
